@@ -1,0 +1,111 @@
+"""Rigid transforms ``T = [[R, t], [0, 1]]`` and the body-frame velocity screw, batch-first.
+
+A transform ``T_a_b`` maps coordinates in frame b to frame a: ``X_a = R X_b + t``.
+A velocity screw (twist) is ``τ = (V, Ω)`` — linear velocity first, metres and radians —
+expressed in the moving body's own frame (ViSP's convention, see ``docs/conventions.md``).
+A pose is integrated over ``dt`` as ``T_world_body ← T_world_body · exp(τ dt)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.geometry import so3
+from stereovs.geometry._check import as_array
+
+
+def make(R, t) -> np.ndarray:
+    """Homogeneous 4×4 matrices from ``R (..., 3, 3)`` and ``t (..., 3)`` (broadcast)."""
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def split(T) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` of ``(..., 4, 4)`` transforms (views, not copies)."""
+    T = np.asarray(T, dtype=float)
+    return T[..., :3, :3], T[..., :3, 3]
+
+
+def inverse(T) -> np.ndarray:
+    """Inverse of rigid transforms, exploiting ``Rᵀ``: ``(R, t)⁻¹ = (Rᵀ, −Rᵀ t)``."""
+    R, t = split(T)
+    Rt = np.swapaxes(R, -1, -2)
+    return make(Rt, -np.einsum("...ij,...j->...i", Rt, t))
+
+
+def compose(*Ts) -> np.ndarray:
+    """Product ``T1 · T2 · …`` of transforms (broadcast over batch dimensions)."""
+    out = np.asarray(Ts[0], dtype=float)
+    for T in Ts[1:]:
+        out = out @ np.asarray(T, dtype=float)
+    return out
+
+
+def transform_points(T, X) -> np.ndarray:
+    """Apply ``T`` to points ``X (..., 3)``: ``R X + t``."""
+    R, t = split(T)
+    return np.einsum("...ij,...j->...i", R, np.asarray(X, dtype=float)) + t
+
+
+def _left_jacobian_coeffs(th2):
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths**3))
+    return b, c
+
+
+def exp(twist) -> np.ndarray:
+    """SE(3) exponential of a twist ``(V, Ω)`` of shape ``(..., 6)`` (metres, radians).
+
+    ``exp(τ)`` is the displacement after moving for unit time at the constant body-frame
+    screw ``τ``; ``R = exp([Ω]×)`` and ``t = J(Ω) V`` with the left Jacobian
+    ``J = I + (1−cos θ)/θ² [Ω]× + (θ−sin θ)/θ³ [Ω]×²``.
+    """
+    tw = as_array("twist", twist, (6,))
+    V, W = tw[..., :3], tw[..., 3:]
+    th2 = np.sum(W * W, axis=-1)
+    b, c = _left_jacobian_coeffs(th2)
+    K = so3.skew(W)
+    J = np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    return make(so3.exp(W), np.einsum("...ij,...j->...i", J, V))
+
+
+def log(T) -> np.ndarray:
+    """Inverse of :func:`exp`: the twist ``(V, Ω)`` with ``exp(log(T)) == T`` (θ < π)."""
+    R, t = split(T)
+    W = so3.log(R)
+    th2 = np.sum(W * W, axis=-1)
+    b, c = _left_jacobian_coeffs(th2)
+    K = so3.skew(W)
+    J = np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    V = np.linalg.solve(J, t[..., None])[..., 0]
+    return np.concatenate([V, W], axis=-1)
+
+
+def adjoint(T) -> np.ndarray:
+    """6×6 adjoint mapping a twist ``(V, Ω)`` in frame b to frame a, for ``T = T_a_b``.
+
+    ``Ad = [[R, [t]× R], [0, R]]`` — the twist transformation used to stack Jacobians.
+    """
+    R, t = split(T)
+    shape = R.shape[:-2]
+    A = np.zeros(shape + (6, 6))
+    A[..., :3, :3] = R
+    A[..., :3, 3:] = so3.skew(t) @ R
+    A[..., 3:, 3:] = R
+    return A
+
+
+def pose_errors(T_a, T_b) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation error (radians) and translation error (metres) between two poses."""
+    Ra, ta = split(T_a)
+    Rb, tb = split(T_b)
+    return so3.angle_between(Ra, Rb), np.linalg.norm(ta - tb, axis=-1)

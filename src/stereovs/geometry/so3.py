@@ -1,0 +1,87 @@
+"""Rotations: skew/vee, exponential and logarithm (θu), batch-first.
+
+Conventions (see ``docs/conventions.md``): a rotation vector ``r = θ u`` (radians) maps to
+``R = exp([r]×)`` by Rodrigues' formula; ``log`` returns ``θ u`` with ``θ ∈ [0, π]``,
+robust near 0 and near π (it goes through scipy's quaternion conversion).
+Arrays have shape ``(..., 3)`` for vectors and ``(..., 3, 3)`` for matrices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from stereovs.geometry._check import as_array
+
+
+def skew(w) -> np.ndarray:
+    """``[w]×`` such that ``skew(w) @ x == cross(w, x)``; ``(..., 3) -> (..., 3, 3)``."""
+    w = np.asarray(w, dtype=float)
+    S = np.zeros(w.shape[:-1] + (3, 3))
+    S[..., 0, 1] = -w[..., 2]
+    S[..., 0, 2] = w[..., 1]
+    S[..., 1, 0] = w[..., 2]
+    S[..., 1, 2] = -w[..., 0]
+    S[..., 2, 0] = -w[..., 1]
+    S[..., 2, 1] = w[..., 0]
+    return S
+
+
+def vee(S) -> np.ndarray:
+    """Inverse of :func:`skew` (of the antisymmetric part); ``(..., 3, 3) -> (..., 3)``."""
+    S = np.asarray(S, dtype=float)
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def exp(rotvec) -> np.ndarray:
+    """Rotation matrix of a rotation vector ``θu`` (radians), Rodrigues; ``(..., 3) -> (..., 3, 3)``.
+
+    Uses Taylor expansions below θ = 1e-4 so that it is accurate at and near zero.
+    """
+    r = np.asarray(rotvec, dtype=float)
+    th2 = np.sum(r * r, axis=-1)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
+    K = skew(r)
+    K2 = K @ K
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * K2
+
+
+def log(R) -> np.ndarray:
+    """Rotation vector ``θu`` (radians, θ ∈ [0, π]) of rotation matrices ``(..., 3, 3) -> (..., 3)``.
+
+    At θ = π the axis sign is arbitrary (both are valid); the result is continuous elsewhere.
+    """
+    R = as_array("R", R, (3, 3))
+    flat = R.reshape(-1, 3, 3)
+    out = Rotation.from_matrix(flat).as_rotvec()
+    return out.reshape(R.shape[:-2] + (3,))
+
+
+def angle(R) -> np.ndarray:
+    """Rotation angle θ ∈ [0, π] (radians) of ``(..., 3, 3)`` matrices."""
+    return np.linalg.norm(log(R), axis=-1)
+
+
+def angle_between(R_a, R_b) -> np.ndarray:
+    """Angle (radians) of the relative rotation ``R_aᵀ R_b``."""
+    return angle(np.swapaxes(np.asarray(R_a, dtype=float), -1, -2) @ np.asarray(R_b, dtype=float))
+
+
+def from_rotvec_deg(rotvec_deg) -> np.ndarray:
+    """Rotation matrix from a rotation vector in degrees (the scenario-file convention)."""
+    return exp(np.deg2rad(np.asarray(rotvec_deg, dtype=float)))
+
+
+def is_rotation(R, tol: float = 1e-6) -> np.ndarray:
+    """True where ``R`` is orthonormal with determinant +1 (to ``tol``)."""
+    R = np.asarray(R, dtype=float)
+    I = np.eye(3)
+    orth = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - I), axis=(-1, -2)) < tol
+    return orth & (np.abs(np.linalg.det(R) - 1.0) < tol)
