@@ -1,0 +1,5 @@
+import sys
+
+from stereovs.cli.main import main
+
+sys.exit(main())
