@@ -1,0 +1,131 @@
+"""Pose from lines (thesis §3.1.1): rotation by Umeyama on directions, translation by least squares.
+
+Given the same object lines in a reference frame (``v_ref, w_ref``, e.g. the desired rig
+frame) and in the current frame (``v_cur, w_cur``), find ``(R, t)`` with (eq. 3.3–3.4)::
+
+    v_ref = R v_cur,        w_ref = R w_cur + t × R v_cur
+
+i.e. ``(R, t) = T_ref_cur``: the pose of the current frame in the reference frame.
+
+* Rotation: flip each current line whose direction has ``v_refᵀ v_cur < 0`` (the sign rule of
+  §3.1.2 for unoriented lines; each line must turn by less than π/2), then
+  ``R = U S Vᵀ`` from the SVD of ``Σ v_ref v_curᵀ`` (Umeyama 1991).
+* Translation: ``w_ref − R w_cur = −[v_ref]× t``, stacked over the lines as ``H t = Q`` and
+  solved in least squares: ``t = (Σ (I − v vᵀ))⁻¹ Σ v_ref × (w_ref − R w_cur)``.
+
+Needs at least two non-parallel lines. Shapes: ``(..., n, 3)`` for n lines with leading
+batch dimensions; returns ``R (..., 3, 3)``, ``t (..., 3)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereovs.errors import PoseError
+from stereovs.geometry._check import as_array
+
+#: Minimum ``sqrt(λ2/λ1)`` of the direction scatter matrix: below it the lines count as parallel.
+MIN_DIRECTION_SPREAD = 1e-6
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """Batched result of :func:`estimate`.
+
+    ``R, t``: ``T_ref_cur`` (identity/zero where not valid); ``valid``: at least two
+    non-parallel lines; ``spread``: ``sqrt(λ2/λ1)`` of ``Σ v vᵀ`` (0 for parallel lines);
+    ``residual_rms``: RMS of the Plücker residuals ``|v_ref − R v|``, ``|w_ref − R w − t × R v|``.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    valid: np.ndarray
+    spread: np.ndarray
+    residual_rms: np.ndarray
+
+
+def _prepare(v_ref, w_ref, v_cur, w_cur):
+    v_ref = as_array("v_ref", v_ref, (3,))
+    w_ref = as_array("w_ref", w_ref, (3,))
+    v_cur = as_array("v_cur", v_cur, (3,))
+    w_cur = as_array("w_cur", w_cur, (3,))
+    if v_ref.ndim < 2:
+        raise PoseError(
+            f"pose from lines: need a stack of lines (n, 3), got a single line of shape {v_ref.shape}"
+        )
+    shapes = {"v_ref": v_ref.shape, "w_ref": w_ref.shape, "v_cur": v_cur.shape, "w_cur": w_cur.shape}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        raise PoseError(f"pose from lines: shapes do not match: {shapes}") from None
+    return v_ref, w_ref, v_cur, w_cur
+
+
+def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -> PoseEstimate:
+    """Batched pose from lines with a validity mask (never raises on degenerate geometry).
+
+    ``weights (..., n)`` (optional, ≥ 0) weight each line in both least-squares problems;
+    a zero weight removes a line (e.g. a line that was not reconstructed).
+    ``sign_rule`` applies ``v_refᵀ v_cur > 0`` (§3.1.2); switch it off for oriented lines.
+    """
+    v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
+    if sign_rule:
+        s = np.where(np.sum(v_ref * v_cur, axis=-1) < 0, -1.0, 1.0)[..., None]
+        v_cur = v_cur * s
+        w_cur = w_cur * s
+    n = np.broadcast_shapes(v_ref.shape, v_cur.shape)[-2]
+    if weights is None:
+        wts = np.ones(np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
+    else:
+        wts = np.asarray(weights, dtype=float)
+        if np.any(~np.isfinite(wts)) or np.any(wts < 0):
+            raise PoseError("pose from lines: weights must be finite and ≥ 0")
+        wts = np.broadcast_to(wts, np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
+    wv = wts[..., None]
+    # Rotation (Umeyama): maximise tr(Rᵀ Σ w v_ref v_curᵀ)
+    C = np.einsum("...ni,...nj->...ij", wv * v_ref, v_cur)
+    U, _, Vt = np.linalg.svd(C)
+    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    d = np.where(d == 0, 1.0, d)
+    S = np.ones(C.shape[:-2] + (3,))
+    S[..., 2] = d
+    R = np.einsum("...ij,...j,...jk->...ik", U, S, Vt)
+    # Direction spread: eigenvalues of Σ w v vᵀ (current lines)
+    M = np.einsum("...ni,...nj->...ij", wv * v_cur, v_cur)
+    ev = np.linalg.eigvalsh(M)
+    spread = np.sqrt(np.clip(ev[..., 1], 0, None) / np.maximum(ev[..., 2], 1e-300))
+    valid = spread > MIN_DIRECTION_SPREAD
+    # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
+    Rw = np.einsum("...ij,...nj->...ni", R, w_cur)
+    q = np.cross(v_ref, w_ref - Rw)
+    A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.einsum("...ni,...nj->...ij", wv * v_ref, v_ref)
+    b = np.sum(wv * q, axis=-2)
+    A_safe = np.where(valid[..., None, None], A, np.eye(3))
+    t = np.linalg.solve(A_safe, b[..., None])[..., 0]
+    t = np.where(valid[..., None], t, 0.0)
+    R = np.where(valid[..., None, None], R, np.eye(3))
+    Rv = np.einsum("...ij,...nj->...ni", R, v_cur)
+    rv = v_ref - Rv
+    rw = w_ref - Rw - np.cross(t[..., None, :], Rv)
+    res = np.sqrt(np.mean(np.sum(rv * rv + rw * rw, axis=-1), axis=-1) / 2.0)
+    del n
+    return PoseEstimate(R, t, valid, spread, res)
+
+
+def from_lines(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True):
+    """``(R, t) = T_ref_cur`` such that ``v_ref = R v_cur`` and ``w_ref = R w_cur + t × R v_cur``.
+
+    Raises :class:`~stereovs.errors.PoseError` if fewer than two non-parallel lines are given
+    (in any batch element). See :func:`estimate` for the batched form with a mask.
+    """
+    est = estimate(v_ref, w_ref, v_cur, w_cur, weights, sign_rule)
+    if not np.all(est.valid):
+        nbad = int(np.count_nonzero(~np.asarray(est.valid)))
+        raise PoseError(
+            f"pose from lines: {nbad} problem(s) with fewer than two non-parallel lines "
+            f"(direction spread {np.min(est.spread):.3g} ≤ {MIN_DIRECTION_SPREAD}); "
+            "rotation and translation need two lines that are not parallel"
+        )
+    return est.R, est.t
