@@ -35,8 +35,8 @@ def segments_in_front(draw, n=1):
         a, b = c - d * L / 2, c + d * L / 2
         # reject lines (nearly) coplanar with the two centres (±0.1, 0, 0): singular (§2.3.6)
         cl = np.array([-0.1, 0.0, 0.0])
-        n = np.cross(a - cl, b - cl)
-        if abs(n @ np.array([0.2, 0.0, 0.0])) < 0.05 * 0.2 * np.linalg.norm(n):
+        nrm = np.cross(a - cl, b - cl)
+        if abs(nrm @ np.array([0.2, 0.0, 0.0])) < 0.05 * 0.2 * np.linalg.norm(nrm):
             continue
         out.append([a, b])
     return np.array(out)
