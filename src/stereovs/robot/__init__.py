@@ -1,0 +1,68 @@
+"""The robot in the loop: arm kinematics, eye-in-hand rate control, IK, safety, drivers.
+
+* :mod:`~stereovs.robot.dh` — :class:`DHRobot`, a revolute arm as a standard DH table, with
+  batched forward kinematics and geometric / rig body-twist Jacobians;
+* :mod:`~stereovs.robot.models` — :func:`viper650` (the thesis robot), :func:`viper850`;
+* :mod:`~stereovs.robot.ik` — :func:`solve_ik`, Levenberg–Marquardt with restarts;
+* :mod:`~stereovs.robot.control` — damped least squares, joint-speed saturation and
+  joint-limit clamping (:func:`rate_step`, :class:`StepRecord`);
+* :mod:`~stereovs.robot.safety` — :class:`SafetyLayer` between any law and any robot;
+* :mod:`~stereovs.robot.protocol` — the :class:`Robot` protocol and :class:`SimulatedArm`.
+
+Conventions: ``T_a_b`` maps frame-b coordinates to frame a; twists ``(V, Ω)`` are body
+twists of the rig, ``T_world_rig ← T_world_rig · exp(τ dt)``; ``T_base_rig(q) =
+T_base_flange(q) · T_flange_rig``. See ``docs/robot.md``.
+"""
+
+from stereovs.robot.control import (
+    RateControlConfig,
+    StepRecord,
+    damping_factor,
+    integrate_joints,
+    joint_step,
+    rate_step,
+    resolve_rate,
+    saturate_joint_speeds,
+)
+from stereovs.robot.dh import DEFAULT_RIG_OFFSET_M, DHRobot, default_rig_mount, dh_matrix
+from stereovs.robot.ik import IKError, IKResult, solve_ik
+from stereovs.robot.models import viper650, viper850
+from stereovs.robot.protocol import Robot, SimulatedArm
+from stereovs.robot.safety import (
+    BoxWorkspace,
+    Outcome,
+    SafetyConfig,
+    SafetyContext,
+    SafetyDecision,
+    SafetyLayer,
+    SphereWorkspace,
+)
+
+__all__ = [
+    "DEFAULT_RIG_OFFSET_M",
+    "BoxWorkspace",
+    "DHRobot",
+    "IKError",
+    "IKResult",
+    "Outcome",
+    "RateControlConfig",
+    "Robot",
+    "SafetyConfig",
+    "SafetyContext",
+    "SafetyDecision",
+    "SafetyLayer",
+    "SimulatedArm",
+    "SphereWorkspace",
+    "StepRecord",
+    "damping_factor",
+    "default_rig_mount",
+    "dh_matrix",
+    "integrate_joints",
+    "joint_step",
+    "rate_step",
+    "resolve_rate",
+    "saturate_joint_speeds",
+    "solve_ik",
+    "viper650",
+    "viper850",
+]
