@@ -1,0 +1,61 @@
+"""``pbvs-euclidean``: PBVS on the pose estimated from lines (thesis §3.1, eq. 3.1–3.2).
+
+With ``(R, t) = T_des_cur`` — the pose of the current rig frame in the desired rig frame,
+estimated from the current and desired lines by :func:`stereovs.geometry.pose.estimate`
+(§3.1.1) — the task is ``e = (e_V, e_Ω) = (Rᵀ t, θu)`` and the law (Malis 1998)::
+
+    V = −λ_V Rᵀ t,        Ω = −λ_Ω θu
+
+In the body-frame convention of ``docs/conventions.md`` this gives ``ṫ = −λ_V t`` (the rig
+origin moves on a straight line to the goal) and ``θ̇u = −λ_Ω θu`` (decoupled, exponential).
+
+Option ``refine``: refine the pose on the image residuals (LM, both cameras) before the law.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.control.base import ControlLaw, LawOutput, Observation, OptionSpec
+from stereovs.geometry import pose, pose_refine, so3
+
+
+def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=None, refine: bool = False):
+    """``T_des_cur`` from the observation (lines not valid get zero weight); returns a PoseEstimate-like tuple
+    ``(R, t, valid)``. Shared by the laws that need the Euclidean pose."""
+    v_ref = law.target.v if v_ref is None else v_ref
+    w_ref = law.target.w if w_ref is None else w_ref
+    wts = obs.valid.astype(float)
+    v = np.where(obs.valid[..., None], obs.v, 0.0)
+    w = np.where(obs.valid[..., None], obs.w, 0.0)
+    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False)
+    R, t, valid = est.R, est.t, est.valid
+    if refine and obs.fits_left is not None and obs.fits_right is not None and np.all(obs.valid):
+        ref = pose_refine.refine(R, t, v_ref, w_ref, law.rig, obs.fits_left, obs.fits_right)
+        R, t = ref.R, ref.t
+    return R, t, valid
+
+
+class PBVSEuclidean(ControlLaw):
+    name = "pbvs-euclidean"
+    summary = "PBVS on the pose from lines: V = −λ Rᵀt, Ω = −λ θu (straight-line path)"
+    thesis_ref = "§3.1, eq. 3.1–3.2; pose from lines §3.1.1"
+    min_lines = 2
+    options = {
+        "refine": OptionSpec(bool, False, "refine the pose on image residuals (LM) before the law"),
+    }
+
+    def step(self, obs: Observation, state):
+        R, t, valid = pose_from_observation(self, obs, refine=self.opts["refine"])
+        eV = np.einsum("...ji,...j->...i", R, t)  # Rᵀ t
+        eW = so3.log(R)  # θu
+        V = -self.gains.translation * eV
+        W = -self.gains.rotation * eW
+        task = np.concatenate([eV, eW], axis=-1)
+        out = self.rigid_output(
+            V, W, task, np.linalg.norm(eW, axis=-1), np.linalg.norm(eV, axis=-1), ~valid, self.target.n_joints
+        )
+        return out, state
+
+
+LAW = PBVSEuclidean

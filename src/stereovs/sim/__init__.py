@@ -1,0 +1,1 @@
+"""Closed-loop simulation: scenarios, measurement chain, batched servo loop, outputs, figures."""

@@ -1,0 +1,209 @@
+"""The batched closed loop: all runs advance in lockstep; a finished run is masked, not popped.
+
+Perfect-integrator robot (thesis §3.1.4): the rig pose integrates the commanded body-frame
+screw, ``T_obj_rig ← T_obj_rig · exp(τ dt)`` (the object frame is the world frame), and the
+object joints integrate the law's joint rates. Each iteration: measure (true rig, optional
+noise) → reconstruct (controller's rig model) → law → stop rule → saturation → integrate.
+
+Outcomes (``docs/simulator.md``), checked after every measurement, first match wins:
+``feature_lost`` (an end point leaves an image or comes too close to a camera), ``singular``
+(a line not reconstructable, or the law's matrix singular), ``diverged`` (task grew by
+``divergence_factor`` or became non-finite), ``converged`` (task below tolerance, or settled
+at ≤ ``settled_ratio`` of its initial norm), ``local_minimum`` (settled above that),
+``max_iterations``. Independently, ``reached_goal`` compares the *ground-truth* rig pose with
+the desired one — a task that converges at the wrong pose says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereovs.control import registry
+from stereovs.control.base import Target
+from stereovs.geometry import se3, so3
+from stereovs.sim import noise as rnd
+from stereovs.sim.measure import measure
+from stereovs.sim.scenario import Scenario
+from stereovs.sim.target import build_target
+
+OUTCOMES = ("converged", "local_minimum", "diverged", "feature_lost", "singular", "max_iterations")
+_CODE = {name: i for i, name in enumerate(OUTCOMES)}
+
+
+@dataclass
+class BatchResult:
+    """Per-run results (arrays of length B) and, if recorded, the per-iteration history."""
+
+    law: str
+    status: np.ndarray
+    reached_goal: np.ndarray
+    iterations: np.ndarray
+    final_rotation_error_deg: np.ndarray
+    final_translation_error_m: np.ndarray
+    final_task_norm: np.ndarray
+    final_joint_errors_deg: np.ndarray
+    initial_rotation_error_deg: np.ndarray
+    initial_translation_error_m: np.ndarray
+    path_length_m: np.ndarray
+    history: dict = field(default_factory=dict)
+
+    def run_summary(self, i: int = 0) -> dict:
+        """The summary of run ``i`` as plain Python values (for ``summary.json``)."""
+        return {
+            "law": self.law,
+            "status": str(self.status[i]),
+            "reached_goal": bool(self.reached_goal[i]),
+            "iterations": int(self.iterations[i]),
+            "final_rotation_error_deg": float(self.final_rotation_error_deg[i]),
+            "final_translation_error_m": float(self.final_translation_error_m[i]),
+            "final_task_norm": float(self.final_task_norm[i]),
+            "final_joint_errors_deg": [float(x) for x in self.final_joint_errors_deg[i]],
+            "initial_rotation_error_deg": float(self.initial_rotation_error_deg[i]),
+            "initial_translation_error_m": float(self.initial_translation_error_m[i]),
+            "path_length_m": float(self.path_length_m[i]),
+        }
+
+
+def saturate(twist, sat) -> np.ndarray:
+    """Scale each screw as a whole so that ``|V| ≤ max_linear`` and ``|Ω| ≤ max_angular``."""
+    scale = np.ones(twist.shape[0])
+    if sat.max_linear_m is not None:
+        nv = np.linalg.norm(twist[:, :3], axis=1)
+        scale = np.minimum(scale, np.where(nv > sat.max_linear_m, sat.max_linear_m / np.maximum(nv, 1e-300), 1.0))
+    if sat.max_angular_deg is not None:
+        lim = np.deg2rad(sat.max_angular_deg)
+        nw = np.linalg.norm(twist[:, 3:], axis=1)
+        scale = np.minimum(scale, np.where(nw > lim, lim / np.maximum(nw, 1e-300), 1.0))
+    return twist * scale[:, None]
+
+
+def simulate(
+    sc: Scenario,
+    T_rig_obj_initial=None,
+    joints_initial=None,
+    run_ids=None,
+    record: bool = True,
+    target: Target | None = None,
+) -> BatchResult:
+    """Run the scenario's closed loop for a batch of initial poses (default: the scenario's one).
+
+    ``T_rig_obj_initial (B, 4, 4)`` and ``joints_initial (B, k)`` override the start;
+    ``run_ids (B,)`` select the random streams (run ``i`` of seed ``s`` always sees the same
+    noise, whatever the batching). ``record`` keeps the per-iteration history.
+    """
+    T0 = np.asarray(sc.T_rig_obj_initial if T_rig_obj_initial is None else T_rig_obj_initial, float)
+    if T0.ndim == 2:
+        T0 = T0[None]
+    B = T0.shape[0]
+    k = sc.object.n_joints
+    q = np.broadcast_to(sc.joints_initial if joints_initial is None else joints_initial, (B, k)).astype(float).copy()
+    ids = np.arange(B) if run_ids is None else np.asarray(run_ids)
+    keys = rnd.run_keys(sc.seed, ids)
+    model_rig = sc.model_rig
+    target = build_target(sc, sc.desired_features) if target is None else target
+    law = registry.get(sc.law)(target, model_rig, sc.gains, sc.law_options)
+    state = law.initial_state(B)
+    stop = sc.stop
+    T = se3.inverse(T0)  # T_obj_rig
+    T_des = sc.T_rig_obj_desired
+    status = np.full(B, _CODE["max_iterations"])
+    done = np.zeros(B, bool)
+    iters = np.zeros(B, int)
+    path = np.zeros(B)
+    e0 = None
+    W = stop.settle_window
+    ring = np.full((2 * W, B), np.nan)
+    final = {}
+    hist: dict[str, list] = {key: [] for key in ("T_obj_rig", "twist", "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m", "joints", "joint_rates")}
+    last_task = np.full(B, np.nan)
+    for it in range(sc.iterations + 1):
+        seg = sc.object.segments_at(q) if k else sc.object.segments[None]
+        obs, vis = measure(T, seg, sc.rig, model_rig, target, sc.noise, keys, it, sc.oriented_lines, stop)
+        out, new_state = law.step(obs, state)
+        active = ~done
+        for key, val in new_state.items():
+            state[key] = np.where(active.reshape((-1,) + (1,) * (np.ndim(val) - 1)), val, state[key]) if key in state else val
+        Tdc = T_des @ T
+        rot_err = np.degrees(so3.angle(Tdc[:, :3, :3]))
+        tr_err = np.linalg.norm(Tdc[:, :3, 3], axis=1)
+        tn = out.task_norm
+        if e0 is None:
+            e0 = np.where(np.isfinite(tn), tn, np.nan)
+        ring[it % (2 * W)] = tn
+        # --- stop rule (only runs still active) ---
+        lost = ~vis.in_image
+        sing = (~obs.valid.all(axis=1) | out.singular) & ~lost
+        pose_bad = ~np.all(np.isfinite(T), axis=(1, 2)) | (np.linalg.norm(T[:, :3, 3], axis=1) > 1e3)
+        div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0, 1e-12)) | pose_bad
+        conv = tn < stop.task_tolerance
+        settled = np.zeros(B, bool)
+        if it >= 2 * W:
+            idx_new = [(it - j) % (2 * W) for j in range(W)]
+            idx_old = [(it - W - j) % (2 * W) for j in range(W)]
+            m_new = np.mean(ring[idx_new], axis=0)
+            m_old = np.mean(ring[idx_old], axis=0)
+            settled = m_new > (1.0 - stop.settle_improvement) * m_old
+        code = np.full(B, -1)
+        for mask, name in (
+            (lost, "feature_lost"), (sing, "singular"), (div, "diverged"), (conv, "converged"),
+            (settled & (tn <= stop.settled_ratio * e0), "converged"), (settled, "local_minimum"),
+        ):
+            code = np.where((code < 0) & mask, _CODE[name], code)
+        newly = active & (code >= 0)
+        status = np.where(newly, code, status)
+        last_task = np.where(active, tn, last_task)
+        if record:
+            hist["T_obj_rig"].append(T.copy())
+            hist["task_norm"].append(tn.copy())
+            hist["rotation_task_norm"].append(out.rotation_task_norm.copy())
+            hist["translation_task_norm"].append(out.translation_task_norm.copy())
+            hist["rotation_error_deg"].append(rot_err)
+            hist["translation_error_m"].append(tr_err)
+            hist["joints"].append(q.copy())
+        final.setdefault("rot", rot_err.copy())
+        final.setdefault("tr", tr_err.copy())
+        final["rot"] = np.where(active, rot_err, final["rot"])
+        final["tr"] = np.where(active, tr_err, final["tr"])
+        final["q"] = np.where(active[:, None], q, final.get("q", q))
+        if it == 0:
+            final["rot0"], final["tr0"] = rot_err.copy(), tr_err.copy()
+        done |= newly
+        if it == sc.iterations or done.all():
+            if record:
+                hist["twist"].append(np.zeros((B, 6)))
+                hist["joint_rates"].append(np.zeros((B, k)))
+            break
+        # --- command and integration (finished runs stand still) ---
+        run = ~done
+        twist = np.where(run[:, None], saturate(out.twist, sc.saturation), 0.0)
+        jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((B, k))
+        jr = np.where(run[:, None], jr, 0.0)
+        if record:
+            hist["twist"].append(twist.copy())
+            hist["joint_rates"].append(jr.copy())
+        T_new = T @ se3.exp(twist * sc.dt)
+        path += np.linalg.norm(T_new[:, :3, 3] - T[:, :3, 3], axis=1)
+        T = T_new
+        q = q + jr * sc.dt
+        iters += run
+    joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
+    reached = (final["rot"] <= stop.goal_rotation_deg) & (final["tr"] <= stop.goal_translation_m)
+    if k:
+        reached &= np.all(joint_err <= stop.goal_rotation_deg, axis=1)
+    history = {key: np.stack(val) for key, val in hist.items()} if record else {}
+    return BatchResult(
+        law=sc.law,
+        status=np.array(OUTCOMES, dtype=object)[status],
+        reached_goal=reached,
+        iterations=iters,
+        final_rotation_error_deg=final["rot"],
+        final_translation_error_m=final["tr"],
+        final_task_norm=last_task,
+        final_joint_errors_deg=joint_err,
+        initial_rotation_error_deg=final["rot0"],
+        initial_translation_error_m=final["tr0"],
+        path_length_m=path,
+        history=history,
+    )

@@ -1,0 +1,141 @@
+"""The measurement chain of the simulator, batch-first (thesis §3.1.4).
+
+true rig pose and object → end points in both images (true rig) → image lines, optionally
+through the thesis noise model (``points_per_line`` points, uniform ±``pixel`` px, total
+least squares) → 3D lines reconstructed with the controller's rig model → signs aligned with
+the target (the sign rule ``v·v* > 0`` of §3.1.2, unless lines are oriented).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereovs.control.base import Observation, Target
+from stereovs.geometry import se3
+from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, line_through, sample_segment
+from stereovs.geometry.stereo import StereoRig
+from stereovs.sim import noise as rnd
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """Per run ``(B,)``: all end points in front of both cameras / inside both images;
+    ``conditioning (B, n)`` of each line with the true rig; end points in pixels
+    ``px_left, px_right (B, n, 2, 2)``."""
+
+    in_front: np.ndarray
+    in_image: np.ndarray
+    conditioning: np.ndarray
+    px_left: np.ndarray
+    px_right: np.ndarray
+
+
+def rig_frame_segments(T_obj_rig, seg_obj) -> np.ndarray:
+    """Object segments ``(B|1, n, 2, 3)`` in the rig frame for rig poses ``T_obj_rig (B, 4, 4)``."""
+    T_rig_obj = se3.inverse(T_obj_rig)
+    R, t = T_rig_obj[:, None, None, :3, :3], T_rig_obj[:, None, None, :3, 3]
+    return np.einsum("bneij,bnej->bnei", R, seg_obj) + t
+
+
+def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop) -> Visibility:
+    X = rig_frame_segments(T_obj_rig, seg_obj)
+    in_front = np.ones(X.shape[0], bool)
+    in_image = np.ones(X.shape[0], bool)
+    pxs = []
+    for cam in rig.cameras:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            px, depth = cam.project_points(X)
+        in_front &= np.all(depth > stop.min_depth_m, axis=(1, 2))
+        in_image &= np.all(cam.in_image(px, stop.image_margin_px), axis=(1, 2))
+        pxs.append(px)
+    in_image &= in_front
+    from stereovs.geometry import plucker
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pl = rig.left.interpretation_plane(_lines_or_nan(pxs[0]))
+        pr = rig.right.interpretation_plane(_lines_or_nan(pxs[1]))
+        c = np.linalg.norm(np.cross(pl[..., :3], pr[..., :3]), axis=-1) / (
+            np.linalg.norm(pl[..., :3], axis=-1) * np.linalg.norm(pr[..., :3], axis=-1)
+        )
+    del plucker
+    return Visibility(in_front, in_image, np.where(np.isfinite(c), c, 0.0), pxs[0], pxs[1])
+
+
+def _lines_or_nan(px) -> np.ndarray:
+    d = px[..., 1, :] - px[..., 0, :]
+    n = np.hypot(d[..., 0], d[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a, b = -d[..., 1] / n, d[..., 0] / n
+        return np.stack([a, b, -(a * px[..., 0, 0] + b * px[..., 0, 1])], axis=-1)
+
+
+def exact_fits(px) -> ImageLineFit:
+    """Noise-free fits of segments ``(..., 2, 2)`` equal to fitting ``points_per_line`` → ∞ points."""
+    p, q = px[..., 0, :], px[..., 1, :]
+    d = q - p
+    L = np.hypot(d[..., 0], d[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = d / L[..., None]
+    line = np.stack([-u[..., 1], u[..., 0], -(-u[..., 1] * p[..., 0] + u[..., 0] * p[..., 1])], axis=-1)
+    return ImageLineFit(line, 0.5 * (p + q), u, L / np.sqrt(12.0), np.full(L.shape, 100.0), np.zeros(L.shape))
+
+
+def noisy_fits(px, half_width: float, points_per_line: int, keys, stream: int) -> ImageLineFit:
+    """Thesis noise model, batched: sample, perturb uniformly (keyed by run), refit by TLS."""
+    pts = sample_segment(px[..., 0, :], px[..., 1, :], points_per_line)
+    pts = pts + rnd.symmetric(keys, stream, pts.shape[1:], half_width)
+    return fit_line_tls(pts)
+
+
+def _align(x, ref):
+    s = np.where(np.sum(x * ref, axis=-1) < 0, -1.0, 1.0)
+    return s
+
+
+def measure(
+    T_obj_rig,
+    seg_obj,
+    true_rig: StereoRig,
+    model_rig: StereoRig,
+    target: Target | None,
+    noise,
+    keys,
+    iteration: int,
+    oriented: bool,
+    stop,
+) -> tuple[Observation, Visibility]:
+    """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`."""
+    vis = visibility(true_rig, T_obj_rig, seg_obj, stop)
+    fits = []
+    for ci, px in enumerate((vis.px_left, vis.px_right)):
+        ok = np.isfinite(px).all(axis=(-1, -2))
+        pxs = np.where(ok[..., None, None], px, np.array([[0.0, 0.0], [1.0, 1.0]]))
+        if noise.pixel > 0:
+            f = noisy_fits(pxs, noise.pixel, noise.points_per_line, keys, 2 * iteration + ci)
+        else:
+            f = exact_fits(pxs)
+        f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
+        fits.append(f)
+    fl, fr = fits
+    rec = model_rig.reconstruct(fl.line, fr.line, min_conditioning=stop.min_conditioning)
+    v, w = rec.v, rec.w
+    ll, lr = fl.line, fr.line
+    if target is not None and not oriented:
+        s = _align(v, target.v)[..., None]
+        v, w = v * s, w * s
+        ll = ll * _align(ll[..., :2], target.l_left[..., :2])[..., None]
+        lr = lr * _align(lr[..., :2], target.l_right[..., :2])[..., None]
+    valid = rec.valid & vis.in_image[:, None]
+    obs = Observation(
+        v=np.where(valid[..., None], v, np.nan),
+        w=np.where(valid[..., None], w, np.nan),
+        valid=valid,
+        conditioning=rec.conditioning,
+        l_left=ll,
+        l_right=lr,
+        fits_left=fl,
+        fits_right=fr,
+    )
+    return obs, vis

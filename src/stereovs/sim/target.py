@@ -1,0 +1,48 @@
+"""The controller's target: the features at the desired pose (``desired_features`` key).
+
+``"model"`` (default, as in the thesis simulations): the exact object lines at the desired
+pose, and their images through the controller's rig model. With calibration errors the loop
+then converges to a pose off the goal (the static errors of Fig. 3.6 and 3.13).
+``"taught"``: teach by showing — the features measured (noise-free) at the desired pose
+through the true cameras and reconstructed with the controller's model; calibration errors
+then cancel at the goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.control.base import Target
+from stereovs.geometry import plucker, se3
+from stereovs.sim.measure import measure
+
+
+def build_target(sc, mode: str = "model") -> Target:
+    q = sc.joints_desired[None] if sc.object.n_joints else None
+    seg = sc.object.segments_at(q)  # (1, n, 2, 3)
+    v_obj, w_obj = plucker.from_points(seg[..., 0, :], seg[..., 1, :])
+    R, t = se3.split(sc.T_rig_obj_desired)
+    model = sc.model_rig
+    if mode == "model":
+        v, w = plucker.transform(R, t, v_obj[0], w_obj[0])
+        ll, lr = model.project_lines(v, w)
+    else:
+        obs, _ = measure(
+            se3.inverse(sc.T_rig_obj_desired)[None], seg, sc.rig, model, None,
+            type(sc.noise)(0.0, sc.noise.points_per_line), np.zeros(1, np.uint64), 0, True, sc.stop,
+        )
+        v, w, ll, lr = obs.v[0], obs.w[0], obs.l_left[0], obs.l_right[0]
+    k = sc.object.n_joints
+    if k:
+        axes = sc.object.joint_axes_at(sc.joints_desired[None])[0] @ R.T  # rig frame
+        links = sc.object.link_of_line
+        first = [int(np.flatnonzero(links == i)[0]) for i in range(k + 1)]
+        signs, angles = [], []
+        for i in range(k):
+            a, b = v[first[i]], v[first[i + 1]]
+            c = np.cross(a, b)
+            s = 1.0 if c @ axes[i] >= 0 else -1.0
+            signs.append(s)
+            angles.append(np.arctan2(s * np.linalg.norm(c), a @ b))
+        return Target(v, w, ll, lr, np.array(angles), np.array(signs), links.copy())
+    return Target(v, w, ll, lr, link_of_line=sc.object.link_of_line.copy())
