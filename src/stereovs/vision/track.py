@@ -1,0 +1,280 @@
+"""Sub-pixel tracking of image lines around their predictions (batch over lines and images).
+
+Method, for each predicted segment ``p0 → p1`` (pixels, OpenCV centres):
+
+1. **Sampling.** The segment, extended by ``extend`` px at both ends, is sampled at every
+   integer row (lines closer to vertical) or column (closer to horizontal), at most
+   ``max_samples`` per line. At each sample the search runs along the image axis closest to
+   the line normal (the *minor* axis), so the profile is read at pixel centres without any
+   interpolation.
+2. **Edge search.** The profile is read over ``±(search_radius + window)`` px; the edge is
+   the largest intensity step of the expected polarity within ``±search_radius`` px of the
+   prediction.
+3. **Sub-pixel edge (area estimator).** In a window of ``2W + 2`` pixels around the step,
+   with the plateau levels ``L0`` (start) and ``L1`` (end) estimated from the two outer
+   pixels of each side, the edge position is ``x_a − ½ + Σ (I_i − L1)/(L0 − L1)``. For a
+   straight edge seen through pixels that integrate the light over their area (any
+   symmetric blur), the sum along a row is exactly linear in the edge position, so this
+   estimator has no phase bias, unlike a parabola on the gradient. ``W`` grows with the
+   expected blur and the obliquity of the edge to the row.
+4. **Robust refit.** Points whose plateaus are not flat or whose step is too weak are
+   rejected; the line is refitted by TLS with Tukey's biweight
+   (:func:`stereovs.vision.fit.fit_tukey`); the segment end points are the extreme inliers.
+5. **Quality and loss.** Per line: inliers, inlier ratio (inliers / samples inside the
+   predicted segment), contrast (median step, grey levels), residual RMS (px), and a
+   ``lost`` flag with a reason: ``out_of_image`` (less than ``min_length`` px of the
+   prediction inside the image), ``few_inliers``, ``low_contrast``. A lost line keeps NaN
+   lines and segments: never a stale value.
+
+Polarity: ``+1`` when the image is brighter on the positive side of the oriented line
+(``a x + b y + c > 0``), ``−1`` when darker, ``0`` unknown (estimated from the image).
+Output lines keep the orientation of the predicted segments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from stereovs.errors import GeometryError
+from stereovs.vision import fit
+
+__all__ = ["TrackConfig", "LineMeasurement", "track_lines", "REASONS"]
+
+#: Loss reasons, index = code in :attr:`LineMeasurement.reason_code`.
+REASONS = ("ok", "out_of_image", "few_inliers", "low_contrast")
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Tracker parameters (pixels unless stated).
+
+    ``search_radius``: max distance of the edge from its prediction along the search axis;
+    ``blur_sigma``: largest expected optical blur σ (sets the estimator window);
+    ``extend``: length sampled beyond each predicted end (lets segments grow back);
+    ``max_samples``: samples per line (a stride is used beyond);
+    ``min_contrast`` (grey levels), ``min_inliers``, ``min_inlier_ratio``, ``min_length``:
+    loss thresholds; ``tukey_c``, ``min_scale`` (px), ``iterations``: robust refit;
+    ``plateau``: pixels averaged on each side of an edge for its two grey levels.
+    """
+
+    search_radius: float = 6.0
+    blur_sigma: float = 1.5
+    extend: float = 3.0
+    max_samples: int = 400
+    min_contrast: float = 12.0
+    min_inliers: int = 15
+    min_inlier_ratio: float = 0.3
+    min_length: float = 20.0
+    tukey_c: float = fit.TUKEY_C
+    min_scale: float = 0.05
+    iterations: int = 4
+    plateau: int = 4
+
+    def __post_init__(self):
+        for k in ("search_radius", "extend", "min_contrast", "min_length", "min_scale"):
+            if not (getattr(self, k) >= 0):
+                raise GeometryError(f"TrackConfig: {k} must be ≥ 0, got {getattr(self, k)}")
+        if self.search_radius < 1 or self.max_samples < 2 or self.blur_sigma < 0 or self.plateau < 1:
+            raise GeometryError(
+                f"TrackConfig: need search_radius ≥ 1, max_samples ≥ 2, blur_sigma ≥ 0, plateau ≥ 1; got "
+                f"{self.search_radius}, {self.max_samples}, {self.blur_sigma}, {self.plateau}"
+            )
+
+
+@dataclass(frozen=True)
+class LineMeasurement:
+    """Batch result of :func:`track_lines` for ``M`` lines (NaN lines/segments when lost).
+
+    ``lines (M, 3)`` oriented like the predictions; ``segments (M, 2, 2)``; ``polarity (M,)``;
+    ``n_inliers``, ``n_expected`` (samples inside the predicted segment and the image),
+    ``inlier_ratio``, ``contrast`` (grey levels), ``rms`` (px), ``lost`` (bool),
+    ``reason_code`` (index in :data:`REASONS`); ``points``/``inliers`` the edge points
+    ``(M, N, 2)`` and their mask (for diagnostics).
+    """
+
+    lines: np.ndarray
+    segments: np.ndarray
+    polarity: np.ndarray
+    n_inliers: np.ndarray
+    n_expected: np.ndarray
+    inlier_ratio: np.ndarray
+    contrast: np.ndarray
+    rms: np.ndarray
+    lost: np.ndarray
+    reason_code: np.ndarray
+    points: np.ndarray = field(repr=False)
+    inliers: np.ndarray = field(repr=False)
+
+    @property
+    def reasons(self) -> list[str]:
+        return [REASONS[int(k)] for k in self.reason_code]
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+    def select(self, idx) -> "LineMeasurement":
+        """Sub-batch of lines ``idx``."""
+        return LineMeasurement(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
+
+
+def _stack_images(images) -> np.ndarray:
+    if isinstance(images, np.ndarray) and images.ndim == 2:
+        images = [images]
+    imgs = list(images)
+    if not imgs:
+        raise GeometryError("track_lines: no image")
+    shapes = {im.shape for im in imgs}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise GeometryError(f"track_lines: images must be 2D grey images of one size, got {sorted(shapes)}")
+    return imgs[0][None] if len(imgs) == 1 else np.stack(imgs)
+
+
+def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts):
+    """Edge points for every sample of every line; returns points, valid, contrast, n_expected, vis_len, sign."""
+    nimg, H, Wd = stack.shape
+    M = len(lines)
+    a, b, c = lines[:, 0], lines[:, 1], lines[:, 2]
+    rowscan = np.abs(a) >= np.abs(b)  # minor axis = x, samples at integer rows
+    n_minor = np.where(rowscan, a, b)
+    n_major = np.where(rowscan, b, a)
+    dim_major = np.where(rowscan, H, Wd)
+    dim_minor = np.where(rowscan, Wd, H)
+    # extent along the major axis
+    m0 = np.where(rowscan, seg[:, 0, 1], seg[:, 0, 0])
+    m1 = np.where(rowscan, seg[:, 1, 1], seg[:, 1, 0])
+    lo_seg, hi_seg = np.minimum(m0, m1), np.maximum(m0, m1)
+    # direction component along the major axis = |n_minor| (unit direction (b, −a))
+    ext = cfg.extend * np.abs(n_minor)
+    lo = np.maximum(np.ceil(lo_seg - ext), 0)
+    hi = np.minimum(np.floor(hi_seg + ext), dim_major - 1)
+    count = np.maximum(hi - lo + 1, 0)
+    stride = np.maximum(np.ceil(count / cfg.max_samples), 1)
+    n = np.ceil(count / stride).astype(int)
+    N = max(int(n.max()) if M else 0, 1)
+    k = np.arange(N)
+    major = lo[:, None] + k[None, :] * stride[:, None]
+    sampled = k[None, :] < n[:, None]
+    inseg = sampled & (major >= lo_seg[:, None]) & (major <= hi_seg[:, None])
+    # predicted minor coordinate
+    minor_pred = -(n_major[:, None] * major + c[:, None]) / n_minor[:, None]
+    # transition half-width from the blur, stretched by the obliquity of the edge to the axis;
+    # ``m`` plateau pixels on each side estimate the two grey levels
+    psf = np.sqrt(cfg.blur_sigma**2 + 1.0 / 12.0)
+    Wi = np.ceil(3.0 * psf / np.abs(n_minor)).astype(np.int64)
+    m = int(cfg.plateau)
+    S = int(np.ceil(cfg.search_radius))
+    h = S + int(Wi.max()) + m + 1
+    K = 2 * h + 1
+    j = np.arange(K)
+    centre = np.rint(np.where(np.isfinite(minor_pred), minor_pred, -1e6)).astype(np.int64)
+    mi = centre[..., None] + (j - h)  # (M, N, K) minor indices
+    dmin = dim_minor[:, None, None] - 1
+    inimg = (mi >= 0) & (mi <= dmin)
+    mic = np.clip(mi, 0, dmin)
+    maj = major.astype(np.int64)[..., None]
+    off = (image_index.astype(np.int64) * H * Wd)[:, None, None]
+    flat = np.where(rowscan[:, None, None], maj * Wd + mic, mic * Wd + maj) + off
+    P = stack.reshape(-1)[flat].astype(np.float32)
+    visible = inseg & inimg[..., h]
+    n_expected = visible.sum(-1)
+    vis_len = n_expected * stride / np.maximum(np.abs(n_minor), 1e-12)
+
+    # steps between j and j+1 (decrease along +minor) in the search range j ∈ [j0, j1)
+    j0, j1 = h - S - 1, h + S + 1
+    dP = P[..., j0:j1] - P[..., j0 + 1 : j1 + 1]
+    # sign s: +1 when the intensity decreases along +minor at the edge
+    s = -np.sign(n_minor * polarity)
+    auto = polarity == 0
+    if np.any(auto):
+        # unknown polarity: majority sign of the strongest steps near the prediction
+        da = dP[auto]
+        jj = np.argmax(np.abs(da), -1)
+        sg = np.sign(np.take_along_axis(da, jj[..., None], -1)[..., 0])
+        sg = np.where(sampled[auto], sg, 0.0)
+        s[auto] = np.where(sg.sum(-1) >= 0, 1.0, -1.0)
+    D = dP * s.astype(np.float32)[:, None, None]
+    D = np.where(inimg[..., j0:j1] & inimg[..., j0 + 1 : j1 + 1], D, -np.inf)
+    jc = np.argmax(D, -1) + j0
+    Dmax = D.max(-1)
+    aw = np.clip(jc - Wi[:, None] - m + 1, 0, K - 1)
+    bw = np.clip(jc + Wi[:, None] + m, 0, K - 1)
+    Cz = np.concatenate([np.zeros(P.shape[:-1] + (1,), P.dtype), np.cumsum(P, -1)], -1)
+
+    rows = np.arange(aw.size).reshape(aw.shape)
+
+    def at(X, idx):  # X[..., idx] per sample, by flat indexing (cheaper than take_along_axis)
+        return X.reshape(-1)[rows * X.shape[-1] + idx]
+
+    L0 = (at(Cz, aw + m) - at(Cz, aw)) / m
+    L1 = (at(Cz, bw + 1) - at(Cz, bw + 1 - m)) / m
+    inner = at(Cz, bw + 1 - m) - at(Cz, aw + m)  # transition pixels only
+    n_inner = (bw - aw + 1 - 2 * m).astype(np.float32)
+    step = L0 - L1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        usum = (inner - n_inner * L1) / step  # plateau pixels contribute exactly m and 0
+    e_minor = centre - h + aw + m - 0.5 + usum
+    contrast = s[:, None] * step
+    win_ok = at(inimg, aw) & at(inimg, bw)
+    flat = np.maximum(np.abs(at(P, aw) - at(P, aw + m - 1)), np.abs(at(P, bw) - at(P, bw - m + 1)))
+    valid = sampled & win_ok & np.isfinite(Dmax) & (Dmax > 0) & (contrast >= min_contrast_pts)
+    valid &= flat <= 0.3 * contrast + 0.5 * min_contrast_pts
+    valid &= (usum > -0.5) & (usum < n_inner + 0.5)
+    x = np.where(rowscan[:, None], e_minor, major)
+    y = np.where(rowscan[:, None], major, e_minor)
+    pts = np.stack([x, y], -1).astype(float)
+    sign_pol = -s * np.sign(n_minor)  # polarity w.r.t. the oriented line
+    return pts, valid, contrast, n_expected, vis_len, sign_pol
+
+
+def track_lines(images, segments, polarity=None, image_index=None, config: TrackConfig | None = None) -> LineMeasurement:
+    """Measure ``M`` lines near their predicted segments ``(M, 2, 2)`` (pixels).
+
+    ``images``: one grey image ``(H, W)`` or a sequence of same-size grey images (uint8 or
+    float); ``image_index (M,)`` tells which image each line is in (default 0);
+    ``polarity (M,)`` in {+1, −1, 0} relative to the oriented predictions ``p0 → p1``
+    (default 0: estimated). Returns a :class:`LineMeasurement`.
+    """
+    cfg = config or TrackConfig()
+    stack = _stack_images(images)
+    seg = np.asarray(segments, float).reshape(-1, 2, 2)
+    M = len(seg)
+    pol = np.zeros(M) if polarity is None else np.broadcast_to(np.asarray(polarity, float), (M,)).copy()
+    idx = np.zeros(M, int) if image_index is None else np.broadcast_to(np.asarray(image_index, int), (M,))
+    if M and (idx.min() < 0 or idx.max() >= len(stack)):
+        raise GeometryError(f"track_lines: image_index out of range for {len(stack)} image(s)")
+    finite = np.all(np.isfinite(seg.reshape(M, 4)), -1) & (np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1) > 1e-6)
+    if M == 0:
+        z = np.zeros(0)
+        return LineMeasurement(np.zeros((0, 3)), np.zeros((0, 2, 2)), z, z.astype(int), z.astype(int), z, z, z,
+                               z.astype(bool), z.astype(int), np.zeros((0, 1, 2)), np.zeros((0, 1), bool))
+    segf = np.where(finite[:, None, None], seg, np.array([[0.0, 0.0], [1.0, 1.0]]))
+    pred = fit.line_through(segf[:, 0], segf[:, 1])
+    pts, valid, contrast, n_exp, vis_len, pol_meas = _measure(stack, pred, segf, pol, idx, cfg, cfg.min_contrast)
+    valid &= finite[:, None]
+    lines, inl, rms, _ = fit.fit_tukey(pts, valid, c=cfg.tukey_c, min_scale=cfg.min_scale,
+                                        iterations=cfg.iterations, init=None)
+    lines = fit.orient_lines(lines, pred)
+    segs = fit.segment_endpoints(lines, pts, inl)
+    n_inl = inl.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(n_exp > 0, n_inl / np.maximum(n_exp, 1), 0.0)
+    con = fit.masked_median(contrast, inl)
+    reason = np.zeros(M, int)
+    reason = np.where(con < cfg.min_contrast, 3, reason)
+    reason = np.where((n_inl < cfg.min_inliers) | (ratio < cfg.min_inlier_ratio), 2, reason)
+    reason = np.where((vis_len < cfg.min_length) | ~finite, 1, reason)
+    lost = reason > 0
+    lines = np.where(lost[:, None], np.nan, lines)
+    segs = np.where(lost[:, None, None], np.nan, segs)
+    return LineMeasurement(
+        lines=lines, segments=segs, polarity=np.where(lost, pol, pol_meas), n_inliers=n_inl,
+        n_expected=n_exp, inlier_ratio=ratio, contrast=con, rms=np.where(lost, np.nan, rms),
+        lost=lost, reason_code=reason, points=pts, inliers=inl,
+    )
+
+
+def with_config(config: TrackConfig | None, **changes) -> TrackConfig:
+    """A copy of ``config`` (default :class:`TrackConfig`) with some fields changed."""
+    return replace(config or TrackConfig(), **changes)
