@@ -228,13 +228,20 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     return pts, valid, contrast, n_expected, vis_len, sign_pol
 
 
-def track_lines(images, segments, polarity=None, image_index=None, config: TrackConfig | None = None) -> LineMeasurement:
+def track_lines(images, segments, polarity=None, image_index=None, config: TrackConfig | None = None,
+                undistort=None, fit_segments=None) -> LineMeasurement:
     """Measure ``M`` lines near their predicted segments ``(M, 2, 2)`` (pixels).
 
     ``images``: one grey image ``(H, W)`` or a sequence of same-size grey images (uint8 or
     float); ``image_index (M,)`` tells which image each line is in (default 0);
     ``polarity (M,)`` in {+1, −1, 0} relative to the oriented predictions ``p0 → p1``
     (default 0: estimated). Returns a :class:`LineMeasurement`.
+
+    Lens distortion: ``segments`` are then given in raw (distorted) pixels, ``undistort``
+    is a sequence (one per image) of callables or ``None`` mapping raw pixels ``(..., 2)``
+    to ideal pixels; the edge points are undistorted before the fit, so the returned lines
+    and segments are in ideal pixels, oriented like ``fit_segments`` (the predictions in
+    ideal pixels; default ``segments``).
     """
     cfg = config or TrackConfig()
     stack = _stack_images(images)
@@ -253,6 +260,15 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     pred = fit.line_through(segf[:, 0], segf[:, 1])
     pts, valid, contrast, n_exp, vis_len, pol_meas = _measure(stack, pred, segf, pol, idx, cfg, cfg.min_contrast)
     valid &= finite[:, None]
+    if undistort is not None:
+        pts = pts.copy()
+        for k, f in enumerate(undistort):
+            sel = idx == k
+            if f is not None and np.any(sel):
+                pts[sel] = f(pts[sel])
+        if fit_segments is not None:
+            fs = np.asarray(fit_segments, float).reshape(-1, 2, 2)
+            pred = fit.line_through(fs[:, 0], fs[:, 1])
     lines, inl, rms, _ = fit.fit_tukey(pts, valid, c=cfg.tukey_c, min_scale=cfg.min_scale,
                                         iterations=cfg.iterations, init=None)
     lines = fit.orient_lines(lines, pred)

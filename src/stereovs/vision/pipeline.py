@@ -1,0 +1,319 @@
+"""Stereo line tracking: two images in, sub-pixel 3D lines (Plücker, rig frame) out.
+
+:class:`StereoLineTracker` keeps, per tracked line, its last segment in each image (ideal,
+undistorted pixels), its polarity and a lost flag. Each :meth:`~StereoLineTracker.update`:
+
+1. predicts each line's segment in both images: the projections of ``predicted_lines``
+   (3D segments in the rig frame, e.g. the model moved by the controller's predicted pose)
+   or, without them, the last measured segments;
+2. measures all lines of both images in one batch (:func:`stereovs.vision.track.track_lines`,
+   edge points undistorted before the fit when the calibration has lens distortion);
+3. tries to recover every line lost in an image by re-detection (LSD) in a window around its
+   prediction, association (:func:`stereovs.vision.associate.match_segments`) and a new
+   measurement;
+4. reconstructs the 3D lines (:meth:`StereoRig.reconstruct`) and their 3D end points (the
+   left segment's end rays meet the 3D line).
+
+Lost lines (in either image) and lines too close to the epipolar plane
+(``conditioning < min_conditioning``) are flagged ``lost`` with NaN outputs: never a stale
+value. A line lost then recovered has ``recovered = True`` for that frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereovs.errors import GeometryError
+from stereovs.geometry.stereo import StereoRig
+from stereovs.vision import associate, detect as det
+from stereovs.vision.calibration import LensModel, StereoCalibration
+from stereovs.vision.track import REASONS, LineMeasurement, TrackConfig, track_lines
+
+__all__ = ["StereoLines", "StereoLineTracker"]
+
+
+@dataclass(frozen=True)
+class StereoLines:
+    """Result of one frame for ``M`` tracked lines (rig frame, metres; pixels are ideal/undistorted).
+
+    ``ids (M,)``; ``left_segments``, ``right_segments`` ``(M, 2, 2)``; ``l_left``, ``l_right``
+    ``(M, 3)``; ``v``, ``w`` ``(M, 3)`` Plücker lines; ``conditioning (M,)`` (sine of the angle
+    between the interpretation planes); ``endpoints (M, 2, 3)``; ``lost (M,)``;
+    ``reason (M,)`` strings (``ok``, a tracker reason prefixed by the image, or
+    ``ill_conditioned``); ``recovered (M,)``; ``quality_left``/``quality_right`` the
+    per-image :class:`LineMeasurement` (inliers, ratio, contrast, rms).
+    """
+
+    ids: np.ndarray
+    left_segments: np.ndarray
+    right_segments: np.ndarray
+    l_left: np.ndarray
+    l_right: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    conditioning: np.ndarray
+    endpoints: np.ndarray
+    lost: np.ndarray
+    reason: list
+    recovered: np.ndarray
+    quality_left: LineMeasurement = field(repr=False)
+    quality_right: LineMeasurement = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+class StereoLineTracker:
+    """Track straight lines in a calibrated stereo pair (see the module doc).
+
+    ``calibration``: a :class:`StereoCalibration` (lens distortion used) or a
+    :class:`StereoRig` (no distortion). ``config``: :class:`TrackConfig`. ``detector``: one of
+    :data:`stereovs.vision.detect.DETECTORS` for start-up and recovery; ``min_length`` px;
+    ``max_lines``: keep the longest stereo pairs at start-up; ``recover``: re-detect lost
+    lines; ``recover_margin`` px around the prediction; ``min_conditioning``.
+    """
+
+    def __init__(
+        self,
+        calibration: StereoCalibration | StereoRig,
+        config: TrackConfig | None = None,
+        *,
+        detector: str = "lsd",
+        min_length: float = 40.0,
+        max_lines: int | None = None,
+        recover: bool = True,
+        recover_margin: float = 25.0,
+        min_conditioning: float = 0.02,
+    ):
+        if isinstance(calibration, StereoRig):
+            rig = calibration
+            lenses = (LensModel(rig.left.K, np.zeros(5)), LensModel(rig.right.K, np.zeros(5)))
+        elif isinstance(calibration, StereoCalibration):
+            rig = calibration.rig
+            lenses = calibration.lenses
+        else:
+            raise GeometryError(f"StereoLineTracker: calibration must be a StereoCalibration or StereoRig, got {type(calibration).__name__}")
+        if detector not in det.DETECTORS:
+            raise GeometryError(f"StereoLineTracker: detector must be one of {det.DETECTORS}, got {detector!r}")
+        self.rig = rig
+        self.lenses = lenses
+        self.config = config or TrackConfig()
+        self.detector = detector
+        self.min_length = float(min_length)
+        self.max_lines = max_lines
+        self.recover = bool(recover)
+        self.recover_margin = float(recover_margin)
+        self.min_conditioning = float(min_conditioning)
+        self._distorted = not all(l.is_identity for l in lenses)
+        self._undistort = [None if l.is_identity else l.undistort for l in lenses]
+        self._reset(np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0), np.zeros(0))
+
+    # --- state -------------------------------------------------------------------------
+    def _reset(self, segL, segR, polL, polR):
+        self.segments = [np.asarray(segL, float).reshape(-1, 2, 2), np.asarray(segR, float).reshape(-1, 2, 2)]
+        self.polarity = [np.asarray(polL, float), np.asarray(polR, float)]
+        self.ids = np.arange(len(self.segments[0]))
+        self.lost = np.zeros(len(self.ids), bool)
+
+    @property
+    def n_lines(self) -> int:
+        return len(self.ids)
+
+    def _gray_pair(self, img_left, img_right):
+        gl, gr = det.to_gray(img_left), det.to_gray(img_right)
+        if gl.shape != gr.shape:
+            raise GeometryError(f"left and right images differ in size: {gl.shape[1]}×{gl.shape[0]} vs {gr.shape[1]}×{gr.shape[0]}")
+        W, H = self.rig.left.width, self.rig.left.height
+        if gl.shape != (H, W):
+            raise GeometryError(f"images are {gl.shape[1]}×{gl.shape[0]} but the calibration is for {W}×{H}")
+        return gl, gr
+
+    def _project(self, segments3d) -> list[np.ndarray]:
+        S = np.asarray(segments3d, float)
+        if S.ndim != 3 or S.shape[1:] != (2, 3):
+            raise GeometryError(f"predicted/model lines must be 3D segments (M, 2, 3) in the rig frame, got {S.shape}")
+        out = []
+        for cam in self.rig.cameras:
+            px, z = cam.project_points(S)
+            if np.any(z <= 0):
+                raise GeometryError(f"a predicted 3D segment end point is behind the {cam.name} camera")
+            out.append(px)
+        return out
+
+    def _raw(self, k, seg):
+        return self.lenses[k].distort(seg) if self._distorted else seg
+
+    # --- start-up ----------------------------------------------------------------------
+    def initialise(self, img_left, img_right, model_segments=None, *, max_distance: float = 30.0) -> StereoLines:
+        """Start (or restart) tracking from full-image detection.
+
+        Without ``model_segments``: detected segments of both images are matched by epipolar
+        overlap, orientation, polarity and depth (:func:`associate.match_stereo`), and every
+        pair (the ``max_lines`` longest) becomes a tracked line, oriented with the brighter
+        side positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
+        frame): each projected model edge is associated with a detection within
+        ``max_distance`` px in each image, and keeps the model's orientation and index; model
+        lines without a detection start lost.
+        """
+        gl, gr = self._gray_pair(img_left, img_right)
+        cfg = self.config
+        dets = []
+        for k, g in enumerate((gl, gr)):
+            # detection in raw images; refinement in ideal pixels
+            d = det.detect(g, self.detector, min_length=self.min_length, refine=False)
+            dets.append(d)
+        if model_segments is None:
+            segs, pols = [], []
+            for k, g in enumerate((gl, gr)):
+                m = track_lines(g, dets[k].endpoints, np.zeros(len(dets[k])), config=cfg,
+                                undistort=[self._undistort[k]], fit_segments=self.lenses[k].undistort(dets[k].endpoints))
+                e = np.where((m.polarity < 0)[:, None, None], m.segments[:, ::-1], m.segments)[~m.lost]
+                ok = np.linalg.norm(e[:, 1] - e[:, 0], axis=-1) >= self.min_length
+                segs.append(_dedupe(e[ok]))
+            l2r, _, _ = associate.match_stereo(self.rig, segs[0], segs[1], polarity_left=np.ones(len(segs[0])),
+                                               polarity_right=np.ones(len(segs[1])), min_conditioning=self.min_conditioning)
+            li = np.flatnonzero(l2r >= 0)
+            order = np.argsort(-np.linalg.norm(segs[0][li, 1] - segs[0][li, 0], axis=-1))
+            li = li[order][: self.max_lines] if self.max_lines else li[order]
+            n = len(li)
+            self._reset(segs[0][li], segs[1][l2r[li]], np.ones(n), np.ones(n))
+        else:
+            pred = self._project(model_segments)
+            M = len(pred[0])
+            segs = [np.full((M, 2, 2), np.nan), np.full((M, 2, 2), np.nan)]
+            for k in range(2):
+                dk = self.lenses[k].undistort(dets[k].endpoints)
+                p2d, _, _ = associate.match_segments(pred[k], dk, max_angle_deg=10.0, max_distance=max_distance, min_overlap=0.2)
+                for i in np.flatnonzero(p2d >= 0):
+                    e = dk[p2d[i]]
+                    u = pred[k][i, 1] - pred[k][i, 0]
+                    segs[k][i] = e if np.dot(e[1] - e[0], u) >= 0 else e[::-1]
+            self._reset(segs[0], segs[1], np.zeros(M), np.zeros(M))
+            self.lost = ~(np.all(np.isfinite(segs[0].reshape(M, 4)), -1) & np.all(np.isfinite(segs[1].reshape(M, 4)), -1))
+            for k in range(2):
+                self.segments[k] = np.where(np.isfinite(segs[k]), segs[k], pred[k])
+        return self.update(gl, gr)
+
+    # --- tracking ----------------------------------------------------------------------
+    def update(self, img_left, img_right, predicted_lines=None) -> StereoLines:
+        """Track every line in a new stereo pair; ``predicted_lines (M, 2, 3)`` optional 3D segments."""
+        gl, gr = self._gray_pair(img_left, img_right)
+        M = self.n_lines
+        if predicted_lines is not None:
+            pred = self._project(predicted_lines)
+            if len(pred[0]) != M:
+                raise GeometryError(f"update: {len(pred[0])} predicted lines for {M} tracked lines")
+        else:
+            pred = [s.copy() for s in self.segments]
+        raw = np.concatenate([self._raw(0, pred[0]), self._raw(1, pred[1])])
+        pol = np.concatenate(self.polarity)
+        idx = np.repeat([0, 1], M)
+        m = track_lines([gl, gr], raw, pol, idx, self.config, undistort=self._undistort if self._distorted else None,
+                        fit_segments=np.concatenate(pred))
+        q = [m.select(slice(0, M)), m.select(slice(M, 2 * M))]
+        recovered = np.zeros(M, bool)
+        if self.recover:
+            for k, g in enumerate((gl, gr)):
+                for i in np.flatnonzero(q[k].lost):
+                    r = self._recover(g, k, pred[k][i], self.polarity[k][i])
+                    if r is not None:
+                        q[k] = _replace_row(q[k], i, r)
+                        recovered[i] = True
+        for k in range(2):
+            ok = ~q[k].lost
+            self.segments[k] = np.where(ok[:, None, None], q[k].segments, self.segments[k])
+            self.polarity[k] = np.where(ok & (self.polarity[k] == 0), q[k].polarity, self.polarity[k])
+        return self._result(q, recovered)
+
+    def _recover(self, gray, k, pred_seg, polarity):
+        """Re-detect one lost line in a window around its prediction (ideal pixels)."""
+        if not np.all(np.isfinite(pred_seg)):
+            return None
+        rs = self._raw(k, pred_seg)
+        H, W = gray.shape
+        mg = self.recover_margin
+        x0, y0 = np.floor(rs.min(0) - mg).astype(int)
+        x1, y1 = np.ceil(rs.max(0) + mg).astype(int)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        d = det.detect(gray, "lsd" if self.detector == "canny_ransac" else self.detector,
+                       min_length=min(self.min_length, 0.5 * np.linalg.norm(rs[1] - rs[0])),
+                       refine=False, roi=(x0, y0, x1 - x0 + 1, y1 - y0 + 1))
+        if len(d) == 0:
+            return None
+        dk = self.lenses[k].undistort(d.endpoints)
+        p2d, _, _ = associate.match_segments(pred_seg[None], dk, max_angle_deg=10.0, max_distance=mg, min_overlap=0.2)
+        if p2d[0] < 0:
+            return None
+        e = dk[p2d[0]]
+        u = pred_seg[1] - pred_seg[0]
+        e = e if np.dot(e[1] - e[0], u) >= 0 else e[::-1]
+        # measure along the detected segment, extended to the predicted extent
+        m = track_lines(gray, self._raw(k, e)[None], [polarity], config=self.config,
+                        undistort=[self._undistort[k]] if self._distorted else None, fit_segments=e[None])
+        if m.lost[0]:
+            return None
+        return m
+
+    def _result(self, q, recovered) -> StereoLines:
+        rig = self.rig
+        ll, lr = q[0].lines, q[1].lines
+        rec = rig.reconstruct(ll, lr, self.min_conditioning)
+        lost = q[0].lost | q[1].lost | ~rec.valid
+        reason = []
+        for i in range(self.n_lines):
+            if q[0].lost[i]:
+                reason.append("left:" + REASONS[q[0].reason_code[i]])
+            elif q[1].lost[i]:
+                reason.append("right:" + REASONS[q[1].reason_code[i]])
+            elif not rec.valid[i]:
+                reason.append("ill_conditioned")
+            else:
+                reason.append("ok")
+        X = associate.endpoints_3d(rig, rec.v, rec.w, q[0].segments)
+        nan3 = lost[:, None]
+        self.lost = lost
+        return StereoLines(
+            ids=self.ids.copy(), left_segments=q[0].segments, right_segments=q[1].segments,
+            l_left=ll, l_right=lr, v=np.where(nan3, np.nan, rec.v), w=np.where(nan3, np.nan, rec.w),
+            conditioning=rec.conditioning, endpoints=np.where(lost[:, None, None], np.nan, X),
+            lost=lost, reason=reason, recovered=recovered & ~lost, quality_left=q[0], quality_right=q[1],
+        )
+
+
+def _replace_row(q: LineMeasurement, i: int, r: LineMeasurement) -> LineMeasurement:
+    vals = {}
+    for k in q.__dataclass_fields__:
+        a = getattr(q, k).copy()
+        b = getattr(r, k)
+        if k in ("points", "inliers"):
+            n = min(a.shape[1], b.shape[1])
+            a[i] = np.nan if a.dtype.kind == "f" else False
+            a[i, :n] = b[0, :n]
+        else:
+            a[i] = b[0]
+        vals[k] = a
+    return LineMeasurement(**vals)
+
+
+def _dedupe(segs, max_angle_deg: float = 2.0, max_distance: float = 1.5) -> np.ndarray:
+    """Drop segments lying on an already kept (longer) segment: same line and overlapping."""
+    if len(segs) < 2:
+        return segs
+    order = np.argsort(-np.linalg.norm(segs[:, 1] - segs[:, 0], axis=-1))
+    kept = []
+    for i in order:
+        if kept:
+            _, _, cost = associate.match_segments(segs[kept], segs[i][None], max_angle_deg=max_angle_deg,
+                                                  max_distance=max_distance, min_overlap=0.5)
+            if np.any(np.isfinite(cost)) and np.isfinite(cost).any():
+                # duplicates of the same edge have the same orientation (bright side)
+                same = [kept[j] for j in np.flatnonzero(np.isfinite(cost[:, 0]))
+                        if np.dot(segs[kept[j], 1] - segs[kept[j], 0], segs[i, 1] - segs[i, 0]) > 0]
+                if same:
+                    continue
+        kept.append(i)
+    return segs[np.sort(kept)]
