@@ -124,8 +124,8 @@ def resolve_rate(J, twist, config: RateControlConfig = RateControlConfig()):
     lam = damping_factor(smin, config.sigma_threshold, config.max_damping)
     denom = s * s + (lam * lam)[..., None]
     gain = np.divide(s, denom, out=np.zeros_like(s), where=denom > 0)
-    coeff = gain * np.einsum("...ki,...k->...i", U, tw)
-    qd = np.einsum("...ij,...i->...j", Vt, coeff)
+    coeff = gain * (tw[..., None, :] @ U)[..., 0, :]  # σ_i/(σ_i² + λ²) · u_iᵀ τ
+    qd = (coeff[..., None, :] @ Vt)[..., 0, :]  # Σ_i coeff_i v_i
     manip = np.prod(s, axis=-1)
     return qd, smin, lam, manip
 
@@ -138,10 +138,8 @@ def saturate_joint_speeds(qd, qd_max) -> tuple[np.ndarray, np.ndarray]:
     """
     qd = np.asarray(qd, dtype=float)
     qd_max = np.asarray(qd_max, dtype=float)
-    mag = np.abs(qd)
-    ratio = np.divide(qd_max, mag, out=np.full(np.broadcast_shapes(qd.shape, qd_max.shape), np.inf),
-                      where=mag > 0)
-    s = np.minimum(1.0, np.min(ratio, axis=-1))
+    excess = np.max(np.abs(qd) / qd_max, axis=-1)  # largest |q̇_i| / q̇max_i
+    s = 1.0 / np.maximum(1.0, excess)
     return qd * s[..., None], s
 
 

@@ -149,6 +149,7 @@ class DHRobot:
     _limits: np.ndarray = field(init=False, repr=False, compare=False)
     _T_n_rig: np.ndarray = field(init=False, repr=False, compare=False)
     _T_n_flange: np.ndarray = field(init=False, repr=False, compare=False)
+    _dh_parts: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         owner = f"DHRobot({self.name!r})" if isinstance(self.name, str) else "DHRobot"
@@ -176,6 +177,12 @@ class DHRobot:
         object.__setattr__(self, "T_flange_rig", T_fr)
         object.__setattr__(self, "_table", np.array([vals["a"], vals["d"], vals["alpha"], vals["theta_offset"]]))
         object.__setattr__(self, "_limits", np.array([vals["q_min"], vals["q_max"], vals["qd_max"]]))
+        A0 = dh_matrix(vals["a"], vals["d"], vals["alpha"], np.zeros(n))  # (n, 4, 4) at θ = 0
+        P = np.zeros((n, 4))
+        P[:, 0], P[:, 3] = 1.0, vals["a"]
+        Q = np.zeros((n, 4))
+        Q[:, 1], Q[:, 2] = -np.cos(vals["alpha"]), np.sin(vals["alpha"])
+        object.__setattr__(self, "_dh_parts", (P, Q, A0[:, 2:, :].copy()))
         T_n_flange = dh_matrix(*flange)
         object.__setattr__(self, "_T_n_flange", T_n_flange)
         object.__setattr__(self, "_T_n_rig", T_n_flange @ np.array(T_fr))
@@ -232,10 +239,21 @@ class DHRobot:
 
     # --- kinematics -----------------------------------------------------------------------
     def link_transforms(self, q) -> np.ndarray:
-        """The DH link transforms ``A_i(q_i)``, shape ``(..., n, 4, 4)``."""
+        """The DH link transforms ``A_i(q_i)``, shape ``(..., n, 4, 4)`` (same as :func:`dh_matrix`).
+
+        Rows 3 and 4 of ``A_i`` do not depend on θ_i; rows 1 and 2 are
+        ``cos θ · P_i ± sin θ · Q_i`` with ``P_i = (1, 0, 0, a_i)`` and
+        ``Q_i = (0, −cos α_i, sin α_i, 0)``, which is how they are built here.
+        """
         q = as_joint_array("q", q, self.n_joints)
-        a, d, alpha, off = self._table
-        return dh_matrix(a, d, alpha, q + off)
+        theta = q + self._table[3]
+        ct, st = np.cos(theta)[..., None], np.sin(theta)[..., None]
+        P, Q, lower = self._dh_parts
+        A = np.empty(theta.shape + (4, 4))
+        A[..., 0, :] = ct * P + st * Q
+        A[..., 1, :] = st * P - ct * Q
+        A[..., 2:, :] = lower
+        return A
 
     def link_frames(self, q) -> np.ndarray:
         """All frames ``T_base_i`` for i = 0 … n, shape ``(..., n + 1, 4, 4)`` (``T_base_0 = I``)."""
@@ -256,10 +274,14 @@ class DHRobot:
 
     def _jacobian_at(self, frames: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Geometric Jacobian columns ``[z_{i−1} × (p − o_{i−1}); z_{i−1}]`` (Siciliano eq. 3.30)."""
-        z = frames[..., :-1, :3, 2]  # (..., n, 3) joint axes in the base frame
-        o = frames[..., :-1, :3, 3]  # (..., n, 3) points on the axes
-        lin = np.cross(z, p[..., None, :] - o)
-        return np.concatenate([np.swapaxes(lin, -1, -2), np.swapaxes(z, -1, -2)], axis=-2)
+        z = np.swapaxes(frames[..., :-1, :3, 2], -1, -2)  # (..., 3, n) joint axes in the base frame
+        r = p[..., :, None] - np.swapaxes(frames[..., :-1, :3, 3], -1, -2)  # (..., 3, n) axis → point
+        J = np.empty(z.shape[:-2] + (6, z.shape[-1]))
+        J[..., 0, :] = z[..., 1, :] * r[..., 2, :] - z[..., 2, :] * r[..., 1, :]  # z × r
+        J[..., 1, :] = z[..., 2, :] * r[..., 0, :] - z[..., 0, :] * r[..., 2, :]
+        J[..., 2, :] = z[..., 0, :] * r[..., 1, :] - z[..., 1, :] * r[..., 0, :]
+        J[..., 3:, :] = z
+        return J
 
     def jacobian_base(self, q, point: str = "rig") -> np.ndarray:
         """Geometric Jacobian in the base frame, shape ``(..., 6, n)``.
@@ -289,7 +311,9 @@ class DHRobot:
         T = frames[..., -1, :, :] @ self._T_n_rig
         Jb = self._jacobian_at(frames, T[..., :3, 3])
         Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-        J = np.concatenate([Rt @ Jb[..., :3, :], Rt @ Jb[..., 3:, :]], axis=-2)
+        J = np.empty_like(Jb)
+        J[..., :3, :] = Rt @ Jb[..., :3, :]
+        J[..., 3:, :] = Rt @ Jb[..., 3:, :]
         return T, J
 
     def jacobian_rig(self, q) -> np.ndarray:
