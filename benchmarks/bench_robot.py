@@ -92,8 +92,9 @@ def run(n_steps: int = 2000, batch: int = 1000) -> dict:
 
     baseline = _best_rate(base, n_steps)
     # the two steps compute the same thing away from singularities (no damping there)
-    q_check, _ = rate_step(robot, q0, twist, 0.01)
-    agree = float(np.max(np.abs(q_check - _baseline_step(table, limits, T_n_rig, q0, twist, 0.01))))
+    _, rec = rate_step(robot, q0, twist, dt)
+    qd_base = (_baseline_step(table, limits, T_n_rig, q0, twist, dt) - q0) / dt
+    agree = float(np.max(np.abs(rec.qd - qd_base)))
 
     fk = _best_rate(lambda: robot.fk_rig(q0), n_steps)
 
@@ -118,7 +119,7 @@ def run(n_steps: int = 2000, batch: int = 1000) -> dict:
         "batch": batch,
         "batched_arm_steps_per_s": round(batched_rate, 1),
         "batch_speedup": round(batched_rate / sim, 2),
-        "max_joint_difference_vs_baseline_rad_after_10ms": agree,
+        "max_joint_speed_difference_vs_baseline_rad_s": agree,
         "n_steps": n_steps,
         "numpy": np.__version__,
         "python": platform.python_version(),
