@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from stereovs.robot import RateControlConfig, SimulatedArm, rate_step, viper650
+from stereovs.robot import RateControlConfig, SimulatedArm, rate_step, resolve_rate, viper650
 
 
 def _best_rate(fn, n: int, repeats: int = 5) -> float:
@@ -40,7 +40,7 @@ def _best_rate(fn, n: int, repeats: int = 5) -> float:
 
 
 def _baseline_step(table, limits, T_n_rig, q, twist, dt):
-    """The plain per-joint version of one resolved-rate step (returns the new q)."""
+    """The plain per-joint version of one resolved-rate step; returns ``(q_new, q̇_applied)``."""
     a, d, alpha, off = table
     T = np.eye(4)
     origins, axes = [], []
@@ -69,7 +69,7 @@ def _baseline_step(table, limits, T_n_rig, q, twist, dt):
     out = q.copy()
     for i in range(len(q)):
         out[i] = min(max(q[i] + scale * qd[i] * dt, lo[i]), hi[i])
-    return out
+    return out, scale * qd
 
 
 def run(n_steps: int = 2000, batch: int = 1000) -> dict:
@@ -88,13 +88,13 @@ def run(n_steps: int = 2000, batch: int = 1000) -> dict:
     state = {"q": q0.copy()}
 
     def base():
-        state["q"] = _baseline_step(table, limits, T_n_rig, state["q"], twist, dt)
+        state["q"], _ = _baseline_step(table, limits, T_n_rig, state["q"], twist, dt)
 
     baseline = _best_rate(base, n_steps)
     # the two steps compute the same thing away from singularities (no damping there)
-    _, rec = rate_step(robot, q0, twist, dt)
-    qd_base = (_baseline_step(table, limits, T_n_rig, q0, twist, dt) - q0) / dt
-    agree = float(np.max(np.abs(rec.qd - qd_base)))
+    qd_dls, _, _, _ = resolve_rate(robot.jacobian_rig(q0), twist, RateControlConfig())
+    _, qd_base = _baseline_step(table, limits, T_n_rig, q0, twist, dt)
+    agree = float(np.max(np.abs(qd_dls - qd_base)))
 
     fk = _best_rate(lambda: robot.fk_rig(q0), n_steps)
 
