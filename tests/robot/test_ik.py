@@ -121,6 +121,8 @@ def test_bad_arguments(kwargs, needle):
 def test_bad_target_shape():
     with pytest.raises(StereovsError, match="T_base_rig"):
         solve_ik(viper650(), np.eye(3))
+    with pytest.raises(StereovsError, match="does not broadcast"):
+        solve_ik(viper650(), np.stack([np.eye(4)] * 3), q_guess=np.zeros((2, 6)))
 
 
 def test_rotation_only_change_is_solved():

@@ -116,7 +116,12 @@ def solve_ik(
         guess = None
     else:
         g = as_joint_array("q_guess", q_guess, n)
-        guess = np.clip(np.broadcast_to(g, batch + (n,)).reshape(B, n), lo, hi)
+        try:
+            g = np.broadcast_to(g, batch + (n,))
+        except ValueError:
+            raise StereovsError(f"solve_ik: q_guess of shape {g.shape} does not broadcast to the "
+                                f"targets' batch shape {batch}") from None
+        guess = np.clip(g.reshape(B, n), lo, hi)
         first = guess
     S = lanes
     seeds = np.empty((B, S, n))
