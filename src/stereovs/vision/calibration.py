@@ -191,6 +191,9 @@ def _fs_size(fs, path):
         if n.empty() or n.isNone():
             continue
         vals = _fs_values(n)
+        if vals is None:
+            raise ConfigError(f"{path}: key {key!r} must be [width, height]")
+        vals = vals.reshape(-1)
         if vals.size != 2:
             raise ConfigError(f"{path}: key {key!r} must be [width, height], got {vals.tolist()}")
         return _check_size(path, key, vals[0], vals[1])

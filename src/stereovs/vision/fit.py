@@ -93,7 +93,7 @@ def fit_tukey(
     """Robust TLS refit by iteratively reweighted least squares with Tukey's biweight.
 
     Scale ``σ = max(1.4826·MAD(residuals), min_scale)`` (pixels), estimated from the
-    residuals of the starting line and re-estimated once after the first reweighting;
+    residuals of the current line at every iteration;
     points with ``|r| ≥ c σ`` get weight 0. ``init`` (..., 3) is an optional starting line
     (else the plain TLS fit). Returns ``(lines, inlier mask (..., N), rms of inliers (...),
     scale (...))``; inliers are the points with a non-zero final weight.
@@ -115,8 +115,7 @@ def fit_tukey(
     wt = W0
     for it in range(max(int(iterations), 1)):
         r = x * line[..., None, 0] + y * line[..., None, 1] + line[..., None, 2]
-        if it < 2:
-            scale = np.maximum(1.4826 * masked_median(np.abs(r), active), min_scale)
+        scale = np.maximum(1.4826 * masked_median(np.abs(r), active), min_scale)
         u2 = (r / (c * scale[..., None])) ** 2
         wt = np.where(active & (u2 < 1.0), (1.0 - u2) ** 2, 0.0) * W0
         new = _moments_line(F, wt)

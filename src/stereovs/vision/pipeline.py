@@ -72,7 +72,10 @@ class StereoLineTracker:
     :class:`StereoRig` (no distortion). ``config``: :class:`TrackConfig`. ``detector``: one of
     :data:`stereovs.vision.detect.DETECTORS` for start-up and recovery; ``min_length`` px;
     ``max_lines``: keep the longest stereo pairs at start-up; ``recover``: re-detect lost
-    lines; ``recover_margin`` px around the prediction; ``min_conditioning``.
+    lines; ``recover_margin`` px: detection window around the prediction; ``recover_distance``
+    px (default twice the search radius): largest distance between a re-detected segment
+    and the prediction (a closer gate avoids locking onto a parallel edge, e.g. an
+    occluder's); ``min_conditioning``.
     """
 
     def __init__(
@@ -85,6 +88,7 @@ class StereoLineTracker:
         max_lines: int | None = None,
         recover: bool = True,
         recover_margin: float = 25.0,
+        recover_distance: float | None = None,
         min_conditioning: float = 0.02,
     ):
         if isinstance(calibration, StereoRig):
@@ -105,6 +109,7 @@ class StereoLineTracker:
         self.max_lines = max_lines
         self.recover = bool(recover)
         self.recover_margin = float(recover_margin)
+        self.recover_distance = float(2.0 * self.config.search_radius if recover_distance is None else recover_distance)
         self.min_conditioning = float(min_conditioning)
         self._distorted = not all(l.is_identity for l in lenses)
         self._undistort = [None if l.is_identity else l.undistort for l in lenses]
@@ -245,7 +250,8 @@ class StereoLineTracker:
         if len(d) == 0:
             return None
         dk = self.lenses[k].undistort(d.endpoints)
-        p2d, _, _ = associate.match_segments(pred_seg[None], dk, max_angle_deg=10.0, max_distance=mg, min_overlap=0.2)
+        p2d, _, _ = associate.match_segments(pred_seg[None], dk, max_angle_deg=10.0, max_distance=self.recover_distance,
+                                             min_overlap=0.2)
         if p2d[0] < 0:
             return None
         e = dk[p2d[0]]
