@@ -7,7 +7,7 @@ import pytest
 
 from stereovs.errors import StereovsError
 from stereovs.geometry import se3, so3
-from stereovs.robot import Outcome, Robot, SafetyConfig, SafetyContext, SafetyLayer, SimulatedArm, viper650, viper850
+from stereovs.robot import Robot, SafetyConfig, SafetyContext, SafetyLayer, SimulatedArm, viper650, viper850
 
 ROBOT = viper650()
 Q_START = np.radians([10.0, -60.0, 150.0, 5.0, 40.0, 20.0])

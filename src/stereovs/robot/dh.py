@@ -29,7 +29,7 @@ Conventions
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -219,8 +219,6 @@ class DHRobot:
 
     def with_rig_mount(self, T_flange_rig) -> "DHRobot":
         """Copy of this arm with another rig mount ``T_flange_rig`` (4×4)."""
-        from dataclasses import replace
-
         return replace(self, T_flange_rig=T_flange_rig)
 
     def within_limits(self, q, tol: float = 0.0) -> np.ndarray:
