@@ -28,8 +28,6 @@ def test_lsd_offset_measured_against_renderer(view):
     raw = d._lsd(view.image, 0.8) - d.lsd_offset(0.8)
     from stereovs.vision.fit import line_through
 
-    m = _match(line_through(raw[:, 0], raw[:, 1]), type("S", (), {"lines": view.lines, "segments": view.segments})) \
-        if False else None
     rows, rhs = [], []
     for i in range(3):
         L = view.lines[i]
