@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m stereovs demo --out out/demo
+	$(PY) -m stereovs reproduce --out out/reproduce
 
 test: $(STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q

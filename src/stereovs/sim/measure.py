@@ -51,15 +51,12 @@ def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop) -> Visibility:
         in_image &= np.all(cam.in_image(px, stop.image_margin_px), axis=(1, 2))
         pxs.append(px)
     in_image &= in_front
-    from stereovs.geometry import plucker
-
     with np.errstate(invalid="ignore", divide="ignore"):
         pl = rig.left.interpretation_plane(_lines_or_nan(pxs[0]))
         pr = rig.right.interpretation_plane(_lines_or_nan(pxs[1]))
         c = np.linalg.norm(np.cross(pl[..., :3], pr[..., :3]), axis=-1) / (
             np.linalg.norm(pl[..., :3], axis=-1) * np.linalg.norm(pr[..., :3], axis=-1)
         )
-    del plucker
     return Visibility(in_front, in_image, np.where(np.isfinite(c), c, 0.0), pxs[0], pxs[1])
 
 
