@@ -24,12 +24,13 @@ from stereovs.control import registry
 from stereovs.control.base import Target
 from stereovs.geometry import se3, so3
 from stereovs.sim import noise as rnd
-from stereovs.sim.measure import measure
+from stereovs.sim.measurement import make_measurer
+from stereovs.sim.plant import make_plant
 from stereovs.sim.scenario import Scenario
 from stereovs.sim.target import build_target
 
+#: outcomes of the stop rule; a robot plant may add its own safety outcomes (e.g. joint_limit)
 OUTCOMES = ("converged", "local_minimum", "diverged", "feature_lost", "singular", "max_iterations")
-_CODE = {name: i for i, name in enumerate(OUTCOMES)}
 
 
 @dataclass
@@ -107,8 +108,10 @@ def simulate(
     state = law.initial_state(B)
     stop = sc.stop
     T = se3.inverse(T0)  # T_obj_rig
+    plant = make_plant(sc, T)
+    measurer = make_measurer(sc, model_rig, target, keys)
     T_des = sc.T_rig_obj_desired
-    status = np.full(B, _CODE["max_iterations"])
+    status = np.full(B, "max_iterations", dtype=object)
     done = np.zeros(B, bool)
     iters = np.zeros(B, int)
     path = np.zeros(B)
@@ -117,10 +120,12 @@ def simulate(
     ring = np.full((2 * W, B), np.nan)
     final = {}
     hist: dict[str, list] = {key: [] for key in ("T_obj_rig", "twist", "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m", "joints", "joint_rates")}
+    plant_hist: dict[str, list] = {key: [np.asarray(val).copy()] for key, val in plant.initial_record().items()}
+    plant_outcome = np.full(B, "", dtype=object)
     last_task = np.full(B, np.nan)
     for it in range(sc.iterations + 1):
         seg = sc.object.segments_at(q) if k else sc.object.segments[None]
-        obs, vis = measure(T, seg, sc.rig, model_rig, target, sc.noise, keys, it, sc.oriented_lines, stop)
+        obs, vis = measurer.measure(T, seg, it)
         out, new_state = law.step(obs, state)
         active = ~done
         for key, val in new_state.items():
@@ -133,7 +138,7 @@ def simulate(
             e0 = np.where(np.isfinite(tn), tn, np.nan)
         ring[it % (2 * W)] = tn
         # --- stop rule (only runs still active) ---
-        lost = ~vis.in_image
+        lost = ~vis.in_image if vis.tracking_lost is None else (~vis.in_image | vis.tracking_lost)
         sing = (~obs.valid.all(axis=1) | out.singular) & ~lost
         pose_bad = ~np.all(np.isfinite(T), axis=(1, 2)) | (np.linalg.norm(T[:, :3, 3], axis=1) > 1e3)
         div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0, 1e-12)) | pose_bad
@@ -145,13 +150,13 @@ def simulate(
             m_new = np.mean(ring[idx_new], axis=0)
             m_old = np.mean(ring[idx_old], axis=0)
             settled = m_new > (1.0 - stop.settle_improvement) * m_old
-        code = np.full(B, -1)
+        code = np.where(plant_outcome != "", plant_outcome, "")
         for mask, name in (
             (lost, "feature_lost"), (sing, "singular"), (div, "diverged"), (conv, "converged"),
             (settled & (tn <= stop.settled_ratio * e0), "converged"), (settled, "local_minimum"),
         ):
-            code = np.where((code < 0) & mask, _CODE[name], code)
-        newly = active & (code >= 0)
+            code = np.where((code == "") & mask, name, code)
+        newly = active & (code != "")
         status = np.where(newly, code, status)
         last_task = np.where(active, tn, last_task)
         if record:
@@ -183,9 +188,14 @@ def simulate(
         if record:
             hist["twist"].append(twist.copy())
             hist["joint_rates"].append(jr.copy())
-        T_new = T @ se3.exp(twist * sc.dt)
+        ps = plant.step(twist, sc.dt, run)
+        T_new = ps.T_obj_rig
+        plant_outcome = np.where(run, ps.outcome, "")
+        if record:
+            for key, val in ps.record.items():
+                plant_hist.setdefault(key, []).append(np.asarray(val).copy())
         path += np.linalg.norm(T_new[:, :3, 3] - T[:, :3, 3], axis=1)
-        T = T_new
+        T = T_new.copy()
         q = q + jr * sc.dt
         iters += run
     joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
@@ -193,9 +203,12 @@ def simulate(
     if k:
         reached &= np.all(joint_err <= stop.goal_rotation_deg, axis=1)
     history = {key: np.stack(val) for key, val in hist.items()} if record else {}
+    if record:
+        for key, val in plant_hist.items():  # plant values at each measurement (initial, then after each command)
+            history[f"robot_{key}"] = np.stack(val)
     return BatchResult(
         law=sc.law,
-        status=np.array(OUTCOMES, dtype=object)[status],
+        status=status.astype(str).astype(object),
         reached_goal=reached,
         iterations=iters,
         final_rotation_error_deg=final["rot"],

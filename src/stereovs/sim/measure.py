@@ -23,13 +23,15 @@ from stereovs.sim import noise as rnd
 class Visibility:
     """Per run ``(B,)``: all end points in front of both cameras / inside both images;
     ``conditioning (B, n)`` of each line with the true rig; end points in pixels
-    ``px_left, px_right (B, n, 2, 2)``."""
+    ``px_left, px_right (B, n, 2, 2)``; ``tracking_lost (B,)``: set by image measurers when
+    the tracker lost a line (None for ideal lines)."""
 
     in_front: np.ndarray
     in_image: np.ndarray
     conditioning: np.ndarray
     px_left: np.ndarray
     px_right: np.ndarray
+    tracking_lost: np.ndarray | None = None
 
 
 def rig_frame_segments(T_obj_rig, seg_obj) -> np.ndarray:

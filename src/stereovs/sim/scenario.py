@@ -20,6 +20,8 @@ The keys are an interface (see ``docs/scenarios.md``)::
     [stop]    task_tolerance, goal_rotation_deg, goal_translation_m, settle_window, ...
     [saturation] max_linear_m, max_angular_deg                   # per unit time
     [law_options] ...                                            # law-specific
+    [robot]   model = "none" | "viper650" | ...; keys of the robot plant (stereovs.robot)
+    [measurement] mode = "lines" (ideal image lines) | "images" (rendered images + tracking)
     [meta]    title, figure, thesis_outcome, description         # free text for reports
 
 Every error names the file, the key and the reason (:class:`~stereovs.errors.ConfigError`).
@@ -46,6 +48,7 @@ TOP_KEYS = {
     "name", "description", "law", "iterations", "dt", "gain", "gain_translation", "gain_rotation",
     "gain_joint", "seed", "oriented_lines", "object", "initial", "desired", "noise", "rig",
     "calibration_error", "articulated", "stop", "saturation", "law_options", "meta", "desired_features",
+    "robot", "measurement",
 }
 SECTION_KEYS = {
     "object": {"lines"},
@@ -167,6 +170,8 @@ class Scenario:
     stop: StopSpec = StopSpec()
     saturation: Saturation = Saturation()
     law_options: dict = field(default_factory=dict)
+    robot: dict = field(default_factory=dict)
+    measurement: dict = field(default_factory=dict)
     name: str = "scenario"
     meta: dict = field(default_factory=dict)
     source: str = "<memory>"
@@ -448,19 +453,42 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     except ConfigError as exc:
         rd.fail("law_options", str(exc))
     meta = rd.table(data, "meta", SECTION_KEYS["meta"])
+    robot = rd.table(data, "robot")
+    measurement = rd.table(data, "measurement")
     sc = Scenario(
         law=law, object=obj, T_rig_obj_initial=T0, T_rig_obj_desired=T1, iterations=int(iterations), dt=float(dt),
         gains=gains, seed=int(seed), oriented_lines=oriented, desired_features=desired_features, noise=noise, rig=rig, calibration_error=calib,
         joints_initial=q0, joints_desired=q1, stop=stop, saturation=saturation, law_options=dict(law_options),
-        name=str(name), meta=dict(meta), source=source,
+        robot=dict(robot), measurement=dict(measurement), name=str(name), meta=dict(meta), source=source,
     )
     validate_geometry(sc, rd)
+    _validate_extensions(sc)
     n = obj.n_lines
     if n < law_cls.min_lines or (law_cls.max_lines is not None and n > law_cls.max_lines):
         rd.fail("object.lines", f"law {law!r} needs {law_cls.min_lines}..{law_cls.max_lines or 'any'} lines, the object has {n}")
     if law_cls.articulated and k == 0:
         rd.fail("articulated", f"law {law!r} needs an articulated object (an [articulated] table with joints)")
     return sc
+
+
+def _validate_extensions(sc: Scenario) -> None:
+    """The [robot] and [measurement] tables belong to their plant / measurer, which validate them."""
+    from stereovs.sim.measurement import measurer_class
+    from stereovs.sim.plant import plant_class
+
+    model = sc.robot.get("model", "none")
+    if not isinstance(model, str):
+        raise ConfigError(f"{sc.source}: robot.model: must be a string, got {model!r}")
+    cls = plant_class(model, sc.source)
+    if hasattr(cls, "validate_table"):
+        cls.validate_table(sc.robot, sc)
+    elif set(sc.robot) - {"model"}:
+        raise ConfigError(f"{sc.source}: robot.{sorted(set(sc.robot) - {'model'})[0]}: unknown key for model {model!r}")
+    mode = sc.measurement.get("mode", "lines")
+    if not isinstance(mode, str):
+        raise ConfigError(f"{sc.source}: measurement.mode: must be a string, got {mode!r}")
+    mcls = measurer_class(mode, sc.source)
+    mcls.validate_table(sc.measurement, sc)
 
 
 def validate_geometry(sc: Scenario, rd: _Reader) -> None:

@@ -1,0 +1,88 @@
+"""What moves the rig: the *plant* of the servo loop, behind one small interface.
+
+The engine hands the plant the commanded rig screws; the plant moves the rig and reports
+the new rig poses ``T_obj_rig`` (object frame = world frame) and, per run, an optional
+safety outcome that stops that run (e.g. ``joint_limit``). Plants are batch-first.
+
+* :class:`PerfectIntegrator` (``[robot] model = "none"``, the default): the thesis's
+  perfect integrator, ``T_obj_rig ← T_obj_rig · exp(τ dt)`` (§3.1.4).
+* A robot arm (``[robot] model = "viper650"`` …), registered in :data:`PLANTS` by import
+  path. The interface a plant class implements:
+
+  - ``validate_table(table, scenario)`` (classmethod, optional): check the ``[robot]`` table
+    at load time, raising :class:`~stereovs.errors.ConfigError` naming the file and key;
+  - ``from_table(table, scenario, T_obj_rig)`` (classmethod): build for the initial rig
+    poses ``(B, 4, 4)`` of the batch;
+  - ``initial_record() -> dict``: per-run values to record before the first command
+    (e.g. ``{"q": (B, 6)}``), the same keys as ``PlantStep.record``;
+  - ``step(twist (B, 6), dt, active (B,)) -> PlantStep``: apply the commands (zero for
+    finished runs) for ``dt``; ``PlantStep.outcome`` names a safety stop ('' = none).
+
+  The engine records the values as ``history["robot_<key>"]`` (one row per measurement).
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereovs.errors import ConfigError
+from stereovs.geometry import se3
+
+
+@dataclass
+class PlantStep:
+    """Result of one plant step for ``B`` runs: new poses, a per-run outcome ('' = none), extra
+    per-run values to record in the history (arrays with leading dimension B)."""
+
+    T_obj_rig: np.ndarray
+    outcome: np.ndarray
+    record: dict = field(default_factory=dict)
+
+
+class PerfectIntegrator:
+    """The thesis's simulated robot: integrates the body-frame screw exactly over ``dt``."""
+
+    name = "none"
+    record_keys: tuple[str, ...] = ()
+
+    def __init__(self, T_obj_rig):
+        self.T = np.asarray(T_obj_rig, float).copy()
+
+    @classmethod
+    def from_table(cls, table, sc, T_obj_rig):
+        return cls(T_obj_rig)
+
+    def step(self, twist, dt: float, active) -> PlantStep:
+        self.T = self.T @ se3.exp(twist * dt)
+        return PlantStep(self.T, np.full(self.T.shape[0], "", dtype=object))
+
+    def initial_record(self) -> dict:
+        return {}
+
+
+#: plant name → "module:Class" (imported when a scenario asks for it)
+PLANTS = {
+    "none": "stereovs.sim.plant:PerfectIntegrator",
+    "viper650": "stereovs.robot.sim_plant:ViperPlant",
+    "viper850": "stereovs.robot.sim_plant:ViperPlant",
+}
+
+
+def plant_class(model: str, source: str = "<scenario>"):
+    if model not in PLANTS:
+        raise ConfigError(f"{source}: robot.model: unknown model {model!r}; available: {', '.join(PLANTS)}")
+    mod, _, cls = PLANTS[model].partition(":")
+    try:
+        return getattr(importlib.import_module(mod), cls)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"{source}: robot.model: {model!r} is not available in this installation ({exc})") from None
+
+
+def make_plant(sc, T_obj_rig):
+    """Build the scenario's plant for the batch of initial rig poses ``T_obj_rig (B, 4, 4)``."""
+    table = dict(sc.robot)
+    model = table.get("model", "none")
+    return plant_class(model, sc.source).from_table(table, sc, T_obj_rig)
