@@ -1,0 +1,135 @@
+"""What the three classical stereo IBVS laws of §4.2 share: ``τ = −λ L̂⁺ e`` over both images.
+
+A subclass defines its feature: per line and camera a ``k``-vector ``s``, its error
+``e(s, s*)``, and its interaction matrix against the *rig* screw, blocks
+``(B, n, 2, k, 6)`` (line-major, then ``(left, right)``; see
+:mod:`stereovs.features.stacking`). This base class
+
+* computes the desired features and matrix once (:meth:`setup`) from the :class:`Target`
+  (desired lines in the desired rig frame give the depths of the desired state);
+* at each step computes the current features from the measured image lines and, when the
+  ``interaction`` option needs it, the current matrix from the stereo reconstruction in the
+  :class:`Observation` (the depth information of the current state);
+* masks the lines that are not valid (zero rows), stacks, and solves by SVD::
+
+      τ = −Λ L̂⁺ e,      Λ = diag(λ_V I₃, λ_Ω I₃)
+
+  (the thesis uses one λ; the scenario's ``gain`` sets both). ``singular`` is raised when
+  ``L̂`` is rank deficient — ``σ_min/σ_max < rcond`` — or not finite: parallel lines, a line
+  through a camera centre, fewer than two valid lines.
+
+Option ``interaction``: ``"current"`` (default, what §4.2 does: the matrix is rebuilt at each
+iteration from the observers ``v̂, ŵ``), ``"desired"`` (constant ``L(s*, Z*)``) or ``"mean"``
+(``½(L + L*)``). ViSP's default (desired, computed once) is a trap here: far from the goal the
+constant matrix describes the wrong motion and the loop can leave the images or stall.
+
+IBVS has no rotation/translation split of the task; ``rotation_task_norm`` and
+``translation_task_norm`` report ``‖Ω‖/λ_Ω`` and ``‖V‖/λ_V``, the two halves of the
+Gauss–Newton step ``L̂⁺ e``.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import numpy as np
+
+from stereovs.control.base import ControlLaw, Observation, OptionSpec
+from stereovs.features import stacking
+
+#: Default threshold on σ_min/σ_max of the stacked matrix below which it counts as singular.
+RCOND = 1e-7
+
+IBVS_OPTIONS = {
+    "interaction": OptionSpec(
+        str,
+        "current",
+        "matrix L̂: 'current' (rebuilt each iteration from the measurement and the stereo reconstruction, "
+        "as in §4.2), 'desired' (constant, at the target) or 'mean' (½(L + L*))",
+        stacking.MODES,
+    ),
+    "rcond": OptionSpec(float, RCOND, "singular when σ_min/σ_max of the stacked L̂ is below this"),
+}
+
+
+def finite_lines(v, w, valid):
+    """Lines with the invalid ones replaced by a harmless finite line (masked later)."""
+    ok = valid[..., None] & np.isfinite(v) & np.isfinite(w)
+    ok = np.all(ok, axis=-1, keepdims=True)
+    return np.where(ok, v, [0.0, 0.6, 0.8]), np.where(ok, w, [1.0, 0.0, 0.0])
+
+
+def solve(L, e, valid_rows, gains, rcond):
+    """``x = L⁺ e`` per run with rows masked; returns ``(x (B, 6), singular (B,))``.
+
+    ``L (B, m, 6)``, ``e (B, m)``, ``valid_rows (B, m)``. Non-finite entries in valid rows make
+    the run singular.
+    """
+    finite = np.all(np.isfinite(L), axis=-1) & np.isfinite(e)
+    bad_rows = valid_rows & ~finite
+    use = valid_rows & finite
+    Lm = np.where(use[..., None], L, 0.0)
+    em = np.where(use, e, 0.0)
+    U, S, Vt = np.linalg.svd(Lm, full_matrices=False)
+    smax = S[:, 0]
+    ratio = np.where(smax > 0, S[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
+    singular = (ratio < rcond) | np.any(bad_rows, axis=1)
+    Sinv = np.where(singular[:, None], 0.0, 1.0 / np.where(S > 0, S, 1.0))
+    x = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bmj,bm->bj", U, em))
+    return x, singular
+
+
+class IBVSLaw(ControlLaw):
+    """Base of the stereo IBVS laws (§4.2); subclasses define the feature (module docstring)."""
+
+    options = IBVS_OPTIONS
+    min_lines = 2
+    #: components per line and camera
+    k: int = 0
+
+    # --- to be defined by each feature ------------------------------------------------------
+    @abstractmethod
+    def desired_features(self) -> np.ndarray:
+        """``s* (n, 2, k)`` from the target."""
+
+    @abstractmethod
+    def desired_interaction(self) -> np.ndarray:
+        """``L* (n, 2, k, 6)`` (rig screw) from the target lines; NaN where degenerate."""
+
+    @abstractmethod
+    def current_features(self, obs: Observation) -> np.ndarray:
+        """``s (B, n, 2, k)`` from the observation."""
+
+    @abstractmethod
+    def current_interaction(self, obs: Observation, s: np.ndarray) -> np.ndarray:
+        """``L (B, n, 2, k, 6)`` from the observation's reconstruction; NaN where degenerate."""
+
+    def feature_error(self, s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
+        return s - s_star
+
+    # --- the law --------------------------------------------------------------------------
+    def setup(self) -> None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.s_star = self.desired_features()
+            self.L_star = self.desired_interaction() if self.opts["interaction"] != "current" else None
+
+    def step(self, obs: Observation, state):
+        mode = self.opts["interaction"]
+        B, n = obs.valid.shape
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            s = self.current_features(obs)
+            e = self.feature_error(s, self.s_star)  # (B, n, 2, k)
+            L_cur = self.current_interaction(obs, s) if mode != "desired" else None
+            L = stacking.select(mode, L_cur, self.L_star)
+            L = np.broadcast_to(L, (B, n, 2, self.k, 6))
+        rows = np.broadcast_to(obs.valid[:, :, None, None], e.shape).reshape(B, -1)
+        Ls = stacking.stack(L)
+        es = stacking.stack_task(e)
+        x, singular = solve(Ls, es, rows, self.gains, self.opts["rcond"])
+        V = -self.gains.translation * x[:, :3]
+        W = -self.gains.rotation * x[:, 3:]
+        task = np.where(rows, es, np.nan)
+        out = self.rigid_output(
+            V, W, task, np.linalg.norm(x[:, 3:], axis=1), np.linalg.norm(x[:, :3], axis=1), singular, self.target.n_joints
+        )
+        return out, state

@@ -1,0 +1,65 @@
+"""``ibvs-rho-theta``: stereo IBVS on the ``(ρ, θ)`` image-line feature (thesis §4.1.1, eq. 4.2).
+
+Feature, per line and camera: ``(ρ, θ)`` of the normalised image line
+``x cos θ + y sin θ − ρ = 0`` (:mod:`stereovs.features.line_rho_theta`, oriented convention:
+the measured lines are aligned with the target's, so ``θ − θ*`` is small and wrapped into
+``(−π, π]``). Task ``e = (ρ − ρ*, θ − θ*)`` over the ``n`` lines and both cameras (``4n``
+rows); law ``τ = −λ L̂⁺ e`` (§4.2) with ViSP's form of the matrix (the printed eq. 4.2 has a
+typo and the opposite velocity sign), moved to the rig frame by ``Ad(T_cam_rig)`` and stacked
+over both cameras.
+
+Depth information: the matrix needs a plane ``(A, B, C, D)``, ``D ≠ 0``, through the 3D
+line in each camera frame; we use the plane through the line perpendicular to its
+interpretation plane (:func:`stereovs.features.line_rho_theta.plane_through_line`), built from
+the stereo reconstruction in the observation (current) or the target's lines (desired).
+The thesis simulates this feature only in passing (it states eq. 4.2 and 4.3 are the same
+matrix); λ = 0.45 like its Chaumette figures. Options: see :mod:`stereovs.control.ibvs_common`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.control.ibvs_common import IBVSLaw, finite_lines
+from stereovs.features import line_rho_theta, stacking
+
+
+def _interaction(v, w, s, cam) -> np.ndarray:
+    vc, wc = stacking.camera_frame_lines(v, w, cam)
+    plane = line_rho_theta.plane_through_line(vc, wc, on_degenerate="nan")
+    L = line_rho_theta.interaction(s[..., 0], s[..., 1], plane, on_degenerate="nan")
+    return stacking.to_rig_frame(L, cam)
+
+
+class IBVSRhoTheta(IBVSLaw):
+    name = "ibvs-rho-theta"
+    summary = "stereo IBVS on (ρ, θ) of the normalised image lines (ViSP's line matrix): τ = −λ L̂⁺ e"
+    thesis_ref = "§4.1.1 eq. 4.2, §4.2"
+    k = 2
+
+    def desired_features(self):
+        return np.stack(
+            [line_rho_theta.from_image_lines(l, cam) for l, cam in zip((self.target.l_left, self.target.l_right), self.rig.cameras)],
+            axis=-2,
+        )
+
+    def desired_interaction(self):
+        return np.stack(
+            [_interaction(self.target.v, self.target.w, self.s_star[:, i], cam) for i, cam in enumerate(self.rig.cameras)],
+            axis=-3,
+        )
+
+    def current_features(self, obs):
+        return np.stack(
+            [line_rho_theta.from_image_lines(l, cam) for l, cam in zip((obs.l_left, obs.l_right), self.rig.cameras)], axis=-2
+        )
+
+    def current_interaction(self, obs, s):
+        v, w = finite_lines(obs.v, obs.w, obs.valid)
+        return np.stack([_interaction(v, w, s[:, :, i], cam) for i, cam in enumerate(self.rig.cameras)], axis=-3)
+
+    def feature_error(self, s, s_star):
+        return line_rho_theta.error(s, s_star)
+
+
+LAW = IBVSRhoTheta
