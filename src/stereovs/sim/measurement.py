@@ -22,6 +22,7 @@ from stereovs.sim.measure import measure
 MEASURERS = {
     "lines": "stereovs.sim.measurement:LineMeasurer",
     "images": "stereovs.vision.in_the_loop:ImageMeasurer",
+    "mujoco": "stereovs.robot.mujoco_scene:MujocoMeasurer",
 }
 
 

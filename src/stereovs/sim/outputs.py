@@ -3,7 +3,8 @@
 ``trajectory.csv`` has one row per iteration: the rig pose in the object (world) frame
 (translation in metres, rotation vector in degrees), the commanded screw (V in m per unit
 time, Ω in deg per unit time), the task norms, the ground-truth errors against the desired
-pose, and the object's joint angles and rates (degrees) for articulated objects.
+pose, the object's joint angles and rates (degrees) for articulated objects, and the values
+a robot plant records (``robot_<key>`` columns, in the plant's units).
 """
 
 from __future__ import annotations
@@ -25,10 +26,17 @@ def trajectory_rows(result: BatchResult, run: int = 0):
     n_it = T.shape[0]
     rv = np.degrees(so3.log(T[:, :3, :3]))
     k = h["joints"].shape[-1]
+    extra = sorted(key for key in h if key.startswith("robot_"))
+    extra_cols, extra_vals = [], []
+    for key in extra:  # plant values (e.g. robot joints): one column per component
+        a = np.asarray(h[key])[:, run].reshape(n_it, -1)
+        extra_cols += [key] if a.shape[1] == 1 else [f"{key}_{j + 1}" for j in range(a.shape[1])]
+        extra_vals.append(a)
+    extra_mat = np.concatenate(extra_vals, axis=1) if extra_vals else np.zeros((n_it, 0))
     header = (
         ["iteration", "x_m", "y_m", "z_m", "rx_deg", "ry_deg", "rz_deg", "vx", "vy", "vz", "wx_deg", "wy_deg", "wz_deg",
          "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m"]
-        + [f"joint{i + 1}_deg" for i in range(k)] + [f"joint{i + 1}_rate_deg" for i in range(k)]
+        + [f"joint{i + 1}_deg" for i in range(k)] + [f"joint{i + 1}_rate_deg" for i in range(k)] + extra_cols
     )
     rows = []
     for i in range(n_it):
@@ -37,7 +45,7 @@ def trajectory_rows(result: BatchResult, run: int = 0):
             [i, *T[i, :3, 3], *rv[i], *tw[:3], *np.degrees(tw[3:]), h["task_norm"][i, run],
              h["rotation_task_norm"][i, run], h["translation_task_norm"][i, run],
              h["rotation_error_deg"][i, run], h["translation_error_m"][i, run],
-             *np.degrees(h["joints"][i, run]), *np.degrees(h["joint_rates"][i, run])]
+             *np.degrees(h["joints"][i, run]), *np.degrees(h["joint_rates"][i, run]), *extra_mat[i]]
         )
     return header, rows
 
@@ -70,6 +78,13 @@ def write_run(out_dir: str | Path, sc: Scenario, result: BatchResult, figures: b
         from stereovs.sim.figures import plot_run
 
         summary["figures"] = [p.name for p in plot_run(out, sc, result, 0)]
+    # a robot plant may add its own outputs (figures, summary entries): write_outputs(out, sc, result, summary)
+    if sc.robot.get("model", "none") != "none":
+        from stereovs.sim.plant import plant_class
+
+        hook = getattr(plant_class(sc.robot["model"], sc.source), "write_outputs", None)
+        if hook is not None:
+            hook(out, sc, result, summary, figures)
     with open(out / "summary.json", "w") as f:
         json.dump(summary, f, indent=2)
     return summary
