@@ -1,0 +1,80 @@
+"""``svs-decoupled``: stereo-space servoing with decoupled rotation and translation (thesis §4.5, eq. 4.15, 4.17–4.19).
+
+Both laws run at once from the first iteration::
+
+    Ω = −λ_Ω H_Ω⁺ e_Ω            e_Ω = (s_Ωi − s*_Ωi),  H_Ω = [(1/m) K_r K_rᵀ [s_Ωi]× M_r]    (4.13, 4.15)
+    V = −λ_V H⁺ e                e   = (s_i − s*_i),    s_i = ½ ‖K_rᵀ s_Vi‖²,  H = [−u_iᵀ]  (4.17–4.19)
+
+with ``u_i = v_i × w_i`` and ``(v_i, w_i)`` from the state vectors by eq. 4.9–4.10
+(``stereovs.control.svs_state``). ``s_i = ½ d_i²`` (m²), ``d_i`` the distance of line i from
+the rig origin; its rate ``ṡ_i = −u_i·V`` does not involve Ω at all, and ``ṡ_Ωi`` does not
+involve V: the two laws are decoupled in continuous time. With exactly three lines ``H`` is
+square and ``ė = −λ_V e`` (the thesis's strict Lyapunov argument); with more lines ``H⁺`` is the
+least-squares pseudo-inverse.
+
+Differences from the printed equations (``docs/laws/svs.md``): signs (our velocity convention:
+eq. 4.18 prints ``ṡ = uᵀ V``, here ``ṡ = −uᵀ V``; H_Ω is minus the printed one), and the
+simulation section's ``V = λ H⁺ e``, ``Ω = λ_Ω m H_Ω⁺ e_Ω`` are read as the numbered
+eq. 4.19 and 4.15.
+
+What the law uses: image lines (``Observation.l_left / l_right``, pixels) and the rig model.
+Computing ``u_i`` needs ``M_r = K_r R_r`` (eq. 4.9–4.10), so this is a reconstruction of the
+line with the model in disguise — the law is not free of the Euclidean calibration although
+the state vectors are written with H∞. ``Observation.v, w`` are not used; ``Observation.valid``
+masks lines.
+
+Caveat (checked in ``tests/control/test_svs.py``): driving the three distances to their
+desired values does not pin the rig origin — three cylinders of radii ``d*_i`` around the
+lines meet in several points — so the task can vanish at a pose other than the goal.
+
+Singular when fewer than two non-parallel valid lines (rotation) or when the valid ``u_i``
+do not span R³ (σ_min/σ_max below ``rank_tolerance``), e.g. fewer than three lines left.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.control import svs_state as svs
+from stereovs.control.base import ControlLaw, Observation, OptionSpec
+from stereovs.control.svs_sequential import desired_state, direction_rank, measured_state, stack
+from stereovs.errors import ConfigError
+
+
+class SVSDecoupled(ControlLaw):
+    name = "svs-decoupled"
+    summary = "stereo-space servoing, Ω = −λ H_Ω⁺ e_Ω and V = −λ H⁺ (½‖K_rᵀ s_V‖² − s*) at once"
+    thesis_ref = "§4.5, eq. 4.15, 4.17–4.19, Fig. 4.9–4.10"
+    min_lines = 3
+    options = {
+        "rank_tolerance": OptionSpec(
+            float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× or of H = [−u_iᵀ] is below this"
+        ),
+    }
+
+    def setup(self) -> None:
+        if not (0.0 < self.opts["rank_tolerance"] < 1.0):
+            raise ConfigError(f"law {self.name!r}: option 'rank_tolerance' must be in (0, 1)")
+        self.geom = svs.geometry(self.rig)
+        self.s_omega_des, s_v_des = desired_state(self, self.geom)
+        self.s_des = svs.half_squared_distance(s_v_des, self.geom)
+
+    def step(self, obs: Observation, state):
+        g = self.geom
+        so, sv, ok, v = measured_state(obs, g)
+        B = so.shape[0]
+        eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
+        e = np.where(ok, svs.half_squared_distance(sv, g) - self.s_des, 0.0)
+        H = np.where(ok[..., None], svs.distance_interaction(so, sv, g), 0.0)
+        tol = self.opts["rank_tolerance"]
+        singular = (direction_rank(v, ok) <= tol) | (svs.rank_ratio(H) <= tol)
+        HO = stack(svs.rotation_interaction(so, g), ok)
+        W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular)
+        V = -self.gains.translation * svs.least_squares(H, e, singular)
+        task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
+        nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
+        out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)
+        return out, state
+
+
+LAW = SVSDecoupled

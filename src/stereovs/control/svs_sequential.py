@@ -1,0 +1,173 @@
+"""``svs-sequential``: stereo-space servoing, rotation first, then translation (thesis §4.4, eq. 4.13–4.16).
+
+State vectors (``stereovs.control.svs_state``, eq. 4.5–4.8) from the *measured image lines*
+``Observation.l_left / l_right`` and the controller's rig model; desired ones from
+``Target.l_left / l_right``. For the n object lines::
+
+    e_Ω = (s_Ωi − s*_Ωi)  (4.13)        H_Ω = [(1/m) K_r K_rᵀ [s_Ωi]× M_r]   (stacked, 3n×3)
+    e_V = (s_Vi − s*_Vi)  (4.14)        H_V = [[s_Ωi]× M_r]                   (stacked, 3n×3)
+
+    phase 0 (rotation):     Ω = −λ_Ω H_Ω⁺ e_Ω,  V = 0                (4.15)
+    phase 1 (translation):  V = −λ_V H_V⁺ e_V,  Ω = 0                (4.16, "λ_Ω = 0" in §4.4.5)
+
+Differences from the printed equations (``docs/laws/svs.md``): the interaction matrices have
+the opposite sign (our velocity convention, ``docs/conventions.md``), and the printed
+``h_V = −m [s_Ω]× M_r`` carries a spurious factor ``m = det M_r`` (≈ 1.44·10⁶ for the thesis
+rig; a typo of eq. 4.12) — the correct block is ``[s_Ω]× M_r``. The thesis's simulation
+sections write ``Ω = λ_Ω m H_Ω⁺ e_Ω``; we use eq. 4.15 as numbered.
+
+In the translation phase ``s_Ω`` is constant (Ω = 0), ``e_V`` is linear in the rig
+position, and the rig origin moves on a straight line with ``e_V(k+1) = (1 − λ_V) e_V(k)``
+(when the rotation phase ended exactly).
+
+Phase switch (per run, in the law's state): the translation phase starts when
+``‖e_Ω‖ ≤ switch_tolerance · ‖e_Ω(0)‖`` (relative to the first iteration), or when ``‖e_Ω‖``
+has not improved on its best value by 1 % for ``switch_patience`` iterations (the noise floor
+with noisy images). There is no way back to the rotation phase: a rotation error left at the
+switch stays (the thesis's remark on Fig. 4.8).
+
+What the law uses: image lines and the rig model only (``M_r = K_r R_r`` of the stereovs left
+camera, the thesis's H∞ and the images ``K t`` of the rig origin for the scale constraints).
+It does not use the reconstructed lines ``Observation.v, w``; the line validity
+``Observation.valid`` masks lines, and the rank check uses ``v = m M_r⁻¹ s_Ω`` (eq. 4.9).
+
+Stop-rule norm: ``task`` is ``(e_Ω, e_V)`` (6n) and ``task_norm = ‖(e_Ω, e_V)‖`` in the
+translation phase. During the rotation phase the translation task waits (and drifts, since
+``ṡ_V`` depends on Ω) while ``e_Ω`` decays; ``‖e_V‖`` dominates ``‖(e_Ω, e_V)‖`` (s_V is about
+a thousand times larger than s_Ω), so the simulator's settle rule would see a plateau and
+stop the run before the translation phase. So in phase 0 the law reports
+``task_norm = ‖e(0)‖ · (1 + p)``: ``‖e(0)‖`` the full task norm at the first iteration and
+``p = log(‖e_Ω‖ / θ) / log(1 / switch_tolerance)`` clipped to [0, 1] (``θ`` the switch
+threshold) the fraction of the rotation phase still to go — it decreases linearly from
+``2‖e(0)‖`` to ``‖e(0)‖`` on a noise-free run. ``rotation_task_norm`` and
+``translation_task_norm`` are always the true ``‖e_Ω‖`` and ``‖e_V‖``.
+
+Units: ``s_Ω`` is ``M_r v / m`` (1/pixel scale), ``s_V = M_r⁻ᵀ w`` (metres/pixel); twist in
+m and rad per unit time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from stereovs.control import svs_state as svs
+from stereovs.control.base import ControlLaw, Observation, OptionSpec
+from stereovs.errors import ConfigError
+from stereovs.geometry import so3
+
+#: Relative improvement of the best ‖e_Ω‖ that resets the patience counter.
+MIN_IMPROVEMENT = 0.01
+
+
+def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
+    """``(s*_Ω, s*_V)`` of the target's image lines; ConfigError if a target line is degenerate."""
+    so, sv, ok = svs.state_vectors(law.target.l_left, law.target.l_right, geom)
+    if not np.all(ok):
+        bad = np.flatnonzero(~ok).tolist()
+        raise ConfigError(
+            f"law {law.name!r}: target line(s) {bad} have no SVS state vector (coplanar with the "
+            "baseline, through the rig origin, or not finite)"
+        )
+    return so, sv
+
+
+def measured_state(obs: Observation, geom: svs.SVSGeometry):
+    """``(s_Ω, s_V, ok (B, n), v (B, n, 3))`` of the observation's image lines, zero where not ok."""
+    so, sv, ok = svs.state_vectors(obs.l_left, obs.l_right, geom)
+    ok = ok & np.asarray(obs.valid, bool)
+    so = np.where(ok[..., None], so, 0.0)
+    sv = np.where(ok[..., None], sv, 0.0)
+    v, _ = svs.lines_from_state(so, sv, geom)
+    return so, sv, ok, v
+
+
+def direction_rank(v, ok) -> np.ndarray:
+    """``σ_min/σ_max`` of the stacked ``[v_i]×`` of the valid lines (0 for parallel lines)."""
+    Sv = np.where(ok[..., None, None], so3.skew(v), 0.0)
+    return svs.rank_ratio(Sv.reshape(v.shape[0], -1, 3))
+
+
+def stack(A, ok) -> np.ndarray:
+    """``(B, n, 3, 3)`` blocks to ``(B, 3n, 3)`` with zero rows for lines not ok."""
+    A = np.where(ok[..., None, None], A, 0.0)
+    return A.reshape(A.shape[0], -1, 3)
+
+
+class SVSSequential(ControlLaw):
+    name = "svs-sequential"
+    summary = "stereo-space servoing, rotation Ω = −λ H_Ω⁺ e_Ω first, then translation V = −λ H_V⁺ e_V"
+    thesis_ref = "§4.3–4.4, eq. 4.5–4.16, Fig. 4.7–4.8"
+    min_lines = 2
+    options = {
+        "switch_tolerance": OptionSpec(
+            float, 1e-8, "start the translation phase when ‖e_Ω‖ ≤ this × ‖e_Ω‖ at the first iteration (relative, > 0, < 1)"
+        ),
+        "switch_patience": OptionSpec(
+            int, 10, "also start it when ‖e_Ω‖ has not improved by 1 % for this many iterations (noise floor)"
+        ),
+        "rank_tolerance": OptionSpec(
+            float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× is below this (near-parallel lines)"
+        ),
+    }
+
+    def setup(self) -> None:
+        tol = self.opts["switch_tolerance"]
+        if not (0.0 < tol < 1.0):
+            raise ConfigError(f"law {self.name!r}: option 'switch_tolerance' must be in (0, 1), got {tol!r}")
+        if self.opts["switch_patience"] < 1:
+            raise ConfigError(f"law {self.name!r}: option 'switch_patience' must be ≥ 1, got {self.opts['switch_patience']!r}")
+        if not (0.0 < self.opts["rank_tolerance"] < 1.0):
+            raise ConfigError(f"law {self.name!r}: option 'rank_tolerance' must be in (0, 1)")
+        self.geom = svs.geometry(self.rig)
+        self.s_omega_des, self.s_v_des = desired_state(self, self.geom)
+
+    def initial_state(self, batch: int):
+        return {
+            "phase": np.zeros(batch, dtype=int),  # 0 rotation, 1 translation
+            "rotation_task0": np.full(batch, np.nan),  # ‖e_Ω‖ at the first iteration
+            "task0": np.full(batch, np.nan),  # ‖(e_Ω, e_V)‖ at the first iteration
+            "best": np.full(batch, np.inf),  # best ‖e_Ω‖ so far
+            "stall": np.zeros(batch, dtype=int),  # iterations without a 1 % improvement
+        }
+
+    def step(self, obs: Observation, state):
+        g = self.geom
+        so, sv, ok, v = measured_state(obs, g)
+        eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
+        eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
+        B = eO.shape[0]
+        singular = ~np.any(ok, axis=1) | (direction_rank(v, ok) <= self.opts["rank_tolerance"])
+        nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
+        nV = np.linalg.norm(eV.reshape(B, -1), axis=1)
+
+        # --- phase bookkeeping (per run) ---
+        tol = self.opts["switch_tolerance"]
+        e0 = np.where(np.isfinite(state["rotation_task0"]), state["rotation_task0"], nO)
+        improved = nO < (1.0 - MIN_IMPROVEMENT) * state["best"]
+        best = np.where(improved, nO, state["best"])
+        stall = np.where(improved, 0, state["stall"] + 1)
+        switch = (nO <= tol * e0) | (stall >= self.opts["switch_patience"])
+        phase = np.where((state["phase"] == 1) | switch, 1, 0)
+        rot = phase == 0
+
+        # --- commands ---
+        HO = stack(svs.rotation_interaction(so, g), ok)
+        HV = stack(svs.translation_interaction(so, g), ok)
+        W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular | ~rot)
+        V = -self.gains.translation * svs.least_squares(HV, eV.reshape(B, -1), singular | rot)
+
+        task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
+        out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = np.log(nO / (tol * e0)) / np.log(1.0 / tol)
+        p = np.where(rot & np.isfinite(p), np.clip(p, 0.0, 1.0), 0.0)
+        t0 = np.where(np.isfinite(state["task0"]), state["task0"], out.task_norm)
+        tn = np.where(rot, t0 * (1.0 + p), out.task_norm)
+        out = replace(out, task_norm=np.where(out.singular, np.inf, tn))
+        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "best": best, "stall": stall}
+        return out, new_state
+
+
+LAW = SVSSequential

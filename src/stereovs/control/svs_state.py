@@ -1,0 +1,216 @@
+"""Stereo-space state vectors of the SVS laws and their kinematics (thesis §4.3, eq. 4.5–4.12, 4.17–4.18).
+
+Camera naming (``docs/laws/svs.md``)
+------------------------------------
+The thesis's index ``r`` is the camera with ``t = (+0.1, 0, 0)``, whose centre is at
+x = −0.1 m: stereovs calls it **left**. The thesis's ``l`` is stereovs's **right**. So, with
+``M = K R`` of each camera::
+
+    M_r (thesis)  = M_left            (the *reference* camera of the state vectors)
+    M_l (thesis)  = M_right
+    H∞  (thesis)  = M_l M_r⁻¹ = M_right M_left⁻¹ = StereoRig.infinite_homography()⁻¹
+
+(``StereoRig.infinite_homography()`` is ``M_left M_right⁻¹``, the inverse of the thesis's H∞.)
+
+State vectors
+-------------
+Each image line (pixels, any scale and sign) is rescaled by the constraints of §4.3.1,
+``l_rᵀ K_r t_r = −1`` and ``l_lᵀ K_l t_l = +1`` (``K t`` is the image of the rig origin). Then::
+
+    S1 = H∞ᵀ l_l × l_r,   S2 = l_r + H∞ᵀ l_l,   q = ‖m M_r⁻¹ S1‖,   m = det M_r
+    s_Ω = S1 / q   (4.7)        s_V = S2 / q   (4.8)
+    v = m M_r⁻¹ s_Ω  (4.9)      w = M_rᵀ s_V  (4.10)
+
+``(v, w)`` is exactly the normalised Plücker line in the rig frame, oriented by the
+constraints (not by the image lines' signs): ``v = sign(w₀·C_r) v₀`` for the line
+``(v₀, w₀)`` and the reference centre ``C_r``. The sign changes only when the line becomes
+coplanar with the baseline (the singular case of §2.3.6 / §4.3.2), so the state vectors do
+not depend on the measured lines' signs.
+
+Kinematics, stereovs convention (``τ = (V, Ω)`` the rig's body-frame screw)
+--------------------------------------------------------------------------
+With ``v̇ = [v]× Ω`` and ``ẇ = [w]× Ω + [v]× V`` (``stereovs.geometry.kinematics``)::
+
+    ṡ_Ω = (1/m) K_r K_rᵀ [s_Ω]× M_r Ω                         (4.11, sign flipped)
+    ṡ_V = m K_r⁻ᵀ K_r⁻¹ [s_V]× M_r⁻ᵀ Ω + [s_Ω]× M_r V            (4.12, sign flipped, typo fixed)
+    s = ½ ‖K_rᵀ s_V‖² = ½ d²,   ṡ = −u·V,  u = v × w            (4.17–4.18, sign flipped)
+
+Differences from the printed equations: every sign is opposite (the thesis writes the motion
+of the scene, ``v̇ = Ω × v``); eq. 4.12 prints the translation block as ``−m [s_V]× M_r``,
+the correct block is ``[s_Ω]× M_r`` (no factor m, s_Ω not s_V) — the thesis's own §4.4.4
+uses ``−M_r⁻ᵀ [v_i]×``, which equals ``−[s_Ω]× M_r``. Checked by finite differences in
+``tests/control/test_svs.py``.
+
+Everything is batch-first: lines ``(..., 3)``, matrices ``(..., 3, 3)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereovs.errors import ConfigError
+from stereovs.geometry import so3
+from stereovs.geometry.stereo import StereoRig
+
+#: Default minimum sine of the angle between the interpretation planes (and relative size of
+#: the scale constraints ``l·Kt``): below it a line is treated as coplanar with the baseline.
+MIN_CONDITIONING = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class SVSGeometry:
+    """What the SVS needs of the rig model, in the thesis's notation (``r`` = stereovs left).
+
+    ``M_r = K_r R_r`` (reference camera), ``M_r_inv``, ``m = det M_r``, ``H_inf`` the thesis's
+    ``H∞ = M_l M_r⁻¹`` (maps reference-image points at infinity to the other image),
+    ``KKt = K_r K_rᵀ`` (the image of the absolute conic ω⁻¹), ``Kt_r = K_r t_r`` and
+    ``Kt_l = K_l t_l`` (homogeneous images of the rig origin, for the scale constraints).
+    """
+
+    M_r: np.ndarray
+    M_r_inv: np.ndarray
+    m: float
+    H_inf: np.ndarray
+    KKt: np.ndarray
+    K_r: np.ndarray
+    Kt_r: np.ndarray
+    Kt_l: np.ndarray
+
+
+def geometry(rig: StereoRig) -> SVSGeometry:
+    """The SVS quantities of a rig model; ConfigError if the rig origin is at a camera centre
+    (the scale constraints ``l·K t = ±1`` are then impossible)."""
+    ref, oth = rig.left, rig.right  # thesis r, thesis l
+    M_r = ref.K @ ref.R
+    M_l = oth.K @ oth.R
+    Kt_r = ref.K @ ref.t
+    Kt_l = oth.K @ oth.t
+    for name, kt, cam in (("left", Kt_r, ref), ("right", Kt_l, oth)):
+        if np.linalg.norm(kt) <= 1e-9 * max(cam.K[0, 0], 1.0):
+            raise ConfigError(
+                f"svs: the rig origin coincides with the {name} camera centre (t = 0): the scale "
+                "constraints l·Kt = ±1 of §4.3.1 need the origin away from both centres"
+            )
+    M_r_inv = np.linalg.inv(M_r)
+    return SVSGeometry(
+        M_r=M_r,
+        M_r_inv=M_r_inv,
+        m=float(np.linalg.det(M_r)),
+        H_inf=M_l @ M_r_inv,
+        KKt=ref.K @ ref.K.T,
+        K_r=ref.K.copy(),
+        Kt_r=Kt_r,
+        Kt_l=Kt_l,
+    )
+
+
+def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = MIN_CONDITIONING):
+    """``(s_Ω, s_V, valid)`` (eq. 4.5–4.8) from image lines ``(..., 3)`` in pixels (any scale/sign).
+
+    ``valid`` is False where a line is not finite, where a scale constraint cannot be met
+    (the interpretation plane contains the rig origin: the line is coplanar with the
+    baseline) or where the two interpretation planes are (nearly) parallel; ``s_Ω, s_V``
+    are NaN there. Units: ``s_Ω`` in 1/pixel² scale (``s_Ω = M_r v / m``), ``s_V`` in
+    metres/pixel (``s_V = M_r⁻ᵀ w``).
+    """
+    lr = np.asarray(l_left, float)  # thesis r
+    ll = np.asarray(l_right, float)  # thesis l
+    kr = lr @ geom.Kt_r
+    kl = ll @ geom.Kt_l
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok_r = np.abs(kr) > min_conditioning * np.linalg.norm(lr, axis=-1) * np.linalg.norm(geom.Kt_r)
+        ok_l = np.abs(kl) > min_conditioning * np.linalg.norm(ll, axis=-1) * np.linalg.norm(geom.Kt_l)
+        lr = lr / np.where(ok_r, -kr, np.nan)[..., None]  # l_rᵀ K_r t_r = −1
+        ll = ll / np.where(ok_l, kl, np.nan)[..., None]  # l_lᵀ K_l t_l = +1
+        hl = ll @ geom.H_inf  # H∞ᵀ l_l (row form)
+        S1 = np.cross(hl, lr)
+        S2 = lr + hl
+        v_raw = geom.m * (S1 @ geom.M_r_inv.T)
+        q = np.linalg.norm(v_raw, axis=-1)
+        # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r
+        nr = lr @ geom.M_r
+        nl = hl @ geom.M_r
+        cond = q / (np.linalg.norm(nr, axis=-1) * np.linalg.norm(nl, axis=-1))
+        valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
+        qs = np.where(valid, q, np.nan)[..., None]
+        return S1 / qs, S2 / qs, valid
+
+
+def lines_from_state(s_omega, s_v, geom: SVSGeometry):
+    """Normalised Plücker ``(v, w)`` in the rig frame (eq. 4.9–4.10): ``v = m M_r⁻¹ s_Ω``, ``w = M_rᵀ s_V``."""
+    s_omega = np.asarray(s_omega, float)
+    s_v = np.asarray(s_v, float)
+    return geom.m * (s_omega @ geom.M_r_inv.T), s_v @ geom.M_r
+
+
+def rotation_interaction(s_omega, geom: SVSGeometry) -> np.ndarray:
+    """``L_Ω (..., 3, 3)`` with ``ṡ_Ω = L_Ω Ω`` (eq. 4.11, our sign): ``(1/m) K_r K_rᵀ [s_Ω]× M_r``.
+
+    Equal to ``(1/m) M_r [v]×``; the printed matrix is ``−`` this.
+    """
+    return (geom.KKt @ so3.skew(np.asarray(s_omega, float)) @ geom.M_r) / geom.m
+
+
+def translation_interaction(s_omega, geom: SVSGeometry) -> np.ndarray:
+    """``L_VV (..., 3, 3)`` with ``ṡ_V = L_VV V + L_VΩ Ω``: ``[s_Ω]× M_r`` (= ``M_r⁻ᵀ [v]×``).
+
+    The printed ``h_V = −m [s_Ω]× M_r`` (§4.4.3) has the opposite sign and a spurious factor
+    ``m`` (inherited from the typo of eq. 4.12).
+    """
+    return so3.skew(np.asarray(s_omega, float)) @ geom.M_r
+
+
+def translation_rotation_coupling(s_v, geom: SVSGeometry) -> np.ndarray:
+    """``L_VΩ (..., 3, 3)``: ``m K_r⁻ᵀ K_r⁻¹ [s_V]× M_r⁻ᵀ`` (= ``M_r⁻ᵀ [w]×``), eq. 4.12 with our sign."""
+    KKt_inv = np.linalg.inv(geom.KKt)
+    return geom.m * (KKt_inv @ so3.skew(np.asarray(s_v, float)) @ geom.M_r_inv.T)
+
+
+def interaction(s_omega, s_v, geom: SVSGeometry) -> np.ndarray:
+    """Full ``(..., 6, 6)`` matrix with ``(ṡ_Ω, ṡ_V) = L (V, Ω)``: ``[[0, L_Ω], [L_VV, L_VΩ]]``."""
+    s_omega = np.asarray(s_omega, float)
+    s_v = np.asarray(s_v, float)
+    shape = np.broadcast_shapes(s_omega.shape, s_v.shape)[:-1]
+    L = np.zeros(shape + (6, 6))
+    L[..., :3, 3:] = rotation_interaction(s_omega, geom)
+    L[..., 3:, :3] = translation_interaction(s_omega, geom)
+    L[..., 3:, 3:] = translation_rotation_coupling(s_v, geom)
+    return L
+
+
+def half_squared_distance(s_v, geom: SVSGeometry) -> np.ndarray:
+    """``s = ½ ‖K_rᵀ s_V‖²`` (eq. 4.17), ``(...)``: ½ d², d the line's distance to the rig origin (m²)."""
+    k = np.asarray(s_v, float) @ geom.K_r  # (K_rᵀ s_V)ᵀ
+    return 0.5 * np.sum(k * k, axis=-1)
+
+
+def distance_interaction(s_omega, s_v, geom: SVSGeometry) -> np.ndarray:
+    """Rows ``h (..., 3)`` with ``ṡ = h·V`` for ``s = ½‖K_rᵀ s_V‖²``: ``h = −u``, ``u = v × w``
+    from eq. 4.9–4.10 (eq. 4.18 prints ``+u``). ``ṡ`` does not depend on Ω at all."""
+    v, w = lines_from_state(s_omega, s_v, geom)
+    return -np.cross(v, w)
+
+
+def rank_ratio(A) -> np.ndarray:
+    """``σ_min / σ_max`` of matrices ``(..., p, k)`` (0 where not finite, or when p < k)."""
+    A = np.asarray(A, float)
+    if A.shape[-2] < A.shape[-1]:
+        return np.zeros(A.shape[:-2])
+    ok = np.all(np.isfinite(A), axis=(-1, -2))
+    sv = np.linalg.svd(np.where(ok[..., None, None], A, 0.0), compute_uv=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = sv[..., -1] / sv[..., 0]
+    return np.where(ok & np.isfinite(r), r, 0.0)
+
+
+def least_squares(A, b, singular) -> np.ndarray:
+    """``A⁺ b`` for ``A (B, p, 3)``, ``b (B, p)``; zero where ``singular (B,)``."""
+    A = np.where(singular[:, None, None], 0.0, np.nan_to_num(A))
+    b = np.where(singular[:, None], 0.0, np.nan_to_num(b))
+    U, S, Vt = np.linalg.svd(A, full_matrices=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Sinv = np.where(S > 0, 1.0 / S, 0.0)
+    x = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, b))
+    return np.where(singular[:, None], 0.0, x)
