@@ -96,7 +96,7 @@ def interaction(l, v, delta, on_degenerate: str = "raise") -> np.ndarray:
         inv = 1.0 / np.where(bad, np.nan, delta)
     LV = (P @ so3.skew(v)) * inv[..., None, None]
     LW = P @ so3.skew(l)
-    return np.concatenate([LV, LW], axis=-1)
+    return np.where(bad[..., None, None], np.nan, np.concatenate([LV, LW], axis=-1))
 
 
 def interaction_from_line(v, w, on_degenerate: str = "raise") -> np.ndarray:

@@ -15,11 +15,15 @@ depth of the line's point ``(ρ cθ, ρ sθ)`` (the foot of the perpendicular fr
 point) and ``λ_θ`` the derivative of ``1/Z`` along the image direction ``(−sθ, cθ)``: both
 depend on the 3D line only, not on which admissible plane is chosen (checked in the tests).
 
-Differences with the printed eq. 4.2: the thesis prints ``λ_θ cos θ`` twice in ``L_θ``
-(the second is ``λ_θ sin θ``) and gives λ through the two-plane representation
-``(a_i, b_i, c_i, d_i)`` of the line; with the thesis's velocity sign (scene moving in front
-of a fixed camera) every column changes sign. The formulas above are ViSP's, whose velocity
-convention is ours, and are checked against finite differences of the projection.
+Differences with the printed eq. 4.2: the thesis prints ``λ_θ cos θ`` twice in ``L_θ`` (the
+second is ``λ_θ sin θ``) and gives λ through a two-plane representation ``(a_i, b_i, c_i, d_i)``
+of the line, ``λ_ρ = [(c₂a₁ − c₁a₂) cθ + (c₂b₁ − c₁b₂) sθ]/√(A² + B²)``,
+``λ_θ = (a₂b₁ − a₁b₂)/√(A² + B²)``. Those agree with the single-plane form above when the
+planes are ordered so that the interpretation plane ``(A, B, C) = d₂π₁ − d₁π₂`` equals
+``√(A² + B²) (cos θ, sin θ, −ρ)`` (the definition of ``(ρ, θ)`` from the planes). Unlike the
+thesis's own eq. 4.1 and 4.4, this literature matrix is already in the camera-velocity
+convention, i.e. ours: apart from the typo it is right (checked against finite differences of
+the projection in ``tests/control/test_features.py``).
 
 Angle convention (``convention`` argument): ``"oriented"`` (default) keeps the orientation of
 the given image line ``l = (a, b, c)``: ``θ = atan2(b, a) ∈ (−π, π]``, ``ρ = −c`` (``ρ`` may
@@ -155,7 +159,7 @@ def interaction(rho, theta, plane, on_degenerate: str = "raise") -> np.ndarray:
     z = np.zeros(np.broadcast_shapes(lr.shape, rho.shape))
     Lr = np.stack(np.broadcast_arrays(lr * c, lr * s, -lr * rho, r2 * s, -r2 * c, z), axis=-1)
     Lt = np.stack(np.broadcast_arrays(lt * c, lt * s, -lt * rho, -rho * c, -rho * s, z - 1.0), axis=-1)
-    return np.stack([Lr, Lt], axis=-2)
+    return np.where(bad[..., None, None], np.nan, np.stack([Lr, Lt], axis=-2))
 
 
 def interaction_from_line(v, w, convention: str = "oriented", on_degenerate: str = "raise") -> np.ndarray:
