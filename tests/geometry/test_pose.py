@@ -117,3 +117,20 @@ def test_refinement_is_exact_without_noise_and_more_accurate_with_noise():
     )
     nees = np.einsum("bi,bij,bj->b", err, np.linalg.inv(ref.covariance), err)
     assert 3.0 < np.mean(nees) < 12.0
+
+
+def test_fast_umeyama_equals_svd_solution_including_degenerate_cases():
+    from stereovs.geometry.pose import umeyama_rotation
+
+    rng = np.random.default_rng(7)
+    C = rng.normal(size=(500, 3, 3))
+    C[:100] = C[:100] @ np.diag([1, 1, 0])       # rank 2 (two lines)
+    C[100:150] *= -1                              # many with det < 0 (reflection case)
+    C[150:160] = so3.exp(rng.normal(size=(10, 3)))  # exact rotations
+    U, _, Vt = np.linalg.svd(C)
+    D = np.ones((500, 3))
+    D[:, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    R_ref = (U * D[:, None, :]) @ Vt
+    R = umeyama_rotation(C)
+    np.testing.assert_allclose(R, R_ref, atol=1e-9)
+    assert so3.is_rotation(R).all()

@@ -26,7 +26,7 @@ import numpy as np
 from stereovs.errors import PoseError
 from stereovs.geometry._check import as_array
 
-#: Minimum ``sqrt(λ2/λ1)`` of the direction scatter matrix: below it the lines count as parallel.
+#: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
 
 
@@ -35,7 +35,9 @@ class PoseEstimate:
     """Batched result of :func:`estimate`.
 
     ``R, t``: ``T_ref_cur`` (identity/zero where not valid); ``valid``: at least two
-    non-parallel lines; ``spread``: ``sqrt(λ2/λ1)`` of ``Σ v vᵀ`` (0 for parallel lines);
+    non-parallel lines; ``spread``: ``2 √c₂ / tr M`` with ``M = Σ w v vᵀ`` and
+    ``c₂ = ½ (tr² M − tr M²)`` its second invariant — 0 for parallel lines, the sine of
+    the angle between them for two lines;
     ``residual_rms``: RMS of the Plücker residuals ``|v_ref − R v|``, ``|w_ref − R w − t × R v|``.
     """
 
@@ -63,6 +65,68 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
     return v_ref, w_ref, v_cur, w_cur
 
 
+def _cross(a, b):
+    """Cross product of ``(..., 3)`` arrays (faster than np.cross for many small vectors)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _det3(M):
+    """Determinants of ``(..., 3, 3)`` matrices (triple product)."""
+    return np.sum(M[..., 0, :] * _cross(M[..., 1, :], M[..., 2, :]), axis=-1)
+
+
+def _solve3(A, b):
+    """Solve ``A x = b`` for ``(..., 3, 3)`` matrices by Cramer's rule (A well conditioned)."""
+    c0 = _cross(A[..., 1, :], A[..., 2, :])
+    c1 = _cross(A[..., 2, :], A[..., 0, :])
+    c2 = _cross(A[..., 0, :], A[..., 1, :])
+    det = np.sum(A[..., 0, :] * c0, axis=-1)
+    # inverse = [c0 c1 c2] / det (columns), since A · [c0 c1 c2] = det · I
+    return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
+
+
+def _adjugate_t(X):
+    """Cofactor matrix of ``(..., 3, 3)`` matrices (rows: cross products of rows), and det."""
+    r0, r1, r2 = X[..., 0, :], X[..., 1, :], X[..., 2, :]
+    cof = np.stack([_cross(r1, r2), _cross(r2, r0), _cross(r0, r1)], axis=-2)
+    return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
+
+
+def umeyama_rotation(C, iterations: int = 10) -> np.ndarray:
+    """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
+
+    Fast path: the orthogonal polar factor of C by the determinant-scaled Newton iteration
+    ``X ← ½ (γX + (γX)⁻ᵀ)`` (equal to Umeyama's ``U S Vᵀ`` when ``det C > 0``). Matrices that
+    are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not converge go
+    through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
+    """
+    C = np.asarray(C, float)
+    scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
+    X = C / np.where(scale > 0, scale, 1.0)[..., None, None]
+    _, det0 = _adjugate_t(X)
+    ok = det0 > 1e-3
+    X = np.where(ok[..., None, None], X, np.eye(3))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(iterations):
+            cof, det = _adjugate_t(X)
+            g = np.abs(det) ** (-1.0 / 3.0)
+            X = 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None])
+    err = np.max(np.abs(np.swapaxes(X, -1, -2) @ X - np.eye(3)), axis=(-1, -2))
+    ok &= np.isfinite(err) & (err < 1e-12)
+    if not np.all(ok):
+        bad = ~ok
+        U, _, Vt = np.linalg.svd(C[bad])
+        d = np.sign(_det3(U) * _det3(Vt))
+        d = np.where(d == 0, 1.0, d)
+        D = np.ones(U.shape[:-2] + (3,))
+        D[..., 2] = d
+        X = X.copy()
+        X[bad] = (U * D[..., None, :]) @ Vt
+    return X
+
+
 def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -> PoseEstimate:
     """Batched pose from lines with a validity mask (never raises on degenerate geometry).
 
@@ -75,7 +139,6 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -
         s = np.where(np.sum(v_ref * v_cur, axis=-1) < 0, -1.0, 1.0)[..., None]
         v_cur = v_cur * s
         w_cur = w_cur * s
-    n = np.broadcast_shapes(v_ref.shape, v_cur.shape)[-2]
     if weights is None:
         wts = np.ones(np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
     else:
@@ -84,33 +147,29 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -
             raise PoseError("pose from lines: weights must be finite and ≥ 0")
         wts = np.broadcast_to(wts, np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
     wv = wts[..., None]
-    # Rotation (Umeyama): maximise tr(Rᵀ Σ w v_ref v_curᵀ)
-    C = np.einsum("...ni,...nj->...ij", wv * v_ref, v_cur)
-    U, _, Vt = np.linalg.svd(C)
-    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-    d = np.where(d == 0, 1.0, d)
-    S = np.ones(C.shape[:-2] + (3,))
-    S[..., 2] = d
-    R = np.einsum("...ij,...j,...jk->...ik", U, S, Vt)
-    # Direction spread: eigenvalues of Σ w v vᵀ (current lines)
-    M = np.einsum("...ni,...nj->...ij", wv * v_cur, v_cur)
-    ev = np.linalg.eigvalsh(M)
-    spread = np.sqrt(np.clip(ev[..., 1], 0, None) / np.maximum(ev[..., 2], 1e-300))
+    # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
+    a = wv * v_ref
+    C = np.swapaxes(a, -1, -2) @ v_cur
+    R = umeyama_rotation(C)
+    M = np.swapaxes(wv * v_cur, -1, -2) @ v_cur
+    tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
+    c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
+    spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
     valid = spread > MIN_DIRECTION_SPREAD
     # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
-    Rw = np.einsum("...ij,...nj->...ni", R, w_cur)
-    q = np.cross(v_ref, w_ref - Rw)
-    A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.einsum("...ni,...nj->...ij", wv * v_ref, v_ref)
+    Rw = w_cur @ np.swapaxes(R, -1, -2)
+    q = _cross(v_ref, w_ref - Rw)
+    A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.swapaxes(a, -1, -2) @ v_ref
     b = np.sum(wv * q, axis=-2)
     A_safe = np.where(valid[..., None, None], A, np.eye(3))
-    t = np.linalg.solve(A_safe, b[..., None])[..., 0]
+    t = _solve3(A_safe, b)
     t = np.where(valid[..., None], t, 0.0)
     R = np.where(valid[..., None, None], R, np.eye(3))
-    Rv = np.einsum("...ij,...nj->...ni", R, v_cur)
+    Rv = v_cur @ np.swapaxes(R, -1, -2)
+    Rw = np.where(valid[..., None, None], Rw, w_cur)
     rv = v_ref - Rv
-    rw = w_ref - Rw - np.cross(t[..., None, :], Rv)
+    rw = w_ref - Rw - _cross(t[..., None, :], Rv)
     res = np.sqrt(np.mean(np.sum(rv * rv + rw * rw, axis=-1), axis=-1) / 2.0)
-    del n
     return PoseEstimate(R, t, valid, spread, res)
 
 

@@ -53,20 +53,42 @@ def exp(rotvec) -> np.ndarray:
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * K2
 
 
+#: above this angle (rad) :func:`log` uses scipy's quaternion route (robust near π)
+_NEAR_PI = np.pi - 1e-2
+
+
+def _sin_cos(R):
+    """``2 sin θ · u`` (vee of R − Rᵀ) and ``cos θ`` of rotation matrices."""
+    a = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    return a, c
+
+
 def log(R) -> np.ndarray:
     """Rotation vector ``θu`` (radians, θ ∈ [0, π]) of rotation matrices ``(..., 3, 3) -> (..., 3)``.
 
-    At θ = π the axis sign is arbitrary (both are valid); the result is continuous elsewhere.
+    ``θ = atan2(|vee(R − Rᵀ)|/2, (tr R − 1)/2)`` (accurate at every angle) and
+    ``u = vee(R − Rᵀ) / (2 sin θ)``; within 0.01 rad of π, where that axis is ill-conditioned,
+    it goes through scipy's quaternion conversion. At θ = π the axis sign is arbitrary.
     """
     R = as_array("R", R, (3, 3))
-    flat = R.reshape(-1, 3, 3)
-    out = Rotation.from_matrix(flat).as_rotvec()
-    return out.reshape(R.shape[:-2] + (3,))
+    a, c = _sin_cos(R)
+    s2 = np.linalg.norm(a, axis=-1)  # 2 sin θ
+    th = np.arctan2(0.5 * s2, c)
+    # θ / (2 sin θ), with its Taylor series 1/2 + θ²/12 near zero
+    small = th < 1e-4
+    k = np.where(small, 0.5 + th * th / 12.0, th / np.where(small, 1.0, s2))
+    out = a * k[..., None]
+    near = th > _NEAR_PI
+    if np.any(near):
+        out[near] = Rotation.from_matrix(R[near].reshape(-1, 3, 3)).as_rotvec()
+    return out
 
 
 def angle(R) -> np.ndarray:
-    """Rotation angle θ ∈ [0, π] (radians) of ``(..., 3, 3)`` matrices."""
-    return np.linalg.norm(log(R), axis=-1)
+    """Rotation angle θ ∈ [0, π] (radians) of ``(..., 3, 3)`` matrices (atan2 form, accurate near 0 and π)."""
+    a, c = _sin_cos(np.asarray(R, dtype=float))
+    return np.arctan2(0.5 * np.linalg.norm(a, axis=-1), c)
 
 
 def angle_between(R_a, R_b) -> np.ndarray:

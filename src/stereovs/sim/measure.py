@@ -22,7 +22,7 @@ from stereovs.sim import noise as rnd
 @dataclass(frozen=True)
 class Visibility:
     """Per run ``(B,)``: all end points in front of both cameras / inside both images;
-    ``conditioning (B, n)`` of each line with the true rig; end points in pixels
+    ``conditioning (B, n)`` of each line with the true rig (None when not computed); end points in pixels
     ``px_left, px_right (B, n, 2, 2)``; ``tracking_lost (B,)``: set by image measurers when
     the tracker lost a line (None for ideal lines)."""
 
@@ -37,11 +37,16 @@ class Visibility:
 def rig_frame_segments(T_obj_rig, seg_obj) -> np.ndarray:
     """Object segments ``(B|1, n, 2, 3)`` in the rig frame for rig poses ``T_obj_rig (B, 4, 4)``."""
     T_rig_obj = se3.inverse(T_obj_rig)
-    R, t = T_rig_obj[:, None, None, :3, :3], T_rig_obj[:, None, None, :3, 3]
-    return np.einsum("bneij,bnej->bnei", R, seg_obj) + t
+    B = T_rig_obj.shape[0]
+    seg_obj = np.asarray(seg_obj, float)
+    n = seg_obj.shape[-3]
+    X = seg_obj.reshape(seg_obj.shape[0], 2 * n, 3) @ np.swapaxes(T_rig_obj[:, :3, :3], -1, -2)
+    return (X + T_rig_obj[:, None, :3, 3]).reshape(B, n, 2, 3)
 
 
-def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop) -> Visibility:
+def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop, with_conditioning: bool = True) -> Visibility:
+    """Visibility of the segments in the true cameras (``with_conditioning=False`` skips the
+    per-line conditioning, which the loop gets from the reconstruction anyway)."""
     X = rig_frame_segments(T_obj_rig, seg_obj)
     in_front = np.ones(X.shape[0], bool)
     in_image = np.ones(X.shape[0], bool)
@@ -53,6 +58,8 @@ def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop) -> Visibility:
         in_image &= np.all(cam.in_image(px, stop.image_margin_px), axis=(1, 2))
         pxs.append(px)
     in_image &= in_front
+    if not with_conditioning:
+        return Visibility(in_front, in_image, None, pxs[0], pxs[1])
     with np.errstate(invalid="ignore", divide="ignore"):
         pl = rig.left.interpretation_plane(_lines_or_nan(pxs[0]))
         pr = rig.right.interpretation_plane(_lines_or_nan(pxs[1]))
@@ -106,7 +113,7 @@ def measure(
     stop,
 ) -> tuple[Observation, Visibility]:
     """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`."""
-    vis = visibility(true_rig, T_obj_rig, seg_obj, stop)
+    vis = visibility(true_rig, T_obj_rig, seg_obj, stop, with_conditioning=False)
     fits = []
     for ci, px in enumerate((vis.px_left, vis.px_right)):
         ok = np.isfinite(px).all(axis=(-1, -2))
