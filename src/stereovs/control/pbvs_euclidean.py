@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.control.base import ControlLaw, LawOutput, Observation, OptionSpec
+from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.geometry import pose, pose_refine, so3
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
-from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, line_through, sample_segment
+from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import noise as rnd
 

@@ -14,9 +14,9 @@ tracker lost a line). It validates its own ``[measurement]`` table (``validate_t
 
 from __future__ import annotations
 
-import importlib
 
 from stereovs.errors import ConfigError
+from stereovs.sim._registry import load_registered
 from stereovs.sim.measure import measure
 
 MEASURERS = {
@@ -47,13 +47,7 @@ class LineMeasurer:
 
 
 def measurer_class(mode: str, source: str = "<scenario>"):
-    if mode not in MEASURERS:
-        raise ConfigError(f"{source}: measurement.mode: unknown mode {mode!r}; available: {', '.join(MEASURERS)}")
-    mod, _, cls = MEASURERS[mode].partition(":")
-    try:
-        return getattr(importlib.import_module(mod), cls)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"{source}: measurement.mode: {mode!r} is not available in this installation ({exc})") from None
+    return load_registered(MEASURERS, mode, "measurement.mode", source)
 
 
 def make_measurer(sc, model_rig, target, keys):

@@ -23,12 +23,11 @@ safety outcome that stops that run (e.g. ``joint_limit``). Plants are batch-firs
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereovs.errors import ConfigError
+from stereovs.sim._registry import load_registered
 from stereovs.geometry import se3
 
 
@@ -72,13 +71,7 @@ PLANTS = {
 
 
 def plant_class(model: str, source: str = "<scenario>"):
-    if model not in PLANTS:
-        raise ConfigError(f"{source}: robot.model: unknown model {model!r}; available: {', '.join(PLANTS)}")
-    mod, _, cls = PLANTS[model].partition(":")
-    try:
-        return getattr(importlib.import_module(mod), cls)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"{source}: robot.model: {model!r} is not available in this installation ({exc})") from None
+    return load_registered(PLANTS, model, "robot.model", source)
 
 
 def make_plant(sc, T_obj_rig):
