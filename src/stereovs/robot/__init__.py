@@ -6,8 +6,13 @@
 * :mod:`~stereovs.robot.ik` — :func:`solve_ik`, Levenberg–Marquardt with restarts;
 * :mod:`~stereovs.robot.control` — damped least squares, joint-speed saturation and
   joint-limit clamping (:func:`rate_step`, :class:`StepRecord`);
-* :mod:`~stereovs.robot.safety` — :class:`SafetyLayer` between any law and any robot;
-* :mod:`~stereovs.robot.protocol` — the :class:`Robot` protocol and :class:`SimulatedArm`.
+* :mod:`~stereovs.robot.safety` — :class:`SafetyLayer` between any law and any robot, and
+  :class:`BatchSafetyLayer`, the same checks for B runs in lockstep;
+* :mod:`~stereovs.robot.protocol` — the :class:`Robot` protocol and :class:`SimulatedArm`;
+* :mod:`~stereovs.robot.sim_plant` — :class:`ViperPlant`, the arm in the simulator's loop
+  (``[robot] model = "viper650"``), imported on demand by :mod:`stereovs.sim.plant`;
+* :mod:`~stereovs.robot.mujoco_scene` — the rendered 3D mode (``[measurement] mode =
+  "mujoco"``, optional extra ``stereovs[mujoco]``), imported on demand.
 
 Conventions: ``T_a_b`` maps frame-b coordinates to frame a; twists ``(V, Ω)`` are body
 twists of the rig, ``T_world_rig ← T_world_rig · exp(τ dt)``; ``T_base_rig(q) =
@@ -29,6 +34,8 @@ from stereovs.robot.ik import IKError, IKResult, solve_ik
 from stereovs.robot.models import viper650, viper850
 from stereovs.robot.protocol import Robot, SimulatedArm
 from stereovs.robot.safety import (
+    BatchDecision,
+    BatchSafetyLayer,
     BoxWorkspace,
     Outcome,
     SafetyConfig,
@@ -40,6 +47,8 @@ from stereovs.robot.safety import (
 
 __all__ = [
     "DEFAULT_RIG_OFFSET_M",
+    "BatchDecision",
+    "BatchSafetyLayer",
     "BoxWorkspace",
     "DHRobot",
     "IKError",

@@ -387,3 +387,257 @@ def _require(context: SafetyContext, name: str, setting: str):
     if v is None:
         raise StereovsError(f"SafetyLayer.filter: context.{name} is required because SafetyConfig.{setting} is set")
     return v
+
+
+# ------------------------------------------------------------------------------------------
+# batch-first version (the simulator's plant: B runs in lockstep)
+# ------------------------------------------------------------------------------------------
+#: the stop outcomes in the order :class:`BatchSafetyLayer` checks them (same as SafetyLayer)
+STOP_ORDER = (Outcome.NON_FINITE_COMMAND, Outcome.WATCHDOG, Outcome.FEATURE_LOST, Outcome.LOW_QUALITY,
+              Outcome.SINGULAR, Outcome.JOINT_LIMIT, Outcome.WORKSPACE)
+
+
+@dataclass(frozen=True)
+class BatchDecision:
+    """Result of :meth:`BatchSafetyLayer.filter` for ``B`` runs.
+
+    ``command (B, 6)`` twists to send (zero where stopped); ``outcome (B,)`` object array of
+    :class:`Outcome` string values (``"ok"``, ``"speed_limited"``, ``"accel_limited"`` or a stop
+    name); ``stopped (B,)``; ``speed_scale (B,)`` factor of the Cartesian speed limit (1 = not
+    limited); ``accel_scale (B,)`` factor applied to the change of command (1 = not limited);
+    ``qd (B, n)`` the joint velocity (rad/s) the arm executes for this command — DLS and joint
+    speed saturation, zero where stopped — or None without a robot.
+    """
+
+    command: np.ndarray
+    outcome: np.ndarray
+    stopped: np.ndarray
+    speed_scale: np.ndarray
+    accel_scale: np.ndarray
+    qd: np.ndarray | None = None
+
+
+def _batch_values(name, v, B, dtype=float):
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=dtype)
+    try:
+        return np.broadcast_to(a, (B,)).copy()
+    except ValueError:
+        raise StereovsError(f"BatchSafetyLayer: {name} must be a scalar or have shape ({B},), got {a.shape}") from None
+
+
+@dataclass
+class BatchSafetyLayer:
+    """The :class:`SafetyLayer` for ``batch`` runs in lockstep, with no Python loop over runs.
+
+    Same checks, order, outcome names and limits as :meth:`SafetyLayer.filter` (a test holds
+    them equal run by run); the per-run state — previous command for the acceleration limit,
+    latched stop — is kept in arrays. Stops zero the command; runs outside ``active`` are
+    left untouched (command zero, outcome ``"ok"``, state unchanged).
+
+    The work is split so that a simulated arm can reuse what it computes anyway:
+    :meth:`limit_commands` (command and measurement checks, speed and acceleration limits),
+    then :meth:`crossings` (joint-limit and workspace predictions from the joints and rig
+    positions the arm would reach), then :meth:`commit` (state update). :meth:`filter` runs
+    the three with the DLS + saturation prediction of :class:`SafetyLayer`.
+    """
+
+    config: SafetyConfig
+    batch: int
+    robot: DHRobot | None = None
+    rate_config: RateControlConfig = field(default_factory=RateControlConfig)
+    T_world_base: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self):
+        if not isinstance(self.config, SafetyConfig):
+            raise ConfigError(f"BatchSafetyLayer.config: expected a SafetyConfig, got {self.config!r}")
+        if isinstance(self.batch, bool) or not isinstance(self.batch, (int, np.integer)) or self.batch < 1:
+            raise ConfigError(f"BatchSafetyLayer.batch: expected an integer ≥ 1, got {self.batch!r}")
+        T = np.asarray(self.T_world_base, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ConfigError(f"BatchSafetyLayer.T_world_base: expected a finite 4×4 transform, got shape {T.shape}")
+        self.T_world_base = T
+        self.batch = int(self.batch)
+        self.reset()
+
+    def reset(self, mask=None) -> None:
+        """Forget the previous commands and release latched stops (of the runs in ``mask``)."""
+        if mask is None:
+            self._previous = np.zeros((self.batch, 6))
+            self._latched = np.full(self.batch, "", dtype=object)
+        else:
+            m = np.asarray(mask, bool)
+            self._previous[m] = 0.0
+            self._latched[m] = ""
+
+    @property
+    def previous_command(self) -> np.ndarray:
+        """The last commands let through, ``(B, 6)`` (zero after a stop or reset)."""
+        return self._previous.copy()
+
+    @property
+    def latched(self) -> np.ndarray:
+        """The latched stop of each run (``""`` = none), ``(B,)``."""
+        return self._latched.copy()
+
+    # ------------------------------------------------------------------------------------
+    def limit_commands(self, commands, *, time_s, last_measurement_time_s=None, n_features=None, quality=None,
+                       singular=None, condition_number=None, active=None):
+        """Checks that need no kinematics, then the speed and acceleration limits.
+
+        ``commands (B, 6)`` rig twists (m/s, rad/s); the other inputs are scalars or ``(B,)``
+        arrays with the meaning of :class:`SafetyContext` fields (a check whose input is None
+        while its threshold is set raises, as in :class:`SafetyLayer`). Returns
+        ``(command (B, 6), outcome (B,), speed_scale (B,), accel_scale (B,))`` — the
+        command is zero and the outcome a stop name where a check stopped the run.
+        """
+        cfg, B = self.config, self.batch
+        tw = np.asarray(commands, dtype=float)
+        if tw.shape != (B, 6):
+            raise StereovsError(f"BatchSafetyLayer: commands must have shape ({B}, 6), got {tw.shape}")
+        act = np.ones(B, bool) if active is None else np.asarray(active, bool)
+        outcome = np.full(B, "", dtype=object)
+
+        def stop(mask, name):
+            outcome[(outcome == "") & act & mask] = name
+
+        stop(self._latched != "", "latched")
+        stop(~np.all(np.isfinite(tw), axis=1), Outcome.NON_FINITE_COMMAND.value)
+        if cfg.watchdog_timeout_s is not None:
+            last = _batch_values("last_measurement_time_s", np.nan if last_measurement_time_s is None
+                                 else last_measurement_time_s, B)
+            age = _batch_values("time_s", time_s, B) - last
+            stop(~np.isfinite(age) | (age > cfg.watchdog_timeout_s), Outcome.WATCHDOG.value)
+        if cfg.min_features is not None:
+            if n_features is None:
+                raise StereovsError("BatchSafetyLayer: n_features is required because SafetyConfig.min_features is set")
+            stop(_batch_values("n_features", n_features, B) < cfg.min_features, Outcome.FEATURE_LOST.value)
+        if cfg.min_quality is not None:
+            if quality is None:
+                raise StereovsError("BatchSafetyLayer: quality is required because SafetyConfig.min_quality is set")
+            stop(~(_batch_values("quality", quality, B) >= cfg.min_quality), Outcome.LOW_QUALITY.value)
+        if singular is not None:
+            stop(_batch_values("singular", singular, B, bool), Outcome.SINGULAR.value)
+        if cfg.max_condition_number is not None and condition_number is not None:
+            stop(~(_batch_values("condition_number", condition_number, B) <= cfg.max_condition_number),
+                 Outcome.SINGULAR.value)
+        latched = outcome == "latched"
+        outcome[latched] = self._latched[latched]
+        stopped = outcome != ""
+        tw = np.where(stopped[:, None] | ~act[:, None], 0.0, tw)
+
+        scale = np.ones(B)
+        lin, ang = np.linalg.norm(tw[:, :3], axis=1), np.linalg.norm(tw[:, 3:], axis=1)
+        if cfg.max_linear_speed_m_s is not None:
+            over = lin > cfg.max_linear_speed_m_s
+            scale = np.where(over, np.minimum(scale, cfg.max_linear_speed_m_s / np.where(over, lin, 1.0)), scale)
+        if cfg.max_angular_speed_rad_s is not None:
+            over = ang > cfg.max_angular_speed_rad_s
+            scale = np.where(over, np.minimum(scale, cfg.max_angular_speed_rad_s / np.where(over, ang, 1.0)), scale)
+        tw = tw * scale[:, None]
+        delta = tw - self._previous
+        ds = np.ones(B)
+        dl, da = np.linalg.norm(delta[:, :3], axis=1), np.linalg.norm(delta[:, 3:], axis=1)
+        if cfg.max_linear_accel_m_s2 is not None:
+            cap = cfg.max_linear_accel_m_s2 * cfg.dt_s
+            ds = np.where(dl > cap, np.minimum(ds, cap / np.where(dl > cap, dl, 1.0)), ds)
+        if cfg.max_angular_accel_rad_s2 is not None:
+            cap = cfg.max_angular_accel_rad_s2 * cfg.dt_s
+            ds = np.where(da > cap, np.minimum(ds, cap / np.where(da > cap, da, 1.0)), ds)
+        ds = np.where(stopped | ~act, 1.0, ds)  # a stop is immediate
+        tw = np.where((ds < 1.0)[:, None], self._previous + ds[:, None] * delta, tw)
+        ok = act & ~stopped
+        outcome[ok] = Outcome.OK.value
+        outcome[ok & (scale < 1.0)] = Outcome.SPEED_LIMITED.value
+        outcome[ok & (ds < 1.0)] = Outcome.ACCEL_LIMITED.value
+        outcome[~act] = Outcome.OK.value
+        return tw, outcome, np.where(act, scale, 1.0), ds
+
+    def joint_limit_violations(self, q, q_next) -> np.ndarray:
+        """True where ``q_next (B, n)`` is past ``[q_min + margin, q_max − margin]`` and not closer
+        to the allowed range than ``q (B, n)`` (a joint already out may move back)."""
+        if self.robot is None:
+            raise StereovsError("BatchSafetyLayer: the joint-limit check needs a robot")
+        lo = self.robot.lower + self.config.joint_margin
+        hi = self.robot.upper - self.config.joint_margin
+        out_now = np.maximum(lo - q, 0.0) + np.maximum(q - hi, 0.0)
+        out_next = np.maximum(lo - q_next, 0.0) + np.maximum(q_next - hi, 0.0)
+        return np.any((out_next > 0) & (out_next >= out_now), axis=-1)
+
+    def workspace_violations(self, p_now, p_next) -> np.ndarray:
+        """True where the rig origin ``p_next (B, 3)`` (world, m) is outside the workspace and not
+        closer to it than ``p_now``; all False without a workspace."""
+        ws = self.config.workspace
+        if ws is None:
+            return np.zeros(np.shape(p_now)[0], bool)
+        v_now, v_next = ws.violation(p_now), ws.violation(p_next)
+        return (v_next > 0) & (v_next >= v_now)
+
+    def crossings(self, outcome, *, q=None, q_next=None, p_now=None, p_next=None, active=None) -> np.ndarray:
+        """Mark ``joint_limit`` then ``workspace`` stops in ``outcome (B,)`` (a copy) for the runs not
+        stopped yet; skips the joint check when ``q`` is None and the workspace check when no
+        workspace is configured."""
+        out = np.asarray(outcome, dtype=object).copy()
+        act = np.ones(out.shape[0], bool) if active is None else np.asarray(active, bool)
+        free = act & ~np.isin(out, [o.value for o in STOP_ORDER])
+        if q is not None:
+            jl = free & self.joint_limit_violations(q, q_next)
+            out[jl] = Outcome.JOINT_LIMIT.value
+            free &= ~jl
+        if self.config.workspace is not None:
+            if p_now is None or p_next is None:
+                raise StereovsError("BatchSafetyLayer: the workspace check needs the rig positions p_now and p_next")
+            out[free & self.workspace_violations(p_now, p_next)] = Outcome.WORKSPACE.value
+        return out
+
+    def commit(self, command, outcome, active=None) -> None:
+        """Remember the commands let through (zero where stopped) and latch new stops."""
+        act = np.ones(self.batch, bool) if active is None else np.asarray(active, bool)
+        stopped = np.isin(np.asarray(outcome, dtype=object), [o.value for o in STOP_ORDER])
+        self._previous = np.where(act[:, None], np.where(stopped[:, None], 0.0, command), self._previous)
+        if self.config.latch:
+            self._latched = np.where(act & stopped & (self._latched == ""), outcome, self._latched)
+
+    # ------------------------------------------------------------------------------------
+    def filter(self, commands, *, time_s, last_measurement_time_s=None, n_features=None, quality=None,
+               singular=None, condition_number=None, q=None, T_world_rig=None, active=None) -> BatchDecision:
+        """All checks for ``B`` runs, as :meth:`SafetyLayer.filter` does for one.
+
+        With a robot, ``q (B, n)`` is required and the executed joint velocity is predicted by
+        DLS and saturation (returned as ``qd``); the rig pose for the workspace check is
+        ``T_world_rig (B, 4, 4)`` if given, else forward kinematics of ``q``, and its prediction
+        is ``T_world_rig · exp(τ dt_s)``.
+        """
+        cfg, B = self.config, self.batch
+        act = np.ones(B, bool) if active is None else np.asarray(active, bool)
+        tw, outcome, scale, ds = self.limit_commands(
+            commands, time_s=time_s, last_measurement_time_s=last_measurement_time_s, n_features=n_features,
+            quality=quality, singular=singular, condition_number=condition_number, active=act)
+        qd = None
+        q_now = q_next = None
+        T = None
+        if self.robot is not None:
+            if q is None:
+                raise StereovsError("BatchSafetyLayer.filter: q is required when the layer has a robot")
+            q_now = as_joint_array("q", q, self.robot.n_joints)
+            T_base, J = self.robot.fk_jacobian_rig(q_now)
+            qd, _, _, _ = resolve_rate(J, tw, self.rate_config)
+            qd, _ = saturate_joint_speeds(qd, self.robot.speed_limits * self.rate_config.speed_fraction)
+            q_next = q_now + qd * cfg.dt_s
+            T = self.T_world_base @ T_base
+        p_now = p_next = None
+        if cfg.workspace is not None:
+            if T_world_rig is not None:
+                T = np.asarray(T_world_rig, dtype=float)
+            if T is None:
+                raise StereovsError("BatchSafetyLayer.filter: the workspace check needs T_world_rig (or q and a robot)")
+            p_now = T[:, :3, 3]
+            p_next = (T @ se3.exp(tw * cfg.dt_s))[:, :3, 3]
+        outcome = self.crossings(outcome, q=q_now, q_next=q_next, p_now=p_now, p_next=p_next, active=act)
+        stopped = np.isin(outcome, [o.value for o in STOP_ORDER])
+        tw = np.where(stopped[:, None], 0.0, tw)
+        if qd is not None:
+            qd = np.where(stopped[:, None] | ~act[:, None], 0.0, qd)
+        self.commit(tw, outcome, act)
+        return BatchDecision(tw, outcome, stopped, np.where(stopped, 0.0, scale), ds, qd)
