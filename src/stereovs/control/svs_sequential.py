@@ -21,10 +21,14 @@ position, and the rig origin moves on a straight line with ``e_V(k+1) = (1 − �
 (when the rotation phase ended exactly).
 
 Phase switch (per run, in the law's state): the translation phase starts when
-``‖e_Ω‖ ≤ switch_tolerance · ‖e_Ω(0)‖`` (relative to the first iteration), or when ``‖e_Ω‖``
-has not improved on its best value by 1 % for ``switch_patience`` iterations (the noise floor
-with noisy images). There is no way back to the rotation phase: a rotation error left at the
-switch stays (the thesis's remark on Fig. 4.8).
+``‖e_Ω‖ ≤ switch_tolerance · ‖e_Ω(0)‖`` (relative to the first iteration), or when the rotation
+task has stopped decreasing — the noise floor with noisy images: with ``P = switch_patience``,
+the mean of ``‖e_Ω‖`` over the last P iterations is above ``max(0.9, √ρ)`` times its mean over
+the P before, ``ρ = (1 − λ_Ω)^P`` being the noise-free ratio (gains per iteration; 0.20 for
+λ_Ω = 0.15, P = 10). The 0.9 floor keeps slow stretches of a large rotation (the least-squares
+law is not exactly exponential far from the goal) from being taken for the noise floor.
+There is no way back to the rotation phase: a rotation error left at the switch stays (the
+thesis's remark on Fig. 4.8).
 
 What the law uses: image lines and the rig model only (``M_r = K_r R_r`` of the stereovs left
 camera, the thesis's H∞ and the images ``K t`` of the rig origin for the scale constraints).
@@ -57,9 +61,8 @@ from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
 from stereovs.geometry import so3
 
-#: Relative improvement of the best ‖e_Ω‖ that resets the patience counter.
-MIN_IMPROVEMENT = 0.01
-
+#: Window-mean ratio of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
+STALL_RATIO = 0.9
 
 def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
     """``(s*_Ω, s*_V)`` of the target's image lines; ConfigError if a target line is degenerate."""
@@ -105,7 +108,7 @@ class SVSSequential(ControlLaw):
             float, 1e-8, "start the translation phase when ‖e_Ω‖ ≤ this × ‖e_Ω‖ at the first iteration (relative, > 0, < 1)"
         ),
         "switch_patience": OptionSpec(
-            int, 10, "also start it when ‖e_Ω‖ has not improved by 1 % for this many iterations (noise floor)"
+            int, 10, "window P (iterations): also start it when the mean ‖e_Ω‖ over P iterations stops decreasing (noise floor)"
         ),
         "rank_tolerance": OptionSpec(
             float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× is below this (near-parallel lines)"
@@ -128,8 +131,7 @@ class SVSSequential(ControlLaw):
             "phase": np.zeros(batch, dtype=int),  # 0 rotation, 1 translation
             "rotation_task0": np.full(batch, np.nan),  # ‖e_Ω‖ at the first iteration
             "task0": np.full(batch, np.nan),  # ‖(e_Ω, e_V)‖ at the first iteration
-            "best": np.full(batch, np.inf),  # best ‖e_Ω‖ so far
-            "stall": np.zeros(batch, dtype=int),  # iterations without a 1 % improvement
+            "recent": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # last 2P values of ‖e_Ω‖
         }
 
     def step(self, obs: Observation, state):
@@ -145,10 +147,14 @@ class SVSSequential(ControlLaw):
         # --- phase bookkeeping (per run) ---
         tol = self.opts["switch_tolerance"]
         e0 = np.where(np.isfinite(state["rotation_task0"]), state["rotation_task0"], nO)
-        improved = nO < (1.0 - MIN_IMPROVEMENT) * state["best"]
-        best = np.where(improved, nO, state["best"])
-        stall = np.where(improved, 0, state["stall"] + 1)
-        switch = (nO <= tol * e0) | (stall >= self.opts["switch_patience"])
+        P = self.opts["switch_patience"]
+        recent = np.concatenate([state["recent"][:, 1:], nO[:, None]], axis=1)
+        full = np.all(np.isfinite(recent), axis=1)
+        m_old = np.mean(np.where(full[:, None], recent[:, :P], 0.0), axis=1)
+        m_new = np.mean(np.where(full[:, None], recent[:, P:], 0.0), axis=1)
+        rho = max(1.0 - self.gains.rotation, 0.0) ** P
+        stalled = full & (m_new > max(STALL_RATIO, np.sqrt(rho)) * m_old)
+        switch = (nO <= tol * e0) | stalled
         phase = np.where((state["phase"] == 1) | switch, 1, 0)
         rot = phase == 0
 
@@ -166,7 +172,7 @@ class SVSSequential(ControlLaw):
         t0 = np.where(np.isfinite(state["task0"]), state["task0"], out.task_norm)
         tn = np.where(rot, t0 * (1.0 + p), out.task_norm)
         out = replace(out, task_norm=np.where(out.singular, np.inf, tn))
-        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "best": best, "stall": stall}
+        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent}
         return out, new_state
 
 
