@@ -131,8 +131,8 @@ class Camera:
         v = np.asarray(v, dtype=float)
         w = np.asarray(w, dtype=float)
         l = w @ self._A.T + v @ self._B.T
-        n = np.hypot(l[..., 0], l[..., 1])
-        scale = np.maximum(np.linalg.norm(w, axis=-1), np.linalg.norm(v, axis=-1))
+        n = np.sqrt(l[..., 0] * l[..., 0] + l[..., 1] * l[..., 1])
+        scale = np.maximum(np.abs(w).max(axis=-1), np.abs(v).max(axis=-1))
         bad = ~(n > 1e-12 * np.maximum(scale, 1e-300) / max(self.K[0, 0], self.K[1, 1]))
         if on_degenerate == "raise" and np.any(bad):
             raise GeometryError(

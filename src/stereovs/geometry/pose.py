@@ -25,6 +25,9 @@ import numpy as np
 
 from stereovs.errors import PoseError
 from stereovs.geometry._check import as_array
+from stereovs.geometry._vec import cross as _cross
+from stereovs.geometry._vec import det3 as _det3
+from stereovs.geometry._vec import solve3 as _solve3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
@@ -63,28 +66,6 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
     except ValueError:
         raise PoseError(f"pose from lines: shapes do not match: {shapes}") from None
     return v_ref, w_ref, v_cur, w_cur
-
-
-def _cross(a, b):
-    """Cross product of ``(..., 3)`` arrays (faster than np.cross for many small vectors)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _det3(M):
-    """Determinants of ``(..., 3, 3)`` matrices (triple product)."""
-    return np.sum(M[..., 0, :] * _cross(M[..., 1, :], M[..., 2, :]), axis=-1)
-
-
-def _solve3(A, b):
-    """Solve ``A x = b`` for ``(..., 3, 3)`` matrices by Cramer's rule (A well conditioned)."""
-    c0 = _cross(A[..., 1, :], A[..., 2, :])
-    c1 = _cross(A[..., 2, :], A[..., 0, :])
-    c2 = _cross(A[..., 0, :], A[..., 1, :])
-    det = np.sum(A[..., 0, :] * c0, axis=-1)
-    # inverse = [c0 c1 c2] / det (columns), since A · [c0 c1 c2] = det · I
-    return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
 
 
 def _adjugate_t(X):

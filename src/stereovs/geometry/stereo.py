@@ -15,6 +15,7 @@ import numpy as np
 from stereovs.errors import ReconstructionError
 from stereovs.geometry import so3
 from stereovs.geometry._check import check_mode
+from stereovs.geometry._vec import cross, norm
 from stereovs.geometry.camera import Camera, intrinsics
 
 #: Default minimum sine of the angle between the two interpretation planes.
@@ -87,15 +88,15 @@ class StereoRig:
         pr = self.right.interpretation_plane(l_right)
         nl, dl = pl[..., :3], pl[..., 3:]
         nr, dr = pr[..., :3], pr[..., 3:]
-        v = np.cross(nl, nr)
+        v = cross(nl, nr)
         w = dl * nr - dr * nl
-        s = np.linalg.norm(v, axis=-1)
+        s = norm(v)
         with np.errstate(invalid="ignore", divide="ignore"):
-            cond = s / (np.linalg.norm(nl, axis=-1) * np.linalg.norm(nr, axis=-1))
+            cond = s / (norm(nl) * norm(nr))
             valid = np.isfinite(cond) & (cond > min_conditioning)
             # orientation: moment about the left centre must agree with n_l
             c = self.left.center
-            sign = np.sign(np.sum(nl * (w - np.cross(c, v)), axis=-1))
+            sign = np.sign(np.sum(nl * (w - cross(c, v)), axis=-1))
             k = np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
         cond = np.where(np.isfinite(cond), cond, 0.0)
         return LineReconstruction(v * k[..., None], w * k[..., None], cond, valid)

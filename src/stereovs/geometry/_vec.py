@@ -1,0 +1,32 @@
+"""Small vector kernels for ``(..., 3)`` arrays, faster than their numpy generics on many small vectors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cross(a, b) -> np.ndarray:
+    """Cross product of ``(..., 3)`` arrays (broadcast)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def norm(a) -> np.ndarray:
+    """Euclidean norm over the last axis."""
+    return np.sqrt(np.einsum("...i,...i->...", a, a))
+
+
+def det3(M) -> np.ndarray:
+    """Determinants of ``(..., 3, 3)`` matrices (triple product of the rows)."""
+    return np.sum(M[..., 0, :] * cross(M[..., 1, :], M[..., 2, :]), axis=-1)
+
+
+def solve3(A, b) -> np.ndarray:
+    """Solve ``A x = b`` for ``(..., 3, 3)`` matrices by Cramer's rule (A well conditioned)."""
+    c0 = cross(A[..., 1, :], A[..., 2, :])
+    c1 = cross(A[..., 2, :], A[..., 0, :])
+    c2 = cross(A[..., 0, :], A[..., 1, :])
+    det = np.sum(A[..., 0, :] * c0, axis=-1)
+    # inverse = [c0 c1 c2] / det (columns), since A · [c0 c1 c2] = det · I
+    return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
