@@ -74,7 +74,7 @@ def _at_goal(r):
     assert r.reached_goal.all()
     assert r.final_rotation_error_deg.max() < 1e-6
     assert r.final_translation_error_m.max() < 1e-6
-    assert r.final_joint_errors_deg.max() < 1e-4
+    assert np.all(r.final_joint_errors_deg < 1e-4)
 
 
 def _flipped_axes(name):
@@ -324,6 +324,28 @@ def test_joint_task_is_independent_of_the_rig_motion(name):
     r = engine.simulate(sc, *_starts(STARTS_ONE[:1] if name == ONE else STARTS_TWO[:1])[:1], sc.joints_desired[None])
     _at_goal(r)
     assert np.abs(r.history["joint_rates"]).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", [ONE, TWO])
+def test_rig_moves_as_for_the_rigid_object(name):
+    """§3.6.2: "the system has the same behaviour in the case of articulated object and the case
+    of rigid object": the rig's velocities equal those of pbvs-euclidean servoing the rigid
+    object frozen at the desired joint angles (L1, L2), from the same start."""
+    import importlib.resources
+
+    sc = scenario.load(name)
+    data = tomllib.loads((importlib.resources.files("stereovs") / "scenarios" / f"{name}.toml").read_text())
+    seg = sc.object.segments_at(sc.joints_desired[None])[0][:2]
+    data["object"]["lines"] = seg.tolist()
+    del data["articulated"]
+    data["law"] = "pbvs-euclidean"
+    rigid = engine.simulate(scenario.from_dict(data))
+    art = engine.simulate(sc)
+    _at_goal(rigid)
+    _at_goal(art)
+    n = int(rigid.iterations[0])  # the articulated task also holds e_ψ: it stops a few iterations later
+    assert n <= art.iterations[0] <= n + 10
+    np.testing.assert_allclose(art.history["twist"][:n], rigid.history["twist"][:n], atol=1e-12)
 
 
 def test_printed_rodrigues_drags_the_rig():
