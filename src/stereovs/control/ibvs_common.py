@@ -20,8 +20,10 @@ A subclass defines its feature: per line and camera a ``k``-vector ``s``, its er
 
 Option ``interaction``: ``"current"`` (default, what §4.2 does: the matrix is rebuilt at each
 iteration from the observers ``v̂, ŵ``), ``"desired"`` (constant ``L(s*, Z*)``) or ``"mean"``
-(``½(L + L*)``). ViSP's default (desired, computed once) is a trap here: far from the goal the
-constant matrix describes the wrong motion and the loop can leave the images or stall.
+(``½(L + L*)``). ViSP's default (desired, computed once) is a trap for the image-line features:
+far from the goal the constant matrix describes the wrong motion and, from 30–60° starts, ~8 %
+more runs lose the object out of an image than with the current matrix (measured in
+``docs/laws/ibvs.md``; for the stereo matrix of eq. 4.4 the desired and mean forms did better).
 
 IBVS has no rotation/translation split of the task; ``rotation_task_norm`` and
 ``translation_task_norm`` report ``‖Ω‖/λ_Ω`` and ``‖V‖/λ_V``, the two halves of the
@@ -59,7 +61,7 @@ def finite_lines(v, w, valid):
     return np.where(ok, v, [0.0, 0.6, 0.8]), np.where(ok, w, [1.0, 0.0, 0.0])
 
 
-def solve(L, e, valid_rows, gains, rcond):
+def solve(L, e, valid_rows, rcond):
     """``x = L⁺ e`` per run with rows masked; returns ``(x (B, 6), singular (B,))``.
 
     ``L (B, m, 6)``, ``e (B, m)``, ``valid_rows (B, m)``. Non-finite entries in valid rows make
@@ -125,7 +127,7 @@ class IBVSLaw(ControlLaw):
         rows = np.broadcast_to(obs.valid[:, :, None, None], e.shape).reshape(B, -1)
         Ls = stacking.stack(L)
         es = stacking.stack_task(e)
-        x, singular = solve(Ls, es, rows, self.gains, self.opts["rcond"])
+        x, singular = solve(Ls, es, rows, self.opts["rcond"])
         V = -self.gains.translation * x[:, :3]
         W = -self.gains.rotation * x[:, 3:]
         task = np.where(rows, es, np.nan)
