@@ -576,8 +576,8 @@ class BatchSafetyLayer:
 
     def crossings(self, outcome, *, q=None, q_next=None, p_now=None, p_next=None, active=None) -> np.ndarray:
         """Mark ``joint_limit`` then ``workspace`` stops in ``outcome (B,)`` (a copy) for the runs not
-        stopped yet; skips the joint check when ``q`` is None and the workspace check when no
-        workspace is configured."""
+        stopped yet; skips the joint check when ``q`` is None and the workspace check when
+        ``p_now`` is None or no workspace is configured."""
         out = np.asarray(outcome, dtype=object).copy()
         act = np.ones(out.shape[0], bool) if active is None else np.asarray(active, bool)
         free = act & ~np.isin(out, [o.value for o in STOP_ORDER])
@@ -585,9 +585,9 @@ class BatchSafetyLayer:
             jl = free & self.joint_limit_violations(q, q_next)
             out[jl] = Outcome.JOINT_LIMIT.value
             free &= ~jl
-        if self.config.workspace is not None:
-            if p_now is None or p_next is None:
-                raise StereovsError("BatchSafetyLayer: the workspace check needs the rig positions p_now and p_next")
+        if self.config.workspace is not None and p_now is not None:
+            if p_next is None:
+                raise StereovsError("BatchSafetyLayer: the workspace check needs the predicted rig positions p_next")
             out[free & self.workspace_violations(p_now, p_next)] = Outcome.WORKSPACE.value
         return out
 

@@ -441,9 +441,12 @@ class ViperPlant:
         from stereovs.sim.plant import PlantStep
 
         act = np.asarray(active, bool)
+        # before the first observe() there is no measurement: no lines, no quality (a stop, never a pass)
+        never = self._n_lines is None
         tw, outcome, sp_scale, ac_scale = self.safety.limit_commands(
             np.asarray(twist, float), time_s=self.time_s, last_measurement_time_s=self._last_meas_time,
-            n_features=self._n_lines, quality=self._quality, active=act)
+            n_features=np.zeros(self.B) if never else self._n_lines,
+            quality=np.zeros(self.B) if never else self._quality, active=act)
         qd, smin, lam, manip = resolve_rate(self._J, tw, self.rate)
         qd, j_scale = saturate_joint_speeds(qd, self._qd_max)
         q_pred = self.q + qd * dt
