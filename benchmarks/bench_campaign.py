@@ -1,0 +1,172 @@
+"""Campaign throughput: run-steps per second of every registered law, batched against one run
+at a time, measured in the same process.
+
+A *run-step* is one control iteration of one run (a measurement, the law, the integration);
+only the steps of runs still active count (the engine keeps finished runs masked in the
+batch, and that cost is charged to the batched figure).
+
+For each law ``run()`` samples start poses with the campaign sampler (rotation 0–20° about
+the object centroid, translation 0–0.05 m, noise-free, no calibration error) on the law's
+scenario: ``fig3_4_euclidean`` (3 lines) for ``pbvs-euclidean``; for the others the law's own
+built-in perfect-integrator scenario (its thesis configuration; noise-free and
+calibration-error-free ones preferred, and noise and calibration errors are switched off
+anyway), or ``fig3_4_euclidean`` (with as many of its lines as the law takes) when the law has
+none. ``per_law`` says which scenario and how many lines. Then, timing only the simulation:
+
+* ``batched`` — :func:`stereovs.sim.engine.simulate` on ``batch`` runs at once in this
+  process, ``record=False``;
+* ``naive`` — the baseline: the *same* engine and law called with ``B = 1``, one run after
+  the other in a Python loop over the first ``naive_runs`` runs (set-up of each call
+  included, as a per-run script would pay it). ``batched_matches_naive`` checks that those
+  runs end with the same status and iteration count in the batch.
+
+``campaign_run_steps_per_s`` is the end-to-end throughput of the campaign runner
+(:func:`stereovs.campaign.runner.run_campaign`, local engine, one worker process per core,
+pool start-up included; ``--quick``: a few runs in this process, a smoke test only) on ``campaign_runs`` runs of ``pbvs-euclidean``;
+``naive_run_steps_per_s`` the naive loop of the same law; ``campaign_speedup_vs_naive`` their
+ratio. ``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is
+asserted anywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+import tomllib
+
+import numpy as np
+
+from stereovs.campaign import runner, sampling, spec
+from stereovs.control import registry
+from stereovs.sim import engine, scenario
+
+REFERENCE_LAW = "pbvs-euclidean"
+REFERENCE_SCENARIO = "fig3_4_euclidean"
+START = {"rotation_deg": [0.0, 20.0], "translation_m": [0.0, 0.05], "rotation_center": "object"}
+NOISE_FREE = {"noise": {"pixel": 0.0},
+              "calibration_error": {"rotation_deg": [0, 0, 0], "translation_mm": [0, 0, 0], "focal_px": [0, 0],
+                                    "principal_point_px": [[0, 0], [0, 0]]}}
+
+
+def _scenario_for(law: str) -> str:
+    """The scenario a law is benchmarked on (see the module docstring)."""
+    if law == REFERENCE_LAW:
+        return REFERENCE_SCENARIO
+    own = []
+    for name in scenario.builtin_names():
+        data = tomllib.loads((scenario.builtin_dir() / f"{name}.toml").read_text(encoding="utf-8"))
+        if data.get("law") != law or data.get("robot", {}).get("model", "none") != "none":
+            continue
+        if data.get("measurement", {}).get("mode", "lines") != "lines":
+            continue
+        penalty = sum(w in name for w in ("noise", "calibration", "local_minimum"))
+        own.append((penalty, name))
+    return min(own)[1] if own else REFERENCE_SCENARIO
+
+
+def _case(law: str):
+    camp = spec.from_dict({"laws": [law], "scenario": _scenario_for(law), "start": START, **NOISE_FREE},
+                          source=f"<bench {law}>", name="bench")
+    case = camp.cases[0]
+    return camp, case, case.scenario()
+
+
+def _best(fn, repeats: int):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict:
+    """Batched and naive run-steps per second of one law."""
+    camp, case, sc = _case(law)
+    st = sampling.sample_starts(sc, camp.start, case.rotation_center_m, camp.seed, np.arange(batch))
+    ids = np.flatnonzero(st.found)
+    T = st.T_rig_obj_initial[ids]
+    engine.simulate(sc, T[:1], run_ids=ids[:1], record=False)  # warm-up (imports, caches)
+    t_b, res = _best(lambda: engine.simulate(sc, T, run_ids=ids, record=False), repeats)
+    steps_b = int(res.iterations.sum())
+    k = min(naive_runs, ids.size)
+
+    def naive():
+        out = []
+        for i in range(k):
+            out.append(engine.simulate(sc, T[i:i + 1], run_ids=ids[i:i + 1], record=False))
+        return out
+
+    t_n, singles = _best(naive, repeats)
+    steps_n = int(sum(int(r.iterations.sum()) for r in singles))
+    same = all(str(r.status[0]) == str(res.status[i]) and int(r.iterations[0]) == int(res.iterations[i])
+               for i, r in enumerate(singles))
+    b_rate = steps_b / t_b if t_b > 0 else float("nan")
+    n_rate = steps_n / t_n if t_n > 0 and steps_n else float("nan")
+    statuses, counts = np.unique(np.asarray(res.status).astype(str), return_counts=True)
+    return {
+        "scenario": _scenario_for(law),
+        "lines": len(case.lines),
+        "batch": int(ids.size),
+        "mean_iterations": float(res.iterations.mean()) if ids.size else 0.0,
+        "statuses": {str(s): int(c) for s, c in zip(statuses, counts)},
+        "batched_run_steps_per_s": b_rate,
+        "naive_runs": k,
+        "naive_run_steps_per_s": n_rate,
+        "speedup_vs_naive": b_rate / n_rate if np.isfinite(n_rate) and n_rate > 0 else None,
+        "batched_matches_naive": bool(same),
+    }
+
+
+def measure_runner(runs: int, chunk_runs: int, workers: int | None = None) -> dict:
+    """End-to-end run-steps per second of the campaign runner on ``pbvs-euclidean``."""
+    camp = spec.from_dict({"laws": [REFERENCE_LAW], "scenario": REFERENCE_SCENARIO, "start": START, "runs": runs,
+                           "chunk_runs": chunk_runs, **NOISE_FREE}, source="<bench campaign>", name="bench")
+    opts = runner.RunOptions(workers=workers, progress=False)
+    with tempfile.TemporaryDirectory(prefix="stereovs-bench-") as tmp:
+        t = time.perf_counter()
+        res = runner.run_campaign(camp, tmp, opts, write_report=False)
+        wall = time.perf_counter() - t
+    return {"runs": runs, "chunk_runs": chunk_runs, "workers": opts.n_workers, "engine": res.engine.get("mode"),
+            "run_steps": res.run_steps_computed, "wall_s": wall,
+            "run_steps_per_s": res.run_steps_computed / wall if wall > 0 else float("nan")}
+
+
+def run(quick: bool = False, laws: list[str] | None = None) -> dict:
+    batch, naive_runs, repeats = (16, 1, 1) if quick else (1000, 10, 1)
+    names = laws or registry.names()
+    per_law, notes = {}, []
+    for law in names:
+        try:
+            per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
+        except Exception as exc:  # a law being written may not run yet: say so, keep the others
+            notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(6000, 1000)
+    ref = per_law.get(REFERENCE_LAW, {})
+    naive = ref.get("naive_run_steps_per_s", float("nan"))
+    out = {
+        "campaign_run_steps_per_s": camp["run_steps_per_s"],
+        "naive_run_steps_per_s": naive,
+        "campaign_speedup_vs_naive": camp["run_steps_per_s"] / naive if naive and np.isfinite(naive) else None,
+        "batched_run_steps_per_s": ref.get("batched_run_steps_per_s"),
+        "batched_speedup_vs_naive": ref.get("speedup_vs_naive"),
+        "campaign_runner": camp,
+        "campaign_law": REFERENCE_LAW,
+        "campaign_baseline": "naive: the same engine and law with B = 1, one run after the other in a Python loop "
+                             "(per-call set-up included), same process",
+        "per_law": per_law,
+        "notes": notes,
+        "quick": quick,
+        "cpus": os.cpu_count(),
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(quick="--quick" in sys.argv[1:]), indent=2))
