@@ -2,7 +2,8 @@
 
 A line fixes 4 of the rig's 6 DOF, so success is judged on the line itself: the object line
 transformed with the true final rig pose must equal the desired line (direction and moment
-errors < 1e-6). The simulator's 6-DOF ``reached_goal`` is expected to be false."""
+errors < 1e-6). These laws declare ``goal = "lines"``: the simulator's ``reached_goal`` checks
+the ground-truth line, and the 6-DOF rig pose stays free along the 2 unobservable DOF."""
 
 import numpy as np
 import pytest
@@ -183,13 +184,15 @@ def test_the_line_converges_to_its_desired_coordinates_from_several_starts(name,
     assert list(res.status) == ["converged"] * 4
     ev, ew = line_errors(sc, _final_T(res))
     assert np.all(ev < 1e-6) and np.all(ew < 1e-6)
-    # the two unobservable DOF are left free: the 6-DOF ground-truth goal is (in general) not reached
-    assert not res.reached_goal.all()
+    # reached_goal judges the line (goal = "lines"); the two unobservable DOF are left free,
+    # so the 6-DOF rig pose is (in general) not the desired one
+    assert res.reached_goal.all()
+    assert np.max(res.final_translation_error_m) > 1e-3
 
 
 def test_3r1t_exponential_decrease_and_decoupling(sc3):
     res = engine.simulate(sc3)
-    assert res.status[0] == "converged" and not res.reached_goal[0]
+    assert res.status[0] == "converged" and res.reached_goal[0] and res.final_translation_error_m[0] > 1e-3
     ev, ew = line_errors(sc3, _final_T(res))
     assert ev[0] < 1e-9 and ew[0] < 1e-9
     tr = res.history["translation_task_norm"][:80, 0]
@@ -212,7 +215,7 @@ def test_3r1t_exponential_decrease_and_decoupling(sc3):
 
 def test_2r2t_runs_in_two_phases(sc2):
     res = engine.simulate(sc2)
-    assert res.status[0] == "converged" and not res.reached_goal[0]
+    assert res.status[0] == "converged" and res.reached_goal[0] and res.final_translation_error_m[0] > 1e-3
     ev, ew = line_errors(sc2, _final_T(res))
     assert ev[0] < 1e-9 and ew[0] < 1e-9
     V = np.linalg.norm(res.history["twist"][:, 0, :3], axis=1)
@@ -279,7 +282,8 @@ def test_scenarios_run_to_their_expected_outcome(name):
     assert sc.meta["figure"] and sc.meta["thesis_outcome"] and "reached_goal" in sc.meta["description"]
     res = engine.simulate(sc)
     assert res.status[0] == "converged"
-    assert not res.reached_goal[0]  # expected: a 6-DOF criterion for a 4-DOF task
+    assert res.reached_goal[0]  # the line reached its goal (goal = "lines")
+    assert res.final_line_direction_error[0] == pytest.approx(line_errors(sc, _final_T(res))[0][0], abs=1e-12)
     ev, ew = line_errors(sc, _final_T(res))
     tol = 5e-3 if sc.noise.pixel > 0 else 1e-6
     assert ev[0] < tol and ew[0] < tol

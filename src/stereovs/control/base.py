@@ -135,7 +135,10 @@ class ControlLaw(ABC):
     implement :meth:`step` (and :meth:`initial_state` if they keep per-run state).
 
     ``min_lines`` / ``max_lines`` state how many object lines the law needs; ``articulated``
-    whether it drives object joints.
+    whether it drives object joints. ``goal`` says what the law can bring to the goal, which
+    the simulator's ground-truth ``reached_goal`` checks: ``"pose"`` (the full 6-DOF rig pose)
+    or ``"lines"`` (the object lines at their desired Plücker coordinates — e.g. one line fixes
+    only 4 DOF; sliding along it and turning about it stay free).
     """
 
     name: ClassVar[str] = ""
@@ -145,6 +148,7 @@ class ControlLaw(ABC):
     min_lines: ClassVar[int] = 2
     max_lines: ClassVar[int | None] = None
     articulated: ClassVar[bool] = False
+    goal: ClassVar[str] = "pose"
 
     def __init__(self, target: Target, rig: StereoRig, gains: Gains = Gains(), options: Mapping[str, Any] | None = None):
         self.target = target

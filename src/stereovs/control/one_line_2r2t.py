@@ -35,8 +35,8 @@ far, for the stall rule) and ``stall`` (iterations without improvement).
 
 The task is the full line error ``e = (w − w*, v − v*)`` in both phases, so the stop rule
 only declares convergence when the line is at its desired coordinates. As for every one-line
-law, the rig's own pose is only determined up to the 2 unobservable DOF: the simulator's
-6-DOF ``reached_goal`` is in general false even when the line has converged.
+law, the rig's own pose is only determined up to the 2 unobservable DOF: the law declares
+``goal = "lines"``, so the simulator's ``reached_goal`` judges the ground-truth line.
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ STALL_IMPROVEMENT = 0.05
 
 class OneLine2R2T(ControlLaw):
     name = "one-line-2r2t"
+    goal = "lines"  # one line fixes 4 DOF: reached_goal checks the line, not the 6-DOF pose
     summary = "one-line object, sequential: Ω = −λ v × v* (phase 1), then V = λ v × (w − w*) (phase 2)"
     thesis_ref = "§3.5.4–3.5.5, eq. 3.19–3.20"
     min_lines = 1

@@ -23,8 +23,8 @@ and translation are fully decoupled.
 
 Goal: the *line* at its desired coordinates (``v = v*``, ``ŵ = ŵ*``, ``d = d*``, i.e.
 ``w = w*``); the task is zero exactly there. The rig's own pose is only determined up to the
-2 unobservable DOF, so the simulator's 6-DOF ``reached_goal`` is in general false even when
-the line has converged; judge by the task (or by the ground-truth line). ``V·v = 0`` and the
+2 unobservable DOF, so the law declares ``goal = "lines"``: the simulator's ``reached_goal``
+judges the ground-truth line, not the 6-DOF pose. ``V·v = 0`` and the
 rotation about ``v`` is used to align ``ŵ``, so the rig neither slides along the line nor
 needs to.
 
@@ -52,6 +52,7 @@ def binormal(v, w, min_distance: float):
 
 class OneLine3R1T(ControlLaw):
     name = "one-line-3r1t"
+    goal = "lines"  # one line fixes 4 DOF: reached_goal checks the line, not the 6-DOF pose
     summary = "one-line object, 3 DOF rotation on (v, ŵ) and 1 DOF translation on d (decoupled)"
     thesis_ref = "§3.5.1, eq. 3.18"
     min_lines = 1

@@ -9,9 +9,13 @@ Outcomes (``docs/simulator.md``), checked after every measurement, first match w
 ``feature_lost`` (an end point leaves an image or comes too close to a camera), ``singular``
 (a line not reconstructable, or the law's matrix singular), ``diverged`` (task grew by
 ``divergence_factor`` or became non-finite), ``converged`` (task below tolerance, or settled
-at ≤ ``settled_ratio`` of its initial norm), ``local_minimum`` (settled above that),
+at a mean ≤ ``settled_ratio`` of its initial norm with noisy measurements — the noise floor —
+or ≤ 1e-6 of it with ideal ones — the numerical floor), ``local_minimum`` (settled above),
 ``max_iterations``. Independently, ``reached_goal`` compares the *ground-truth* rig pose with
-the desired one — a task that converges at the wrong pose says so.
+the desired one — a task that converges at the wrong pose says so. For laws whose ``goal``
+is ``"lines"`` (one-line objects: 4 DOF), it compares the true final object lines with the
+desired ones instead (direction within ``2 sin(goal_rotation/2)``, moment within
+``goal_translation_m``); the line errors are reported for every law.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 
 from stereovs.control import registry
 from stereovs.control.base import Target
-from stereovs.geometry import se3, so3
+from stereovs.geometry import plucker, se3, so3
 from stereovs.sim import noise as rnd
 from stereovs.sim.measurement import make_measurer
 from stereovs.sim.plant import make_plant
@@ -48,6 +52,9 @@ class BatchResult:
     initial_rotation_error_deg: np.ndarray
     initial_translation_error_m: np.ndarray
     path_length_m: np.ndarray
+    final_line_direction_error: np.ndarray | None = None
+    final_line_moment_error_m: np.ndarray | None = None
+    goal: str = "pose"
     history: dict = field(default_factory=dict)
 
     def run_summary(self, i: int = 0) -> dict:
@@ -64,6 +71,9 @@ class BatchResult:
             "initial_rotation_error_deg": float(self.initial_rotation_error_deg[i]),
             "initial_translation_error_m": float(self.initial_translation_error_m[i]),
             "path_length_m": float(self.path_length_m[i]),
+            "goal": self.goal,
+            "final_line_direction_error": float(self.final_line_direction_error[i]),
+            "final_line_moment_error_m": float(self.final_line_moment_error_m[i]),
         }
 
 
@@ -108,6 +118,11 @@ def simulate(
     state = law.initial_state(B)
     stop = sc.stop
     T = se3.inverse(T0)  # T_obj_rig
+    # With noisy measurements the task settles at the noise floor (≤ settled_ratio × initial).
+    # With ideal lines an exact law decays to the numerical floor: settling anywhere above
+    # 1e-6 × the initial task is a stall (a local minimum), not convergence.
+    noisy = sc.noise.pixel > 0 or sc.measurement.get("mode", "lines") != "lines"
+    settle_ratio = stop.settled_ratio if noisy else min(stop.settled_ratio, 1e-6)
     plant = make_plant(sc, T)
     measurer = make_measurer(sc, model_rig, target, keys)
     T_des = sc.T_rig_obj_desired
@@ -144,6 +159,7 @@ def simulate(
         div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0, 1e-12)) | pose_bad
         conv = tn < stop.task_tolerance
         settled = np.zeros(B, bool)
+        m_new = tn
         if it >= 2 * W:
             idx_new = [(it - j) % (2 * W) for j in range(W)]
             idx_old = [(it - W - j) % (2 * W) for j in range(W)]
@@ -153,7 +169,7 @@ def simulate(
         code = np.where(plant_outcome != "", plant_outcome, "")
         for mask, name in (
             (lost, "feature_lost"), (sing, "singular"), (div, "diverged"), (conv, "converged"),
-            (settled & (tn <= stop.settled_ratio * e0), "converged"), (settled, "local_minimum"),
+            (settled & (m_new <= settle_ratio * e0), "converged"), (settled, "local_minimum"),
         ):
             code = np.where((code == "") & mask, name, code)
         newly = active & (code != "")
@@ -199,7 +215,20 @@ def simulate(
         q = q + jr * sc.dt
         iters += run
     joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
-    reached = (final["rot"] <= stop.goal_rotation_deg) & (final["tr"] <= stop.goal_translation_m)
+    # ground truth of the lines: the true final object lines against the desired ones
+    q_fin = final["q"] if k else None
+    v_o, w_o = sc.object.lines_at(q_fin)
+    T_cur_obj = se3.inverse(T)
+    v_c, w_c = plucker.transform(T_cur_obj[:, None, :3, :3], T_cur_obj[:, None, :3, 3], v_o, w_o)
+    q_des = sc.joints_desired[None] if k else None
+    v_do, w_do = sc.object.lines_at(q_des)
+    v_d, w_d = plucker.transform(T_des[:3, :3], T_des[:3, 3], v_do[0], w_do[0])
+    dir_err = np.max(np.linalg.norm(v_c - v_d, axis=-1), axis=-1)
+    mom_err = np.max(np.linalg.norm(w_c - w_d, axis=-1), axis=-1)
+    if law.goal == "lines":
+        reached = (dir_err <= 2 * np.sin(np.deg2rad(stop.goal_rotation_deg) / 2)) & (mom_err <= stop.goal_translation_m)
+    else:
+        reached = (final["rot"] <= stop.goal_rotation_deg) & (final["tr"] <= stop.goal_translation_m)
     if k:
         reached &= np.all(joint_err <= stop.goal_rotation_deg, axis=1)
     history = {key: np.stack(val) for key, val in hist.items()} if record else {}
@@ -218,5 +247,8 @@ def simulate(
         initial_rotation_error_deg=final["rot0"],
         initial_translation_error_m=final["tr0"],
         path_length_m=path,
+        final_line_direction_error=dir_err,
+        final_line_moment_error_m=mom_err,
+        goal=law.goal,
         history=history,
     )

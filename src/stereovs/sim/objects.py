@@ -102,9 +102,12 @@ class ObjectModel:
         return np.stack([T[:, i, :3, :3] @ j.axis for i, j in enumerate(self.joints)], axis=1) if self.joints else np.zeros((T.shape[0], 0, 3))
 
     def check_joint_axes(self) -> None:
-        """Each joint axis must be perpendicular to the first line of the two links it joins (§3.6.4)."""
-        v, _ = self.lines_at(np.zeros((1, self.n_joints)))
+        """Each joint axis must be perpendicular to, and meet, the first line of the two links it
+        joins (§3.6.4): the joint angle is then measured from the lines, and the axis through
+        their closest points."""
+        v, w = self.lines_at(np.zeros((1, self.n_joints)))
         for i, j in enumerate(self.joints):
+            av, aw = plucker.from_point_direction(j.point, j.axis)
             for link in (i, i + 1):
                 idx = np.flatnonzero(self.link_of_line == link)
                 if idx.size == 0:
@@ -114,6 +117,12 @@ class ObjectModel:
                     raise ConfigError(
                         f"articulated.joints[{i}]: the axis must be perpendicular to line {idx[0]} "
                         f"(|cos| = {c:.3g}); the thesis's joint law needs it (§3.6.4)"
+                    )
+                gap = float(plucker.distance(av, aw, v[0, idx[0]], w[0, idx[0]]))
+                if gap > 1e-6:
+                    raise ConfigError(
+                        f"articulated.joints[{i}]: the axis through {j.point.tolist()} misses line {idx[0]} "
+                        f"by {gap:.3g} m; it must meet the lines it joins"
                     )
 
 

@@ -117,10 +117,11 @@ class CalibrationError:
 class StopSpec:
     """Stop rule and success criterion (``docs/simulator.md``).
 
-    ``converged``: task norm < ``task_tolerance``, or the task has settled (mean over the last
-    ``settle_window`` iterations improved by less than ``settle_improvement`` relative to the
-    window before) at ≤ ``settled_ratio`` × its initial value. Settled above that:
-    ``local_minimum``. ``diverged``: task > ``divergence_factor`` × initial, or non-finite.
+    ``converged``: task norm < ``task_tolerance``, or — with noisy measurements — the task has
+    settled (mean over the last ``settle_window`` iterations improved by less than
+    ``settle_improvement`` relative to the window before) at a mean ≤ ``settled_ratio`` × its
+    initial value (with ideal lines: ≤ min(``settled_ratio``, 1e-6), the numerical floor).
+    Settled above that: ``local_minimum``. ``diverged``: task > ``divergence_factor`` × initial, or non-finite.
     ``feature_lost``: an end point leaves an image (``image_margin_px``) or comes closer than
     ``min_depth_m`` to a camera. ``singular``: a line's conditioning ≤ ``min_conditioning`` or
     the law's matrix is singular. ``reached_goal``: ground-truth rig pose within
