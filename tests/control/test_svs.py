@@ -355,7 +355,8 @@ def test_calibration_errors_with_taught_features():
     r = engine.simulate(scenario.load("fig4_9_svs_decoupled", errs), record=False)
     assert r.status[0] == "converged" and r.final_rotation_error_deg[0] < 1e-4 and r.final_translation_error_m[0] < 1e-6
     r = engine.simulate(scenario.load("fig4_7_svs_sequential", errs), record=False)
-    assert r.status[0] == "converged" and r.final_rotation_error_deg[0] > 0.5
+    assert r.status[0] in ("converged", "local_minimum")  # settles, with a residual task
+    assert not r.reached_goal[0] and r.final_rotation_error_deg[0] > 0.5
 
 
 # --- degenerate inputs -------------------------------------------------------------------------

@@ -23,9 +23,11 @@ position, and the rig origin moves on a straight line with ``e_V(k+1) = (1 − �
 Phase switch (per run, in the law's state): the translation phase starts when
 ``‖e_Ω‖ ≤ switch_tolerance · ‖e_Ω(0)‖`` (relative to the first iteration), or when the rotation
 task has stopped decreasing — the noise floor with noisy images: with ``P = switch_patience``,
-the mean of ``‖e_Ω‖`` over the last P iterations is above ``max(0.9, √ρ)`` times its mean over
-the P before, ``ρ = (1 − λ_Ω)^P`` being the noise-free ratio (gains per iteration; 0.20 for
-λ_Ω = 0.15, P = 10). The 0.9 floor keeps slow stretches of a large rotation (the least-squares
+the geometric mean of ``‖e_Ω‖`` over the last P iterations is above ``max(0.9, √ρ)`` times its
+geometric mean over the P before, ``ρ = (1 − λ_Ω)^P`` being the noise-free ratio (gains per
+iteration; 0.20 for λ_Ω = 0.15, P = 10), or ``‖e_Ω‖`` rose in at least 40 % of the last
+2P − 1 steps (noise: a noise-free rotation phase decreases at every step). Geometric means,
+because the noise floor of ``‖e_Ω‖`` is heavy-tailed. The 0.9 floor keeps slow stretches of a large rotation (the least-squares
 law is not exactly exponential far from the goal) from being taken for the noise floor.
 There is no way back to the rotation phase: a rotation error left at the switch stays (the
 thesis's remark on Fig. 4.8).
@@ -43,8 +45,13 @@ stop the run before the translation phase. So in phase 0 the law reports
 ``task_norm = ‖e(0)‖ · (1 + p)``: ``‖e(0)‖`` the full task norm at the first iteration and
 ``p = log(‖e_Ω‖ / θ) / log(1 / switch_tolerance)`` clipped to [0, 1] (``θ`` the switch
 threshold) the fraction of the rotation phase still to go — it decreases linearly from
-``2‖e(0)‖`` to ``‖e(0)‖`` on a noise-free run. ``rotation_task_norm`` and
-``translation_task_norm`` are always the true ``‖e_Ω‖`` and ``‖e_V‖``.
+``2‖e(0)‖`` to ``‖e(0)‖`` on a noise-free run. In the translation phase it reports
+``σ ‖(e_Ω, e_V)‖`` with ``σ = min(1, N_switch / ‖e‖_switch)`` fixed at the switch
+(``N_switch`` the phase-0 value at that iteration), so that the reported norm does not jump up
+when ``‖e_V‖`` has grown during the rotation (a jump would look like a plateau as well).
+``σ = 1`` unless the translation task grew while the rig turned; the task tolerance then
+applies to ``σ‖e‖``. ``rotation_task_norm`` and ``translation_task_norm`` are always the true
+``‖e_Ω‖`` and ``‖e_V‖``.
 
 Units: ``s_Ω`` is ``M_r v / m`` (1/pixel scale), ``s_V = M_r⁻ᵀ w`` (metres/pixel); twist in
 m and rad per unit time.
@@ -61,7 +68,7 @@ from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
 from stereovs.geometry import so3
 
-#: Window-mean ratio of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
+#: Ratio of window geometric means of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
 STALL_RATIO = 0.9
 
 def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
@@ -132,6 +139,7 @@ class SVSSequential(ControlLaw):
             "rotation_task0": np.full(batch, np.nan),  # ‖e_Ω‖ at the first iteration
             "task0": np.full(batch, np.nan),  # ‖(e_Ω, e_V)‖ at the first iteration
             "recent": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # last 2P values of ‖e_Ω‖
+            "scale": np.ones(batch),  # σ of the translation-phase stop-rule norm
         }
 
     def step(self, obs: Observation, state):
@@ -150,10 +158,13 @@ class SVSSequential(ControlLaw):
         P = self.opts["switch_patience"]
         recent = np.concatenate([state["recent"][:, 1:], nO[:, None]], axis=1)
         full = np.all(np.isfinite(recent), axis=1)
-        m_old = np.mean(np.where(full[:, None], recent[:, :P], 0.0), axis=1)
-        m_new = np.mean(np.where(full[:, None], recent[:, P:], 0.0), axis=1)
-        rho = max(1.0 - self.gains.rotation, 0.0) ** P
-        stalled = full & (m_new > max(STALL_RATIO, np.sqrt(rho)) * m_old)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            logs = np.log(np.where(full[:, None], np.maximum(recent, 1e-300), 1.0))
+        l_old = np.mean(logs[:, :P], axis=1)
+        l_new = np.mean(logs[:, P:], axis=1)
+        rho = max(1.0 - self.gains.rotation, 1e-12) ** P
+        rises = np.sum(np.diff(np.where(full[:, None], recent, 0.0), axis=1) > 0, axis=1)
+        stalled = full & ((l_new - l_old > np.log(max(STALL_RATIO, np.sqrt(rho)))) | (rises >= max(4 * (2 * P - 1) // 10, 1)))
         switch = (nO <= tol * e0) | stalled
         phase = np.where((state["phase"] == 1) | switch, 1, 0)
         rot = phase == 0
@@ -168,11 +179,17 @@ class SVSSequential(ControlLaw):
         out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)
         with np.errstate(invalid="ignore", divide="ignore"):
             p = np.log(nO / (tol * e0)) / np.log(1.0 / tol)
-        p = np.where(rot & np.isfinite(p), np.clip(p, 0.0, 1.0), 0.0)
+        p = np.where(np.isfinite(p), np.clip(p, 0.0, 1.0), 0.0)
         t0 = np.where(np.isfinite(state["task0"]), state["task0"], out.task_norm)
-        tn = np.where(rot, t0 * (1.0 + p), out.task_norm)
+        # at the switch: scale the translation-phase norm down so that it does not jump up
+        just = (state["phase"] == 0) & ~rot
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sigma_new = np.minimum(1.0, t0 * (1.0 + p) / out.task_norm)
+        sigma_new = np.where(np.isfinite(sigma_new) & (sigma_new > 0), sigma_new, 1.0)
+        sigma = np.where(just, sigma_new, state["scale"])
+        tn = np.where(rot, t0 * (1.0 + p), sigma * out.task_norm)
         out = replace(out, task_norm=np.where(out.singular, np.inf, tn))
-        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent}
+        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent, "scale": sigma}
         return out, new_state
 
 
