@@ -8,9 +8,9 @@ undistorted pixels), its polarity and a lost flag. Each :meth:`~StereoLineTracke
    or, without them, the last measured segments;
 2. measures all lines of both images in one batch (:func:`stereovs.vision.track.track_lines`,
    edge points undistorted before the fit when the calibration has lens distortion);
-3. tries to recover every line lost in an image by re-detection (LSD) in a window around its
-   prediction, association (:func:`stereovs.vision.associate.match_segments`) and a new
-   measurement;
+3. tries to recover every line lost in an image (except lines hidden by the given occluders)
+   by re-detection (LSD) in a window around its prediction, association
+   (:func:`stereovs.vision.associate.match_segments`) and a new measurement;
 4. reconstructs the 3D lines (:meth:`StereoRig.reconstruct`) and their 3D end points (the
    left segment's end rays meet the 3D line).
 
@@ -151,16 +151,22 @@ class StereoLineTracker:
         return self.lenses[k].distort(seg) if self._distorted else seg
 
     # --- start-up ----------------------------------------------------------------------
-    def initialise(self, img_left, img_right, model_segments=None, *, max_distance: float = 30.0) -> StereoLines:
+    def initialise(self, img_left, img_right, model_segments=None, *, max_distance: float = 30.0,
+                   model_image_segments=None, polarity=None, occluders=None) -> StereoLines:
         """Start (or restart) tracking from full-image detection.
 
-        Without ``model_segments``: detected segments of both images are matched by epipolar
-        overlap, orientation, polarity and depth (:func:`associate.match_stereo`), and every
-        pair (the ``max_lines`` longest) becomes a tracked line, oriented with the brighter
-        side positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
-        frame): each projected model edge is associated with a detection within
-        ``max_distance`` px in each image, and keeps the model's orientation and index; model
-        lines without a detection start lost.
+        Without a model: detected segments of both images are matched by epipolar overlap,
+        orientation, polarity and depth (:func:`associate.match_stereo`), and every pair (the
+        ``max_lines`` longest) becomes a tracked line, oriented with the brighter side
+        positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
+        frame) or ``model_image_segments = (left (M, 2, 2), right (M, 2, 2))`` (its predicted
+        segments in each image, ideal pixels, e.g. the two silhouettes of a rod, which are not
+        the images of one 3D segment): each predicted edge is associated with a detection
+        within ``max_distance`` px in each image, and keeps the model's orientation and index;
+        model lines without a detection start lost. ``polarity = (left (M,), right (M,))``:
+        the known polarity of each model edge relative to its orientation (+1 brighter on the
+        positive side, −1 darker, 0 estimated from the first frame; default 0).
+        ``occluders``: as in :meth:`update`, for the first measurement.
         """
         gl, gr = self._gray_pair(img_left, img_right)
         cfg = self.config
@@ -169,7 +175,7 @@ class StereoLineTracker:
             # detection in raw images; refinement in ideal pixels
             d = det.detect(g, self.detector, min_length=self.min_length, refine=False)
             dets.append(d)
-        if model_segments is None:
+        if model_segments is None and model_image_segments is None:
             segs, pols = [], []
             for k, g in enumerate((gl, gr)):
                 m = track_lines(g, dets[k].endpoints, np.zeros(len(dets[k])), config=cfg,
@@ -185,8 +191,11 @@ class StereoLineTracker:
             n = len(li)
             self._reset(segs[0][li], segs[1][l2r[li]], np.ones(n), np.ones(n))
         else:
-            pred = self._project(model_segments)
+            pred = self._project(model_segments) if model_image_segments is None else self._image_segments(model_image_segments)
             M = len(pred[0])
+            pol = [np.zeros(M), np.zeros(M)] if polarity is None else [np.broadcast_to(np.asarray(p, float), (M,)).copy() for p in polarity]
+            if len(pol) != 2 or any(np.any(~np.isin(p, (-1.0, 0.0, 1.0))) for p in pol):
+                raise GeometryError("initialise: polarity must be (left (M,), right (M,)) with values in {+1, 0, −1}")
             segs = [np.full((M, 2, 2), np.nan), np.full((M, 2, 2), np.nan)]
             for k in range(2):
                 dk = self.lenses[k].undistort(dets[k].endpoints)
@@ -195,19 +204,37 @@ class StereoLineTracker:
                     e = dk[p2d[i]]
                     u = pred[k][i, 1] - pred[k][i, 0]
                     segs[k][i] = e if np.dot(e[1] - e[0], u) >= 0 else e[::-1]
-            self._reset(segs[0], segs[1], np.zeros(M), np.zeros(M))
+            self._reset(segs[0], segs[1], pol[0], pol[1])
             self.lost = ~(np.all(np.isfinite(segs[0].reshape(M, 4)), -1) & np.all(np.isfinite(segs[1].reshape(M, 4)), -1))
             for k in range(2):
                 self.segments[k] = np.where(np.isfinite(segs[k]), segs[k], pred[k])
-        return self.update(gl, gr)
+        return self.update(gl, gr, occluders=occluders)
+
+    def _image_segments(self, pair) -> list[np.ndarray]:
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            raise GeometryError("image segments must be a pair (left (M, 2, 2), right (M, 2, 2)) in ideal pixels")
+        out = [np.asarray(p, float) for p in pair]
+        if any(p.ndim != 3 or p.shape[1:] != (2, 2) for p in out) or out[0].shape != out[1].shape:
+            raise GeometryError(f"image segments must be two arrays (M, 2, 2) of equal M, got {[p.shape for p in out]}")
+        return [p.copy() for p in out]
 
     # --- tracking ----------------------------------------------------------------------
-    def update(self, img_left, img_right, predicted_lines=None) -> StereoLines:
-        """Track every line in a new stereo pair; ``predicted_lines (M, 2, 3)`` optional 3D segments."""
+    def update(self, img_left, img_right, predicted_lines=None, *, predicted_segments=None, occluders=None) -> StereoLines:
+        """Track every line in a new stereo pair.
+
+        Prediction: ``predicted_lines (M, 2, 3)`` 3D segments (rig frame), or
+        ``predicted_segments = (left (M, 2, 2), right (M, 2, 2))`` segments in each image (ideal
+        pixels), or neither: the last measured segments. ``occluders = (left, right)``: per
+        image a sequence of ``M`` items, None or convex polygons ``(Q, V, 2)`` (ideal pixels)
+        that hide that line (e.g. the predicted outlines of the object's other parts):
+        samples near them are skipped (:func:`stereovs.vision.track.track_lines`).
+        """
         gl, gr = self._gray_pair(img_left, img_right)
         M = self.n_lines
-        if predicted_lines is not None:
-            pred = self._project(predicted_lines)
+        if predicted_lines is not None and predicted_segments is not None:
+            raise GeometryError("update: give predicted_lines or predicted_segments, not both")
+        if predicted_lines is not None or predicted_segments is not None:
+            pred = self._project(predicted_lines) if predicted_segments is None else self._image_segments(predicted_segments)
             if len(pred[0]) != M:
                 raise GeometryError(f"update: {len(pred[0])} predicted lines for {M} tracked lines")
         else:
@@ -215,14 +242,20 @@ class StereoLineTracker:
         raw = np.concatenate([self._raw(0, pred[0]), self._raw(1, pred[1])])
         pol = np.concatenate(self.polarity)
         idx = np.repeat([0, 1], M)
+        occ = None
+        if occluders is not None:
+            if len(occluders) != 2 or any(len(o) != M for o in occluders):
+                raise GeometryError(f"update: occluders must be (left, right), each with {M} entries")
+            occ = [None if o is None else self._raw(k, np.asarray(o, float)) for k in range(2) for o in occluders[k]]
         m = track_lines([gl, gr], raw, pol, idx, self.config, undistort=self._undistort if self._distorted else None,
-                        fit_segments=np.concatenate(pred))
+                        fit_segments=np.concatenate(pred), occluders=occ)
         q = [m.select(slice(0, M)), m.select(slice(M, 2 * M))]
         recovered = np.zeros(M, bool)
         if self.recover:
             for k, g in enumerate((gl, gr)):
-                for i in np.flatnonzero(q[k].lost):
-                    r = self._recover(g, k, pred[k][i], self.polarity[k][i])
+                # a line hidden by an occluder is not searched for: re-detection would find the occluder
+                for i in np.flatnonzero(q[k].lost & (q[k].reason_code != REASONS.index("occluded"))):
+                    r = self._recover(g, k, pred[k][i], self.polarity[k][i], None if occ is None else occ[k * M + i])
                     if r is not None:
                         q[k] = _replace_row(q[k], i, r)
                         recovered[i] = True
@@ -232,7 +265,7 @@ class StereoLineTracker:
             self.polarity[k] = np.where(ok & (self.polarity[k] == 0), q[k].polarity, self.polarity[k])
         return self._result(q, recovered)
 
-    def _recover(self, gray, k, pred_seg, polarity):
+    def _recover(self, gray, k, pred_seg, polarity, occluder=None):
         """Re-detect one lost line in a window around its prediction (ideal pixels)."""
         if not np.all(np.isfinite(pred_seg)):
             return None
@@ -259,7 +292,8 @@ class StereoLineTracker:
         e = e if np.dot(e[1] - e[0], u) >= 0 else e[::-1]
         # measure along the detected segment, extended to the predicted extent
         m = track_lines(gray, self._raw(k, e)[None], [polarity], config=self.config,
-                        undistort=[self._undistort[k]] if self._distorted else None, fit_segments=e[None])
+                        undistort=[self._undistort[k]] if self._distorted else None, fit_segments=e[None],
+                        occluders=None if occluder is None else [occluder])
         if m.lost[0]:
             return None
         return m

@@ -163,11 +163,40 @@ def coverage(polygon_px, width: int, height: int) -> np.ndarray:
     Non-zero winding for simple polygons of either orientation; self-intersecting polygons
     get ``min(|winding area|, 1)``. Vertices may lie outside the image.
     """
+    x0, y0, box = coverage_box(polygon_px, width, height)
+    out = np.zeros((height, width))
+    out[y0 : y0 + box.shape[0], x0 : x0 + box.shape[1]] = box
+    return out
+
+
+def coverage_box(polygon_px, width: int, height: int) -> tuple[int, int, np.ndarray]:
+    """Exact area coverage of a polygon restricted to its bounding box in the image.
+
+    Returns ``(x0, y0, box)``: the coverage of the pixels ``[y0 : y0 + h, x0 : x0 + w]``
+    (``box`` is ``(h, w)``, possibly empty); every other pixel has coverage 0. Same values as
+    :func:`coverage`, at the cost of the box only.
+    """
     P = np.asarray(polygon_px, dtype=float)
     if P.ndim != 2 or P.shape[1] != 2 or not np.all(np.isfinite(P)):
         raise GeometryError(f"coverage: polygon must be (N, 2) finite pixels, got shape {P.shape}")
     # cell coordinates: pixel i covers [i, i+1)
     P = P + 0.5
+    lo = np.floor(P.min(axis=0))
+    hi = np.ceil(P.max(axis=0))
+    x0 = int(min(max(lo[0], 0.0), width))
+    y0 = int(min(max(lo[1], 0.0), height))
+    x1 = int(min(max(hi[0] + 1.0, 0.0), width))
+    y1 = int(min(max(hi[1], 0.0), height))
+    if x1 <= x0 or y1 <= y0:
+        return x0, y0, np.zeros((max(y1 - y0, 0), max(x1 - x0, 0)))
+    # pieces left of the image accumulate in column 0, right of it are dropped: with
+    # x0 = 0 (or no piece left of x0) and x1 = width (or no piece right of x1) the box
+    # computation is the full-image one
+    return x0, y0, _coverage_cells(P - np.array([x0, y0], float), x1 - x0, y1 - y0)
+
+
+def _coverage_cells(P, width: int, height: int) -> np.ndarray:
+    """Coverage of a polygon in cell coordinates (cell ``(i, j)`` spans ``[i, i+1) × [j, j+1)``)."""
     acc = np.zeros((height, width + 2))
     Q = np.roll(P, -1, axis=0)
     for (x0, y0), (x1, y1) in zip(P, Q):
@@ -335,22 +364,27 @@ def render(
             continue
         px = C @ camera.K.T
         px = px[:, :2] / px[:, 2:3]
-        cov = coverage(px, W, H) if method == "exact" else _coverage_supersampled(px, W, H, int(supersample))
+        if method == "exact":
+            x0, y0, cov = coverage_box(px, W, H)
+        else:
+            x0, y0, cov = 0, 0, _coverage_supersampled(px, W, H, int(supersample))
         level = float(foreground if lev is None else lev)
-        img = img * (1.0 - cov) + level * cov
-        union = np.maximum(union, cov)
+        if cov.size:
+            win = (slice(y0, y0 + cov.shape[0]), slice(x0, x0 + cov.shape[1]))
+            img[win] = img[win] * (1.0 - cov) + level * cov
+            union[win] = np.maximum(union[win], cov)
         # ground truth edges: rig-frame 3D segments of the clipped polygon
         Xr = (C - camera.t) @ camera.R  # back to the rig frame
-        for i in range(len(C)):
-            j = (i + 1) % len(C)
-            if np.linalg.norm(px[j] - px[i]) < 1e-9:
-                continue
-            v, w = plucker.from_points(Xr[i], Xr[j])
-            lines.append(camera.project_lines(v, w))
-            segs.append(np.stack([px[i], px[j]]))
-            e3d.append(np.stack([Xr[i], Xr[j]]))
-            pidx.append(k)
-            clipped.append(bool(src[i] < 0))
+        nxt = np.roll(np.arange(len(C)), -1)
+        keep = np.linalg.norm(px[nxt] - px, axis=-1) >= 1e-9
+        i_, j_ = np.flatnonzero(keep), nxt[keep]
+        if len(i_):
+            v, w = plucker.from_points(Xr[i_], Xr[j_])
+            lines.extend(camera.project_lines(v, w))
+            segs.extend(np.stack([px[i_], px[j_]], axis=1))
+            e3d.extend(np.stack([Xr[i_], Xr[j_]], axis=1))
+            pidx.extend([k] * len(i_))
+            clipped.extend((src[i_] < 0).tolist())
     if blur_sigma > 0:
         ks = 2 * int(np.ceil(4.0 * blur_sigma)) + 1
         img = cv2.GaussianBlur(img, (ks, ks), blur_sigma, borderType=cv2.BORDER_REPLICATE)

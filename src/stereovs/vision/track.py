@@ -23,8 +23,16 @@ Method, for each predicted segment ``p0 → p1`` (pixels, OpenCV centres):
 5. **Quality and loss.** Per line: inliers, inlier ratio (inliers / samples inside the
    predicted segment), contrast (median step, grey levels), residual RMS (px), and a
    ``lost`` flag with a reason: ``out_of_image`` (less than ``min_length`` px of the
-   prediction inside the image), ``few_inliers``, ``low_contrast``. A lost line keeps NaN
-   lines and segments: never a stale value.
+   prediction inside the image), ``few_inliers``, ``low_contrast``, ``occluded`` (less than
+   ``min_length`` px left outside the occluders). A lost line keeps NaN lines and segments:
+   never a stale value.
+
+**Occluders** (optional, model-based visibility): convex image polygons per line — e.g. the
+predicted outlines of the *other* parts of a tracked object. A sample whose estimator window
+(``±(W + plateau + 1)`` px along the search axis around the predicted edge point) meets an
+occluder dilated by ``occluder_margin`` px (default: the half-width of the occluder's blurred
+edge) is not measured and not expected: edges hidden by, or merging with, another part are
+measured on their visible length only, and no window reads another part's edge.
 
 Polarity: ``+1`` when the image is brighter on the positive side of the oriented line
 (``a x + b y + c > 0``), ``−1`` when darker, ``0`` unknown (estimated from the image).
@@ -40,10 +48,10 @@ import numpy as np
 from stereovs.errors import GeometryError
 from stereovs.vision import fit
 
-__all__ = ["TrackConfig", "LineMeasurement", "track_lines", "REASONS"]
+__all__ = ["TrackConfig", "LineMeasurement", "track_lines", "REASONS", "default_occluder_margin"]
 
 #: Loss reasons, index = code in :attr:`LineMeasurement.reason_code`.
-REASONS = ("ok", "out_of_image", "few_inliers", "low_contrast")
+REASONS = ("ok", "out_of_image", "few_inliers", "low_contrast", "occluded")
 
 
 @dataclass(frozen=True)
@@ -131,8 +139,46 @@ def _stack_images(images) -> np.ndarray:
     return imgs[0][None] if len(imgs) == 1 else np.stack(imgs)
 
 
-def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts):
-    """Edge points for every sample of every line; returns points, valid, contrast, n_expected, vis_len, sign."""
+def default_occluder_margin(cfg: TrackConfig) -> float:
+    """Dilation (px) of the occluders: the half-width of their own blurred edge, ``⌈3 σ_psf⌉``."""
+    psf = np.sqrt(cfg.blur_sigma**2 + 1.0 / 12.0)
+    return float(np.ceil(3.0 * psf))
+
+
+def _occluder_planes(occluders, M):
+    """Half-planes ``(M, E, 3)`` (outward unit normals, offsets) of convex occluders; padding rows are 0."""
+    rows = []
+    for i in range(M):
+        polys = [] if occluders is None or occluders[i] is None else list(np.asarray(occluders[i], float).reshape(-1, *np.shape(occluders[i])[-2:]))
+        planes = []
+        for P in polys:
+            if P.ndim != 2 or P.shape[1] != 2 or len(P) < 3 or not np.all(np.isfinite(P)):
+                raise GeometryError(f"track_lines: occluders of line {i} must be convex polygons (V ≥ 3, 2) of finite pixels")
+            Q = np.roll(P, -1, axis=0)
+            area = 0.5 * np.sum(P[:, 0] * Q[:, 1] - Q[:, 0] * P[:, 1])
+            d = Q - P
+            L = np.hypot(d[:, 0], d[:, 1])
+            keep = L > 1e-9
+            if abs(area) < 1e-9 or keep.sum() < 3:
+                continue
+            nrm = np.sign(area) * np.stack([d[:, 1], -d[:, 0]], -1)[keep] / L[keep, None]  # outward
+            planes.append(np.column_stack([nrm, -np.sum(nrm * P[keep], -1)]))
+        rows.append(planes)
+    Q = max((len(r) for r in rows), default=0)
+    E = max((len(p) for r in rows for p in r), default=0)
+    out = np.zeros((M, max(Q, 1), max(E, 1), 3))
+    used = np.zeros((M, max(Q, 1)), bool)
+    for i, r in enumerate(rows):
+        for q, p in enumerate(r):
+            out[i, q, : len(p)] = p
+            out[i, q, len(p) :] = p[0]  # repeat a real plane (max over planes unchanged)
+            used[i, q] = True
+    return out, used
+
+
+def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
+    """Edge points for every sample of every line; returns points, valid, contrast, n_expected,
+    vis_len (px in the image), open_len (px in the image and outside the occluders), sign."""
     nimg, H, Wd = stack.shape
     M = len(lines)
     a, b, c = lines[:, 0], lines[:, 1], lines[:, 2]
@@ -178,8 +224,29 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     flat = np.where(rowscan[:, None, None], maj * Wd + mic, mic * Wd + maj) + off
     P = stack.reshape(-1)[flat].astype(np.float32)
     visible = inseg & inimg[..., h]
-    n_expected = visible.sum(-1)
-    vis_len = n_expected * stride / np.maximum(np.abs(n_minor), 1e-12)
+    vis_len = visible.sum(-1) * stride / np.maximum(np.abs(n_minor), 1e-12)
+    hidden = np.zeros(visible.shape, bool)
+    if planes is not None:
+        # a sample is hidden when its estimator window — ±(W + plateau + 1) px along the minor
+        # axis around the predicted edge point — meets an occluder dilated by ``margin``
+        # (Cyrus–Beck clipping of the window against the occluder's half-planes)
+        P_, used = planes
+        xs = np.where(rowscan[:, None], minor_pred, major)
+        ys = np.where(rowscan[:, None], major, minor_pred)
+        f0 = (xs[:, :, None, None] * P_[:, None, :, :, 0] + ys[:, :, None, None] * P_[:, None, :, :, 1]
+              + P_[:, None, :, :, 2]) - margin  # (M, N, Q, E)
+        g = np.where(rowscan[:, None, None], P_[..., 0], P_[..., 1])[:, None]  # n · window direction
+        Lw = (Wi + m + 1).astype(float)[:, None, None, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tb = -f0 / g
+        upper = np.where(g > 0, tb, np.inf).min(-1)
+        lower = np.where(g < 0, tb, -np.inf).max(-1)
+        never = np.any((g == 0) & (f0 > 0), axis=-1)
+        meets = ~never & (np.maximum(lower, -Lw[..., 0]) <= np.minimum(upper, Lw[..., 0]))
+        hidden = np.any(used[:, None, :] & meets, axis=-1)
+    sampled = sampled & ~hidden
+    n_expected = (visible & ~hidden).sum(-1)
+    open_len = n_expected * stride / np.maximum(np.abs(n_minor), 1e-12)
 
     # steps between j and j+1 (decrease along +minor) in the search range j ∈ [j0, j1)
     j0, j1 = h - S - 1, h + S + 1
@@ -225,11 +292,11 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     y = np.where(rowscan[:, None], major, e_minor)
     pts = np.stack([x, y], -1).astype(float)
     sign_pol = -s * np.sign(n_minor)  # polarity w.r.t. the oriented line
-    return pts, valid, contrast, n_expected, vis_len, sign_pol
+    return pts, valid, contrast, n_expected, vis_len, open_len, sign_pol
 
 
 def track_lines(images, segments, polarity=None, image_index=None, config: TrackConfig | None = None,
-                undistort=None, fit_segments=None) -> LineMeasurement:
+                undistort=None, fit_segments=None, occluders=None, occluder_margin: float | None = None) -> LineMeasurement:
     """Measure ``M`` lines near their predicted segments ``(M, 2, 2)`` (pixels).
 
     ``images``: one grey image ``(H, W)`` or a sequence of same-size grey images (uint8 or
@@ -242,6 +309,11 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     to ideal pixels; the edge points are undistorted before the fit, so the returned lines
     and segments are in ideal pixels, oriented like ``fit_segments`` (the predictions in
     ideal pixels; default ``segments``).
+
+    ``occluders``: a sequence of ``M`` items, each None or an array ``(Q, V, 2)`` (or a list)
+    of convex polygons in the pixels of that line's image (raw pixels with distortion);
+    samples whose estimator window meets them, dilated by ``occluder_margin`` px (default
+    :func:`default_occluder_margin`), are skipped (module doc).
     """
     cfg = config or TrackConfig()
     stack = _stack_images(images)
@@ -258,7 +330,12 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
                                z.astype(bool), z.astype(int), np.zeros((0, 1, 2)), np.zeros((0, 1), bool))
     segf = np.where(finite[:, None, None], seg, np.array([[0.0, 0.0], [1.0, 1.0]]))
     pred = fit.line_through(segf[:, 0], segf[:, 1])
-    pts, valid, contrast, n_exp, vis_len, pol_meas = _measure(stack, pred, segf, pol, idx, cfg, cfg.min_contrast)
+    if occluders is not None and len(occluders) != M:
+        raise GeometryError(f"track_lines: {len(occluders)} occluder entries for {M} lines")
+    planes = _occluder_planes(occluders, M) if occluders is not None else None
+    margin = default_occluder_margin(cfg) if occluder_margin is None else float(occluder_margin)
+    pts, valid, contrast, n_exp, vis_len, open_len, pol_meas = _measure(stack, pred, segf, pol, idx, cfg, cfg.min_contrast,
+                                                                        planes, margin)
     valid &= finite[:, None]
     if undistort is not None:
         pts = pts.copy()
@@ -280,6 +357,7 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     reason = np.zeros(M, int)
     reason = np.where(con < cfg.min_contrast, 3, reason)
     reason = np.where((n_inl < cfg.min_inliers) | (ratio < cfg.min_inlier_ratio), 2, reason)
+    reason = np.where(open_len < cfg.min_length, 4, reason)
     reason = np.where((vis_len < cfg.min_length) | ~finite, 1, reason)
     lost = reason > 0
     lines = np.where(lost[:, None], np.nan, lines)
