@@ -34,8 +34,9 @@ def run(args) -> int:
         s["thesis_outcome"] = sc.meta.get("thesis_outcome", "")
         s["description"] = sc.meta.get("description", "")
         rows.append(s)
-        print(f"{name:<36} {s['status']:<14} goal={str(s['reached_goal']):<5} "
-              f"{s['final_rotation_error_deg']:.3g}° {s['final_translation_error_m']:.3g} m  ({s['iterations']} it)")
+        errs = (f"line {s['final_line_direction_error']:.3g} / {s['final_line_moment_error_m']:.3g} m" if s.get("goal") == "lines"
+                else f"{s['final_rotation_error_deg']:.3g}° {s['final_translation_error_m']:.3g} m")
+        print(f"{name:<36} {s['status']:<14} goal={str(s['reached_goal']):<5} {errs}  ({s['iterations']} it)")
     with open(out / "results.json", "w") as f:
         json.dump(rows, f, indent=2)
     _write_markdown(out / "index.md", rows)
@@ -49,8 +50,13 @@ HEAD = ["scenario", "thesis figure", "law", "thesis reports", "our status", "rea
 
 
 def _cells(r):
+    if r.get("goal") == "lines":  # one-line laws: 4 DOF, the goal is the line (the 6-DOF pose is free)
+        rot = f"line direction error {_fmt(r['final_line_direction_error'])} (rig pose free: {_fmt(r['final_rotation_error_deg'])}°)"
+        tr = f"line moment error {_fmt(r['final_line_moment_error_m'])} m (rig pose free: {_fmt(r['final_translation_error_m'])} m)"
+    else:
+        rot, tr = _fmt(r["final_rotation_error_deg"]), _fmt(r["final_translation_error_m"])
     return [r["scenario"], r.get("figure") or "", r["law"], r["thesis_outcome"], r["status"], "yes" if r["reached_goal"] else "no",
-            _fmt(r["final_rotation_error_deg"]), _fmt(r["final_translation_error_m"]), str(r["iterations"])]
+            rot, tr, str(r["iterations"])]
 
 
 def _write_markdown(path: Path, rows) -> None:
