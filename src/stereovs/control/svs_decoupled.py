@@ -37,7 +37,12 @@ import numpy as np
 
 from stereovs.control import svs_state as svs
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
-from stereovs.control.svs_sequential import desired_state, direction_rank, measured_state, stack
+from stereovs.control.svs_sequential import (
+    desired_state,
+    direction_rank,
+    measured_state,
+    stack,
+)
 from stereovs.errors import ConfigError
 
 

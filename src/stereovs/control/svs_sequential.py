@@ -27,8 +27,9 @@ the geometric mean of ``‖e_Ω‖`` over the last P iterations is above ``max(0
 geometric mean over the P before, ``ρ = (1 − λ_Ω)^P`` being the noise-free ratio (gains per
 iteration; 0.20 for λ_Ω = 0.15, P = 10), or ``‖e_Ω‖`` rose in at least 40 % of the last
 2P − 1 steps (noise: a noise-free rotation phase decreases at every step). Geometric means,
-because the noise floor of ``‖e_Ω‖`` is heavy-tailed. The 0.9 floor keeps slow stretches of a large rotation (the least-squares
-law is not exactly exponential far from the goal) from being taken for the noise floor.
+because the noise floor of ``‖e_Ω‖`` is heavy-tailed. The 0.9 floor keeps slow stretches of a
+large rotation (the least-squares law is not exactly exponential far from the goal) from being
+taken for the noise floor.
 There is no way back to the rotation phase: a rotation error left at the switch stays (the
 thesis's remark on Fig. 4.8).
 
@@ -70,6 +71,7 @@ from stereovs.geometry import so3
 
 #: Ratio of window geometric means of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
 STALL_RATIO = 0.9
+
 
 def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
     """``(s*_Ω, s*_V)`` of the target's image lines; ConfigError if a target line is degenerate."""
