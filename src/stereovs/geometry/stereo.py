@@ -123,7 +123,11 @@ class StereoRig:
 
     # --- epipolar geometry (needed by the SVS laws, §4.3) -----------------------------------
     def infinite_homography(self) -> np.ndarray:
-        """``H∞ = M_l M_r⁻¹`` with ``M = K R``: maps right-image points at infinity to the left image."""
+        """``H∞ = M_l M_r⁻¹`` with ``M = K R``: maps right-image points at infinity to the left image.
+
+        With the thesis's camera names swapped (its "r" is our left camera), the thesis's
+        ``H∞ = M_l M_r⁻¹`` (§4.3) is the inverse of this matrix.
+        """
         Ml = self.left.K @ self.left.R
         Mr = self.right.K @ self.right.R
         return Ml @ np.linalg.inv(Mr)
