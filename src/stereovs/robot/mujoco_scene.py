@@ -283,16 +283,18 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
                                'material="grey" contype="0" conaffinity="0"/>')
     if robot is not None:
         body = _arm_xml(robot, rig_xml)
+        pedestal = '<geom name="pedestal" type="cylinder" size="0.1 0.3" pos="0 0 -0.3" material="grey"/>'
         actuators = "".join(
             f'<velocity name="v{i + 1}" joint="q{i + 1}" kv="{_kv(robot, i):.6g}" ctrlrange="{-robot.speed_limits[i]:.9g} '
             f'{robot.speed_limits[i]:.9g}" ctrllimited="true"/>' for i in range(robot.n_joints))
     else:
         T0 = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, float)
         body = f'<body name="rig" mocap="true" {_frame(T0)}>{rig_xml}</body>'
-        actuators = ""
+        pedestal = actuators = ""
     return f"""<mujoco model="stereovs">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" gravity="0 0 0"/>
+  <default><geom density="0" contype="0" conaffinity="0"/></default>
+  <option timestep="0.002" gravity="0 0 0" integrator="implicitfast"/>
   <visual>
     <global offwidth="{rig.left.width}" offheight="{rig.left.height}"/>
     <quality offsamples="8" shadowsize="0" numslices="{spec.numslices}"/>
@@ -310,8 +312,7 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
   </asset>
   <worldbody>
     <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -1.2" material="grey"/>
-    <geom name="pedestal" type="cylinder" size="0.1 0.3" pos="0 0 -0.3" material="grey"/>
-    {body}
+    {pedestal}{body}
     {table}
     <body name="object" {_frame(T_wo)}>{''.join(obj_geoms)}</body>
   </worldbody>
@@ -320,7 +321,10 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
 
 
 def _kv(robot: DHRobot, i: int) -> float:
-    """Velocity-actuator gain (N·m·s/rad): stiff enough to track within a few ms."""
+    """Velocity-actuator gain (N·m·s/rad). The links are 1 kg point-like bodies at the joint
+    origins (the geoms are massless visuals), so the joint inertias are ~0.01–0.5 kg·m² and
+    the joint speed settles within ~10 ms (the implicit integrator keeps the stiff servo
+    stable)."""
     return 50.0
 
 
@@ -361,15 +365,20 @@ def _arm_xml(robot: DHRobot, rig_xml: str) -> str:
 # --------------------------------------------------------------------------------------------
 # the image source
 # --------------------------------------------------------------------------------------------
-def _arm_and_placement(sc):
-    """The arm (or None for ``arm = false``) and ``T_world_obj`` for the scene of scenario ``sc``."""
-    from stereovs.robot.sim_plant import MODELS, parse_spec, resolve_start
+def _arm_and_placement(sc, arm: bool = True):
+    """The arm, ``T_world_obj`` and the start joints (None without ``arm``) for the scene of ``sc``:
+    the placement of the scenario's arm plant (``[robot]``), or of the default Viper 650 when
+    the plant is the perfect integrator."""
+    from stereovs.robot.sim_plant import MODELS, object_placement, parse_spec, resolve_start
 
     table = dict(sc.robot)
     if table.get("model", "none") not in MODELS:
         table = {"model": "viper650"}
     spec = parse_spec(table, sc.source)
-    start = resolve_start(spec, sc, se3.inverse(np.asarray(sc.T_rig_obj_initial, float))[None])
+    T0 = se3.inverse(np.asarray(sc.T_rig_obj_initial, float))[None]
+    if not arm:
+        return spec.robot(), object_placement(spec, sc, T0)[0], None
+    start = resolve_start(spec, sc, T0)
     return spec.robot(), start.T_world_obj[0], start.q[0]
 
 
@@ -393,10 +402,10 @@ class MujocoStereoRenderer:
         if sc.object.n_joints:
             raise ConfigError(f"{sc.source}: measurement.mode: 'mujoco' renders rigid objects; this one has "
                               f"{sc.object.n_joints} joint(s)")
-        robot, T_wo, q0 = _arm_and_placement(sc)
+        robot, T_wo, q0 = _arm_and_placement(sc, spec.arm)
         self.T_world_obj = T_wo
         self.robot = robot if spec.arm else None
-        self.q = q0.copy()
+        self.q = None if q0 is None else q0.copy()
         T_rig_obj_des = np.asarray(sc.T_rig_obj_desired, float)
         view = T_rig_obj_des[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # rig z-axis in the object frame
         T_world_rig0 = T_wo @ se3.inverse(np.asarray(sc.T_rig_obj_initial, float))

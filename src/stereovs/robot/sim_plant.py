@@ -294,6 +294,21 @@ def _ik(robot, T_base_rig, guess, source, what):
         raise ConfigError(f"{source}: robot: the {what} is out of reach of the {robot.name}: {exc}") from None
 
 
+def object_placement(spec: RobotSpec, sc, T_obj_rig) -> np.ndarray:
+    """``T_world_obj (B, 4, 4)`` for initial rig poses ``T_obj_rig (B, 4, 4)``, without inverse
+    kinematics: the given placement, or from the start joints and ``[initial]``, or from the
+    desired joints and ``[desired]`` (see :class:`RobotSpec`)."""
+    robot = spec.robot()
+    T0 = np.asarray(T_obj_rig, float)
+    B = T0.shape[0]
+    if spec.placement_given:
+        return np.broadcast_to(spec.T_world_obj_given(), (B, 4, 4)).copy()
+    if spec.q_initial_deg is not None:
+        return robot.fk_rig(np.broadcast_to(np.radians(spec.q_initial_deg), (B, 6))) @ se3.inverse(T0)
+    T = robot.fk_rig(np.radians(spec.q_desired_deg)) @ np.asarray(sc.T_rig_obj_desired, float)
+    return np.broadcast_to(T, (B, 4, 4)).copy()
+
+
 def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
     """Object placement and start joints for initial rig poses ``T_obj_rig (B, 4, 4)``.
 
@@ -307,8 +322,8 @@ def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
     B = T0.shape[0]
     T_rig_obj_des = np.asarray(sc.T_rig_obj_desired, float)
     q_des_cfg = np.radians(spec.q_desired_deg)
+    T_wo = object_placement(spec, sc, T0)
     if spec.placement_given:
-        T_wo = np.broadcast_to(spec.T_world_obj_given(), (B, 4, 4)).copy()
         placement = "given"
         if spec.q_initial_deg is not None:
             q0 = np.broadcast_to(np.radians(spec.q_initial_deg), (B, 6)).copy()
@@ -327,7 +342,6 @@ def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
             q0 = _ik(robot, T_wo @ T0, np.broadcast_to(q_des_cfg, (B, 6)), src, "start rig pose ([initial])")
     elif spec.q_initial_deg is not None:
         q0 = np.broadcast_to(np.radians(spec.q_initial_deg), (B, 6)).copy()
-        T_wo = robot.fk_rig(q0) @ se3.inverse(T0)
         placement = "from start joints"
     else:
         _, J = robot.fk_jacobian_rig(q_des_cfg)
@@ -335,7 +349,6 @@ def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
         if smin < spec.sigma_threshold:
             raise ConfigError(f"{src}: robot.q_desired_deg: the desired configuration is near a singularity "
                               f"(smallest singular value of J_rig {smin:.3g} < sigma_threshold {spec.sigma_threshold:g})")
-        T_wo = np.broadcast_to(robot.fk_rig(q_des_cfg) @ T_rig_obj_des, (B, 4, 4)).copy()
         placement = "from desired joints"
         q0 = _ik(robot, T_wo @ T0, np.broadcast_to(q_des_cfg, (B, 6)), src, "start rig pose ([initial])")
     if placement == "from desired joints":
