@@ -131,6 +131,8 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None) -> di
         t = time.perf_counter()
         res = runner.run_campaign(camp, tmp, opts, write_report=False)
         wall = time.perf_counter() - t
+    if res.failed_chunks:
+        raise RuntimeError(f"campaign runner: {len(res.failed_chunks)} chunk(s) failed: {res.failed_chunks[0]['error']}")
     return {"runs": runs, "chunk_runs": chunk_runs, "workers": opts.n_workers, "engine": res.engine.get("mode"),
             "run_steps": res.run_steps_computed, "wall_s": wall,
             "run_steps_per_s": res.run_steps_computed / wall if wall > 0 else float("nan")}
@@ -145,7 +147,7 @@ def run(quick: bool = False, laws: list[str] | None = None) -> dict:
             per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
-    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(6000, 1000)
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(12000, 1000)
     ref = per_law.get(REFERENCE_LAW, {})
     naive = ref.get("naive_run_steps_per_s", float("nan"))
     out = {

@@ -23,6 +23,7 @@ single-threaded worker processes when no address is given).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
 import multiprocessing
 import os
@@ -397,8 +398,28 @@ class _InProcess:
         pass
 
 
+#: thread counts of the numerical libraries in local worker processes (unless set by the user):
+#: one process per core, each single-threaded — two-thread OpenBLAS in each of two workers
+#: oversubscribes the cores (measured: ~1.5× slower on the 2-core machine)
+_WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _worker_environment():
+    """Set :data:`_WORKER_ENV` (where not already set) while worker processes are started:
+    spawned processes inherit the environment when they start, before numpy loads."""
+    added = {k: v for k, v in _WORKER_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 class _LocalPool:
-    """A ``ProcessPoolExecutor`` (spawn start method) of ``workers`` processes."""
+    """A ``ProcessPoolExecutor`` (spawn start method) of ``workers`` single-threaded processes
+    (processes start on the first submissions, with :data:`_WORKER_ENV`)."""
 
     def __init__(self, workers: int):
         self.workers = workers
@@ -409,12 +430,13 @@ class _LocalPool:
         return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
 
     def submit(self, spec, chunk):
-        try:
-            return self.pool.submit(run_chunk, spec, chunk.law, chunk.start, chunk.stop)
-        except cf.process.BrokenProcessPool:
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = self._new()
-            return self.pool.submit(run_chunk, spec, chunk.law, chunk.start, chunk.stop)
+        with _worker_environment():
+            try:
+                return self.pool.submit(run_chunk, spec, chunk.law, chunk.start, chunk.stop)
+            except cf.process.BrokenProcessPool:
+                self.pool.shutdown(wait=False, cancel_futures=True)
+                self.pool = self._new()
+                return self.pool.submit(run_chunk, spec, chunk.law, chunk.start, chunk.stop)
 
     def wait_any(self, pending):
         done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
@@ -425,6 +447,10 @@ class _LocalPool:
         if isinstance(exc, cf.process.BrokenProcessPool):
             self.pool.shutdown(wait=False, cancel_futures=True)
             self.pool = self._new()
+            exc = RuntimeError(
+                f"a worker process died ({exc}): out of memory, killed, or started from a script without the "
+                "`if __name__ == '__main__':` guard that the spawn start method needs"
+            )
         return (None, exc) if exc is not None else (fut.result(), None)
 
     def close(self):

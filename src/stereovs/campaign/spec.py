@@ -10,7 +10,7 @@ the scenario, optionally overridden). The keys (``docs/campaigns.md``)::
     laws = ["pbvs-*"]                 # law names or shell patterns over the registered laws
     runs = 1000                       # runs per law
     seed = 0                          # run i of every law starts from the same pose, sees the same noise
-    chunk_runs = 500                  # runs per chunk (one vectorised batch; does not change results)
+    chunk_runs = 1000                 # runs per chunk (one vectorised batch; does not change results)
     adapt_lines = true                # a law taking at most m lines uses the object's first m lines
     bins = 6                          # bins of the success-vs-start plots
     [start]                           # start poses: the rig displaced from its desired pose
@@ -111,7 +111,7 @@ class CampaignSpec:
     cases: tuple[LawCase, ...]
     runs: int
     seed: int
-    chunk_runs: int = 500
+    chunk_runs: int = 1000
     bins: int = 6
     start: StartSpec = StartSpec()
     title: str = ""
@@ -450,7 +450,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "campaign", fold
         rd.fail("name", f"must be a non-empty name without slashes, got {name!r}")
     runs = rd.integer(data, "runs", "runs", 100, 1)
     seed = rd.integer(data, "seed", "seed", 0, 0)
-    chunk_runs = rd.integer(data, "chunk_runs", "chunk_runs", 500, 1)
+    chunk_runs = rd.integer(data, "chunk_runs", "chunk_runs", 1000, 1)
     bins = rd.integer(data, "bins", "bins", 6, 1)
     adapt = data.get("adapt_lines", True)
     if not isinstance(adapt, bool):
