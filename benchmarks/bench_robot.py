@@ -13,6 +13,31 @@ that other load on the machine inflates them as little as possible):
 * ``batched_arm_steps_per_s`` — :func:`rate_step` on ``batch`` arms in lockstep, counted
   in arm-steps per second, and ``batch_speedup`` against the single-arm step.
 
+The arm in the simulator's loop (:class:`stereovs.robot.sim_plant.ViperPlant` driven by the
+engine, pbvs-euclidean on the built-in ``robot_viper650_euclidean`` scenario, noise-free,
+the stop rule disabled so that every run does ``loop_iterations`` steps), against the
+perfect-integrator plant (``[robot] model = "none"``) in the same process:
+
+* ``viper_loop_steps_per_s`` / ``integrator_loop_steps_per_s`` — one run, servo steps (measure
+  + law + plant) per second, and ``viper_loop_ratio_vs_integrator``;
+* ``viper_loop_batch_run_steps_per_s`` / ``integrator_loop_batch_run_steps_per_s`` —
+  ``loop_batch`` runs in lockstep (start poses spread around the scenario's), run-steps per
+  second, and ``viper_loop_batch_ratio_vs_integrator``.
+
+The MuJoCo scene (:class:`stereovs.robot.mujoco_scene.MujocoStereoRenderer`, 600×400, the
+white triangle, arm posed by IK from the rig pose) against the project's software renderer
+(:func:`stereovs.vision.render.render`, exact area coverage, the same triangle in both
+cameras) on the same ``frames`` rig poses:
+
+* ``mujoco_stereo_frame_ms_median`` / ``_p99`` — both cameras of one stereo frame;
+* ``software_stereo_frame_ms_median`` / ``_p99`` — the baseline, and
+  ``mujoco_ratio_vs_software`` (median over median; > 1 means MuJoCo is faster);
+* ``mujoco_gl`` — the GL back-end used; the MuJoCo figures are null (with a note) when MuJoCo
+  or its GL libraries are missing.
+
+Sizes: ``loop_iterations = n_steps // 10``, ``loop_batch = max(4, batch // 16)``,
+``frames = max(5, n_steps // 40)`` (so ``stereovs bench --quick`` stays short).
+
 No figure is asserted anywhere; ``python benchmarks/bench_robot.py`` prints the JSON.
 """
 
@@ -22,9 +47,12 @@ import json
 import math
 import platform
 import time
+import tomllib
+from importlib import resources
 
 import numpy as np
 
+from stereovs.geometry import se3, so3
 from stereovs.robot import RateControlConfig, SimulatedArm, rate_step, resolve_rate, viper650
 
 
@@ -72,6 +100,92 @@ def _baseline_step(table, limits, T_n_rig, q, twist, dt):
     return out, scale * qd
 
 
+def _loop_scenario(model: str, iterations: int):
+    """The built-in Viper scenario with the given plant, running exactly ``iterations`` steps."""
+    from stereovs.sim import scenario as S
+
+    text = (resources.files("stereovs") / "scenarios" / "robot_viper650_euclidean.toml").read_text(encoding="utf-8")
+    data = tomllib.loads(text)
+    data["iterations"] = int(iterations)
+    data["stop"] = {"task_tolerance": 0.0, "settle_window": 10 * int(iterations) + 10}
+    if model == "none":
+        data["robot"] = {"model": "none"}
+    return S.from_dict(data, source=f"<bench {model}>", name="bench")
+
+
+def _loop_rate(sc, T0, repeats: int = 3) -> float:
+    """Run-steps per second of the engine on the batch of start poses ``T0 (B, 4, 4)``."""
+    from stereovs.sim.engine import simulate
+
+    best = math.inf
+    steps = 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r = simulate(sc, T_rig_obj_initial=T0, record=False)
+        best = min(best, time.perf_counter() - t0)
+        steps = int(np.sum(r.iterations))
+    return steps / best
+
+
+def _starts(sc, B: int) -> np.ndarray:
+    """``B`` start poses (object in rig) within ±2° and ±1 cm of the scenario's start."""
+    rng = np.random.default_rng(0)
+    T = np.empty((B, 4, 4))
+    for i in range(B):
+        d = se3.make(so3.from_rotvec_deg(rng.uniform(-2, 2, 3)), rng.uniform(-0.01, 0.01, 3))
+        T[i] = d @ sc.T_rig_obj_initial
+    T[0] = sc.T_rig_obj_initial
+    return T
+
+
+def _quantiles_ms(times) -> tuple[float, float]:
+    t = np.asarray(times) * 1e3
+    return round(float(np.median(t)), 3), round(float(np.percentile(t, 99)), 3)
+
+
+def _render_figures(frames: int) -> dict:
+    """MuJoCo stereo frame time against the software renderer, on the same rig poses."""
+    from stereovs.sim import scenario as S
+    from stereovs.sim.measure import rig_frame_segments
+    from stereovs.vision.render import render
+
+    sc = S.load("robot_viper650_euclidean", ["measurement.mode='mujoco'", "measurement.object_style='polygon'"])
+    T_des = se3.inverse(sc.T_rig_obj_desired)
+    T_ini = se3.inverse(sc.T_rig_obj_initial)
+    path = [se3.exp(s * se3.log(se3.inverse(T_des) @ T_ini)) for s in np.linspace(0.0, 1.0, frames)]
+    poses = [T_des @ P for P in path]
+    out: dict = {}
+    try:
+        from stereovs.robot.mujoco_scene import MujocoStereoRenderer
+
+        src = MujocoStereoRenderer(sc)
+        src.render(poses[0], sc.object.segments, 0)  # warm-up: GL context, shaders
+        times = []
+        for k, T in enumerate(poses):
+            t0 = time.perf_counter()
+            src.render(T, sc.object.segments, k)
+            times.append(time.perf_counter() - t0)
+        out["mujoco_stereo_frame_ms_median"], out["mujoco_stereo_frame_ms_p99"] = _quantiles_ms(times)
+        out["mujoco_gl"] = src.spec.gl
+        src.close()
+    except Exception as exc:  # MuJoCo or Mesa missing: the loop figures still count
+        out.update({"mujoco_stereo_frame_ms_median": None, "mujoco_stereo_frame_ms_p99": None, "mujoco_gl": None,
+                    "mujoco_note": f"{type(exc).__name__}: {exc}"})
+    times = []
+    for T in poses:
+        X = rig_frame_segments(T[None], sc.object.segments[None])[0]
+        t0 = time.perf_counter()
+        for cam in sc.rig.cameras:
+            render(cam, [X[:, 0]], foreground=230.0, background=30.0, blur_sigma=1.0)
+        times.append(time.perf_counter() - t0)
+    out["software_stereo_frame_ms_median"], out["software_stereo_frame_ms_p99"] = _quantiles_ms(times)
+    if out["mujoco_stereo_frame_ms_median"]:
+        out["mujoco_ratio_vs_software"] = round(out["software_stereo_frame_ms_median"]
+                                                / out["mujoco_stereo_frame_ms_median"], 3)
+    out["frames"] = frames
+    return out
+
+
 def run(n_steps: int = 2000, batch: int = 1000) -> dict:
     robot = viper650()
     q0 = np.radians([10.0, -60.0, 150.0, 5.0, 40.0, 20.0])
@@ -108,7 +222,31 @@ def run(n_steps: int = 2000, batch: int = 1000) -> dict:
 
     batched_rate = _best_rate(batched, max(5, n_steps // 100)) * batch
 
+    # --- the arm in the simulator's loop, against the perfect integrator --------------------
+    iters = max(10, n_steps // 10)
+    loop_batch = max(4, batch // 16)
+    viper = _loop_scenario("viper650", iters)
+    integ = _loop_scenario("none", iters)
+    one = viper.T_rig_obj_initial[None]
+    loop = {
+        "loop_iterations": iters,
+        "loop_batch": loop_batch,
+        "viper_loop_steps_per_s": round(_loop_rate(viper, one), 1),
+        "integrator_loop_steps_per_s": round(_loop_rate(integ, one), 1),
+    }
+    loop["viper_loop_ratio_vs_integrator"] = round(loop["viper_loop_steps_per_s"] / loop["integrator_loop_steps_per_s"], 3)
+    many = _starts(viper, loop_batch)
+    loop["viper_loop_batch_run_steps_per_s"] = round(_loop_rate(viper, many), 1)
+    loop["integrator_loop_batch_run_steps_per_s"] = round(_loop_rate(integ, many), 1)
+    loop["viper_loop_batch_ratio_vs_integrator"] = round(
+        loop["viper_loop_batch_run_steps_per_s"] / loop["integrator_loop_batch_run_steps_per_s"], 3)
+    loop["viper_loop_batch_speedup_vs_one_run"] = round(
+        loop["viper_loop_batch_run_steps_per_s"] / loop["viper_loop_steps_per_s"], 2)
+    render_figs = _render_figures(max(5, n_steps // 40))
+
     return {
+        **loop,
+        **render_figs,
         "arm": robot.name,
         "simulated_arm_steps_per_s": round(sim, 1),
         "simulated_arm_us_per_step": round(1e6 / sim, 2),

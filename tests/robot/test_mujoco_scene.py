@@ -213,6 +213,12 @@ def test_measurement_keys_are_validated(extra, needle):
         robot_scenario(extra)
 
 
+def test_an_unreachable_start_for_the_scene_arm_suggests_free_cameras():
+    with pytest.raises(ConfigError, match=r"out of reach of the Viper 650.*set measurement\.arm = false"):
+        S.load("fig3_4_euclidean", ["measurement.mode='mujoco'", "measurement.object_style='rods'"])
+    S.load("fig3_4_euclidean", ["measurement.mode='mujoco'", "measurement.object_style='rods'", "measurement.arm=false"])
+
+
 def test_a_second_gl_backend_in_one_process_is_a_clear_error():
     other = "osmesa" if GL == "egl" else "egl"
     with pytest.raises(ConfigError, match=f"measurement.gl: MuJoCo was already imported with MUJOCO_GL='{GL}'"):

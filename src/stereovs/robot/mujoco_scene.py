@@ -52,7 +52,7 @@ from stereovs.errors import ConfigError, StereovsError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.robot.dh import DHRobot, dh_matrix
-from stereovs.robot.ik import solve_ik
+from stereovs.robot.ik import IKError, solve_ik
 
 #: GL back-ends MuJoCo can render off-screen with here (both through Mesa on a CPU)
 GL_BACKENDS = ("egl", "osmesa")
@@ -378,7 +378,11 @@ def _arm_and_placement(sc, arm: bool = True):
     T0 = se3.inverse(np.asarray(sc.T_rig_obj_initial, float))[None]
     if not arm:
         return spec.robot(), object_placement(spec, sc, T0)[0], None
-    start = resolve_start(spec, sc, T0)
+    try:
+        start = resolve_start(spec, sc, T0)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} — in the MuJoCo scene the arm carries the cameras; set measurement.arm = false "
+                          f"to render with free cameras") from None
     return spec.robot(), start.T_world_obj[0], start.q[0]
 
 
@@ -442,7 +446,12 @@ class MujocoStereoRenderer:
         T = self.robot.fk_rig(q)
         rot, pos = se3.pose_errors(T, T_world_rig)
         if not (pos < 1e-10 and rot < 1e-10 and self.robot.within_limits(q)):
-            q = solve_ik(self.robot, T_world_rig, self.q).q
+            try:
+                q = solve_ik(self.robot, T_world_rig, self.q).q
+            except IKError as exc:
+                raise StereovsError(f"{self.sc.source}: the rig pose is out of reach of the {self.robot.name} that "
+                                    f"carries the cameras in the MuJoCo scene (set measurement.arm = false to render "
+                                    f"with free cameras): {exc}") from None
         return q
 
     def set_rig_pose(self, T_obj_rig) -> None:
@@ -549,6 +558,7 @@ class MujocoMeasurer:
             import_mujoco(spec.gl)
         except ConfigError as exc:
             raise ConfigError(f"{sc.source}: {exc}") from None
+        _arm_and_placement(sc, spec.arm)  # with the arm: its start must be reachable (ConfigError)
 
     def __init__(self, sc, model_rig, target, keys):
         mod = _image_measurer_module(sc.source)
