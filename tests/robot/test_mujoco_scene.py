@@ -191,7 +191,8 @@ def test_the_osmesa_backend_renders_the_same_images(tmp_path):
         "print('GL=' + json.dumps({'gl': ms.os.environ['MUJOCO_GL']}))\n"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120,
+                         check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     line = [x for x in out.stdout.splitlines() if x.startswith("GL=")]
     assert line and json.loads(line[-1][3:]) == {"gl": other}, out.stdout[-2000:]

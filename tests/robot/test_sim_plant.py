@@ -233,7 +233,8 @@ def test_joint_clamps_are_recorded_and_the_safety_stop_comes_first(tmp_path):
     # outputs: joint trajectories, clamps and safety events in trajectory.csv and summary.json
     sc = axis_rotation_scenario({"q_initial_deg": start, "stop_at_joint_limit": False})
     summary = write_run(tmp_path, sc, r, figures=True)
-    rows = list(csv.DictReader(open(tmp_path / "trajectory.csv")))
+    with open(tmp_path / "trajectory.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
     cols = rows[0].keys()
     for j in range(1, 7):
         assert f"robot_q_deg_{j}" in cols and f"robot_clamped_{j}" in cols and f"robot_qd_deg_s_{j}" in cols

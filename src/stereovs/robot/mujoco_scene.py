@@ -49,7 +49,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from stereovs.errors import ConfigError, StereovsError
-from stereovs.geometry import se3, so3
+from stereovs.geometry import se3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.robot.dh import DHRobot, dh_matrix
 from stereovs.robot.ik import IKError, solve_ik
@@ -285,7 +285,7 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
         body = _arm_xml(robot, rig_xml)
         pedestal = '<geom name="pedestal" type="cylinder" size="0.1 0.3" pos="0 0 -0.3" material="grey"/>'
         actuators = "".join(
-            f'<velocity name="v{i + 1}" joint="q{i + 1}" kv="{_kv(robot, i):.6g}" ctrlrange="{-robot.speed_limits[i]:.9g} '
+            f'<velocity name="v{i + 1}" joint="q{i + 1}" kv="{VELOCITY_KV:g}" ctrlrange="{-robot.speed_limits[i]:.9g} '
             f'{robot.speed_limits[i]:.9g}" ctrllimited="true"/>' for i in range(robot.n_joints))
     else:
         T0 = np.eye(4) if T_world_rig0 is None else np.asarray(T_world_rig0, float)
@@ -320,12 +320,10 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
 </mujoco>"""
 
 
-def _kv(robot: DHRobot, i: int) -> float:
-    """Velocity-actuator gain (N·m·s/rad). The links are 1 kg point-like bodies at the joint
-    origins (the geoms are massless visuals), so the joint inertias are ~0.01–0.5 kg·m² and
-    the joint speed settles within ~10 ms (the implicit integrator keeps the stiff servo
-    stable)."""
-    return 50.0
+#: velocity-actuator gain (N·m·s/rad). The links are 1 kg point-like bodies at the joint
+#: origins (the geoms are massless visuals), so the joint inertias are ~0.01–0.5 kg·m² and the
+#: joint speeds settle within ~10 ms (the implicit integrator keeps the stiff servo stable).
+VELOCITY_KV = 50.0
 
 
 def _arm_xml(robot: DHRobot, rig_xml: str) -> str:
