@@ -60,10 +60,12 @@ Association, prediction and loss
   ill-conditioned are *not* lost: they are reconstructed with ``stop.min_conditioning`` and
   reported invalid, exactly as ideal lines (the engine's ``singular``).
 
-Diagnostics: :attr:`ImageMeasurer.line_errors` holds, per iteration, the distance (px) of
-each measured image line from the true one at the true segment's mid-point and the angle
-between them (degrees), per run, line and camera — the tracker's accuracy in the loop, used
-to set a comparable noise level for the ideal-line mode (``docs/vision.md``).
+Diagnostics: :attr:`ImageMeasurer.line_errors` holds, per iteration, per run, line and
+camera, the distance (px) of each measured image line from the true one at the true
+segment's mid-point, the angle between them (degrees), and the RMS distance of the measured
+line from the true segment along its length (px) — the tracker's accuracy in the loop, used
+to set a comparable noise level for the ideal-line mode (``docs/vision.md``). Computing them
+uses the ground truth; nothing of it reaches the controller.
 """
 
 from __future__ import annotations
@@ -79,10 +81,10 @@ from stereovs.errors import ConfigError, GeometryError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.sim.measure import rig_frame_segments, visibility
-from stereovs.vision import associate, render as rnd
+from stereovs.vision import render as rnd
 from stereovs.vision.detect import DETECTORS
 from stereovs.vision.pipeline import StereoLineTracker
-from stereovs.vision.track import TrackConfig, default_occluder_margin
+from stereovs.vision.track import TrackConfig
 
 __all__ = ["ImageSettings", "ImageMeasurer", "rod_generators", "rod_axis_lines", "rod_axis_from_silhouette", "settings_from_table"]
 
@@ -105,8 +107,10 @@ class ImageSettings:
     ``"exact"`` (area coverage) | ``"supersample"`` (``supersample``×, ≥ 4); ``detector`` one
     of :data:`stereovs.vision.detect.DETECTORS` (start-up and recovery); ``initialisation``
     ``"true_pose"`` | ``"target"``; ``init_max_distance_px``; ``prediction`` ``"odometry"`` |
-    ``"none"``; ``search_radius_px``, ``min_contrast_grey`` (tracker); ``recover`` (re-detect
-    lost edges around their prediction).
+    ``"none"``; ``max_motion_px``, ``max_frames_per_iteration``: intermediate camera frames
+    so that no predicted edge moves more than ``max_motion_px`` between two frames (at most
+    that many frames per iteration); ``search_radius_px``, ``min_contrast_grey`` (tracker);
+    ``recover`` (re-detect lost edges around their prediction).
     """
 
     object_style: str = "rods"
@@ -121,6 +125,8 @@ class ImageSettings:
     initialisation: str = "true_pose"
     init_max_distance_px: float = 30.0
     prediction: str = "odometry"
+    max_motion_px: float = 10.0
+    max_frames_per_iteration: int = 32
     search_radius_px: float = 6.0
     min_contrast_grey: float = 12.0
     recover: bool = True
@@ -181,7 +187,7 @@ def settings_from_table(table: dict, sc) -> ImageSettings:
     for key in ("foreground_grey", "background_grey"):
         if not 0.0 <= getattr(s, key) <= 255.0:
             fail(key, f"must be a grey level in [0, 255], got {getattr(s, key)!r}")
-    for key in ("rod_diameter_m", "init_max_distance_px"):
+    for key in ("rod_diameter_m", "init_max_distance_px", "max_motion_px"):
         if not getattr(s, key) > 0:
             fail(key, f"must be > 0, got {getattr(s, key)!r}")
     for key in ("blur_px", "sensor_noise_grey", "min_contrast_grey"):
@@ -191,6 +197,8 @@ def settings_from_table(table: dict, sc) -> ImageSettings:
         fail("blur_px", f"must be ≤ 5 px (the tracker's windows grow with the blur), got {s.blur_px!r}")
     if not s.search_radius_px >= 1.0:
         fail("search_radius_px", f"must be ≥ 1 px, got {s.search_radius_px!r}")
+    if not 1 <= s.max_frames_per_iteration <= 64:
+        fail("max_frames_per_iteration", f"must be an integer in 1..64, got {s.max_frames_per_iteration!r}")
     if s.supersample < 4:
         fail("supersample", f"must be ≥ 4, got {s.supersample!r}")
     if s.contrast_grey < max(2.0 * s.min_contrast_grey, 1.0):
@@ -316,7 +324,7 @@ def _edge_polarity(segs2d, interior_pts) -> np.ndarray:
 class _Run:
     tracker: StereoLineTracker
     lost: bool = False
-    centre3d: np.ndarray | None = None  # (n, 2, 3) last measured axis segments, rig frame
+    centre3d: np.ndarray | None = None  # (2, n, 2, 3) last measured axis segments per camera, rig frame
     T_prev: np.ndarray | None = None
     seg_prev: np.ndarray | None = None
 
@@ -367,9 +375,6 @@ class ImageMeasurer:
         self.n = sc.object.n_lines
         self.rods = self.settings.object_style == "rods"
         self.track_config = self.settings.track_config()
-        # edges are trimmed at both ends by the widest estimator window plus the blurred corner
-        self._margin = float(np.ceil(3.0 * np.sqrt(2.0) * np.sqrt(self.track_config.blur_sigma**2 + 1 / 12))
-                             + self.track_config.plateau + 1 + default_occluder_margin(self.track_config))
         self._runs: dict[int, _Run] = {}
         self._bright = 1.0 if self.settings.foreground_grey >= self.settings.background_grey else -1.0
         #: per measured iteration: {"iteration", "offset_px" (B, n, 2), "angle_deg" (B, n, 2)} (left, right)
@@ -383,7 +388,8 @@ class ImageMeasurer:
         # quadrilateral P+o₊ → Q+o₊ → Q+o₋ → P+o₋ (planar: the generators are parallel)
         return [np.array([g[0, 0], g[0, 1], g[1, 1], g[1, 0]]) for g, k in zip(gen, ok) if k]
 
-    def _images(self, b: int, T_obj_rig, seg_obj, iteration: int) -> list[np.ndarray]:
+    def _images(self, b: int, T_obj_rig, seg_obj, iteration: int, sub: int = 0) -> list[np.ndarray]:
+        """Both grey images of run ``b``; ``sub > 0``: an intermediate frame before this iteration's."""
         s, rig = self.settings, self.sc.rig
         H, W = rig.left.height, rig.left.width
         if self.image_source is not None:
@@ -407,45 +413,49 @@ class ImageMeasurer:
         if s.sensor_noise_grey > 0:
             key = int(self.keys[b])
             for c in range(2):
-                gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence([key, int(iteration), c, NOISE_TAG])))
+                entropy = [key, int(iteration), c, NOISE_TAG] + ([int(sub)] if sub else [])
+                gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
                 imgs[c] = imgs[c] + np.float32(s.sensor_noise_grey) * gen.standard_normal((H, W), dtype=np.float32)
         return [im if im.dtype == np.uint8 else np.clip(np.rint(im), 0, 255).astype(np.uint8) for im in imgs]
 
     # --- predicted edges ------------------------------------------------------------------
-    def _edges(self, seg_rig):
-        """Predicted edges in both model images from axis segments ``(n, 2, 3)`` (rig frame).
+    def _edges(self, axes):
+        """Predicted edges in both model images from axis segments ``(2, n, 2, 3)`` (rig frame, per camera).
 
         Returns ``(segments [(M, 2, 2)] × 2, polarities [(M,)] × 2, occluders [list of M] × 2, ok)``:
-        the edges trimmed at both ends by the occluder margin (no estimator window reads a
-        corner or a rod's end), the polarity of each edge (bright inside; 0 with an image
-        source), and for each edge of a rod the outlines of the other rods.
+        the polarity of every edge (bright inside; 0 with an image source) and its occluders
+        — everything near which no estimator window may read (:func:`stereovs.vision.track.track_lines`):
+        for a rod's silhouette the outlines of the other rods and its own two end caps, for a
+        polygon's edge the other edges (its corners).
         """
         segs, pols, occs = [], [], []
-        ok = True
-        for cam in self.model_rig.cameras:
+        for cam, seg_rig in zip(self.model_rig.cameras, axes):
             if self.rods:
                 gen, good = rod_generators(cam.center, seg_rig, 0.5 * self.settings.rod_diameter_m)
+                if not good.all():
+                    return None, None, None, False
                 X = gen.reshape(-1, 2, 3)  # edge 2i + s = generator s of rod i
-                ok &= bool(good.all())
             else:
                 X = seg_rig
             px, z = cam.project_points(X)
-            ok &= bool(np.all(z > 1e-6)) and bool(np.all(np.isfinite(px)))
-            if not ok:
+            if not (np.all(z > 1e-6) and np.all(np.isfinite(px))):
                 return None, None, None, False
             if self.rods:
                 other = px.reshape(-1, 2, 2, 2)[:, ::-1].reshape(-1, 2, 2).mean(1)  # the other silhouette's mid-point
                 pol = _edge_polarity(px, other)
-                quads = px.reshape(-1, 2, 2, 2)[:, [0, 0, 1, 1], [0, 1, 1, 0]]  # (n, 4, 2): P+o₊, Q+o₊, Q+o₋, P+o₋
+                g = px.reshape(-1, 2, 2, 2)  # (rod, silhouette, end, xy)
+                quads = g[:, [0, 0, 1, 1], [0, 1, 1, 0]]  # (n, 4, 2): P+o₊, Q+o₊, Q+o₋, P+o₋
+                caps = _thin_boxes(np.stack([g[:, :, 0], g[:, :, 1]], 1))  # (n, 2 ends, 4, 2)
                 n = len(quads)
-                occ = [np.delete(quads, i // 2, axis=0) if n > 1 else None for i in range(2 * n)]
+                occ = [np.concatenate([np.delete(quads, i // 2, axis=0), caps[i // 2]]) for i in range(2 * n)]
             else:
                 pol = self._polygon_polarity(px)
-                occ = [None] * len(px)
-            segs.append(_trim(px, self._margin))
+                boxes = _thin_boxes(px)
+                occ = [np.delete(boxes, i, axis=0) for i in range(len(px))]
+            segs.append(px)
             pols.append(pol * self._bright if self.image_source is None else np.zeros(len(px)))
             occs.append(occ)
-        return segs, pols, occs, ok
+        return segs, pols, occs, True
 
     @staticmethod
     def _polygon_polarity(px) -> np.ndarray:
@@ -457,65 +467,100 @@ class ImageMeasurer:
         return np.where(inside, 1.0, -1.0)
 
     def _start_segments(self, T_obj_rig, seg_obj) -> np.ndarray:
-        """The model's axis segments (rig frame) at the start: at the start pose or the desired one."""
+        """The model's axis segments ``(2, n, 2, 3)`` (rig frame, both cameras) at the start: at the
+        start pose or at the desired one."""
         sc = self.sc
         if self.settings.initialisation == "true_pose":
-            return rig_frame_segments(T_obj_rig[None], seg_obj[None])[0]
-        q = sc.joints_desired[None] if sc.object.n_joints else None
-        seg = sc.object.segments_at(q)[0]
-        T = sc.T_rig_obj_desired
-        return seg @ T[:3, :3].T + T[:3, 3]
+            X = rig_frame_segments(T_obj_rig[None], seg_obj[None])[0]
+        else:
+            q = sc.joints_desired[None] if sc.object.n_joints else None
+            seg = sc.object.segments_at(q)[0]
+            T = sc.T_rig_obj_desired
+            X = seg @ T[:3, :3].T + T[:3, 3]
+        return np.stack([X, X])
 
     def _predict(self, run: _Run, T_obj_rig, seg_obj) -> np.ndarray:
-        """Last measured axis segments moved by the rig's (and the links') motion since then."""
-        X = run.centre3d
-        X_obj_prev = X @ run.T_prev[:3, :3].T + run.T_prev[:3, 3]  # previous rig frame → object frame
-        if not np.array_equal(seg_obj, run.seg_prev):
-            X_obj_prev = _move_with_segments(X_obj_prev, run.seg_prev, seg_obj)
+        """Last measured axis segments (per camera) moved by the rig's (and the links') motion since then."""
+        out = []
         T = se3.inverse(T_obj_rig)
-        return X_obj_prev @ T[:3, :3].T + T[:3, 3]
+        for X in run.centre3d:
+            X_obj_prev = X @ run.T_prev[:3, :3].T + run.T_prev[:3, 3]  # previous rig frame → object frame
+            if not np.array_equal(seg_obj, run.seg_prev):
+                X_obj_prev = _move_with_segments(X_obj_prev, run.seg_prev, seg_obj)
+            out.append(X_obj_prev @ T[:3, :3].T + T[:3, 3])
+        return np.stack(out)
 
     # --- one run ------------------------------------------------------------------------------
     def _track(self, b: int, T_obj_rig, seg_obj, iteration: int):
         """Track run ``b``: ``(lines (2, n, 3), [fit fields left, right])`` (ideal pixels), or None once lost."""
         run = self._runs.get(b)
-        if run is not None and run.lost:
-            return None
-        imgs = self._images(b, T_obj_rig, seg_obj, iteration)
         if run is None:
-            axis = self._start_segments(T_obj_rig, seg_obj)
-            segs, pols, occs, ok = self._edges(axis)
-            lengths = np.concatenate([np.linalg.norm(s_[:, 1] - s_[:, 0], axis=-1) for s_ in segs]) if ok else np.zeros(1)
-            trk = StereoLineTracker(self.model_rig, self.track_config, detector=self.settings.detector,
-                                    min_length=float(np.clip(0.5 * lengths.min(), 10.0, 40.0)),
-                                    recover=self.settings.recover, min_conditioning=0.0)
-            run = _Run(trk)
-            self._runs[b] = run
-            if not ok:
-                run.lost = True
-                return None
-            res = trk.initialise(imgs[0], imgs[1], model_image_segments=(segs[0], segs[1]), polarity=(pols[0], pols[1]),
-                                 max_distance=self.settings.init_max_distance_px, occluders=(occs[0], occs[1]))
-            if not self._lost(res):
-                # measure again along the associated detections, trimmed like every later prediction
-                res = trk.update(imgs[0], imgs[1], predicted_segments=tuple(_trim(x, self._margin) for x in trk.segments),
-                                 occluders=(occs[0], occs[1]))
-            carried = axis if self.settings.initialisation == "true_pose" else None
-        else:
-            axis = self._predict(run, T_obj_rig, seg_obj)
+            return self._start(b, T_obj_rig, seg_obj, iteration)
+        if run.lost:
+            return None
+        # intermediate camera frames so that no edge moves more than max_motion_px between frames
+        k = self._frames(run, T_obj_rig, seg_obj)
+        xi = se3.log(se3.inverse(run.T_prev) @ T_obj_rig)
+        T0, seg0 = run.T_prev, run.seg_prev
+        out = None
+        for j in range(1, k + 1):
+            if j < k:
+                T_j, seg_j = T0 @ se3.exp(xi * (j / k)), _interpolate_segments(seg0, seg_obj, j / k)
+            else:
+                T_j, seg_j = np.asarray(T_obj_rig, float), np.asarray(seg_obj, float)
+            imgs = self._images(b, T_j, seg_j, iteration, sub=k - j)
+            axis = self._predict(run, T_j, seg_j)
             segs, _, occs, ok = self._edges(axis)
             if not ok:
                 run.lost = True
                 return None
             pred = (segs[0], segs[1]) if self.settings.prediction == "odometry" else None
             res = run.tracker.update(imgs[0], imgs[1], predicted_segments=pred, occluders=(occs[0], occs[1]))
-            carried = axis
+            out = self._lines(run, res, axis, axis, T_j, seg_j)
+            if out is None:
+                return None
+        return out
+
+    def _frames(self, run: "_Run", T_obj_rig, seg_obj) -> int:
+        """Number of camera frames for this iteration (1 unless the predicted motion is large)."""
+        s = self.settings
+        if s.prediction != "odometry" or s.max_frames_per_iteration == 1:
+            return 1
+        nxt = self._predict(run, T_obj_rig, seg_obj)
+        a = [c.project_points(X)[0] for c, X in zip(self.model_rig.cameras, run.centre3d)]
+        bb = [c.project_points(X)[0] for c, X in zip(self.model_rig.cameras, nxt)]
+        with np.errstate(invalid="ignore"):
+            motion = max(float(np.nanmax(np.linalg.norm(p - q, axis=-1))) for p, q in zip(a, bb))
+        if not np.isfinite(motion):
+            return 1
+        return int(np.clip(np.ceil(motion / s.max_motion_px), 1, s.max_frames_per_iteration))
+
+    def _start(self, b: int, T_obj_rig, seg_obj, iteration: int):
+        """First measurement of run ``b``: detection, association with the projected model, tracking."""
+        imgs = self._images(b, T_obj_rig, seg_obj, iteration)
+        axis = self._start_segments(T_obj_rig, seg_obj)
+        segs, pols, occs, ok = self._edges(axis)
+        lengths = np.concatenate([np.linalg.norm(x[:, 1] - x[:, 0], axis=-1) for x in segs]) if ok else np.zeros(1)
+        trk = StereoLineTracker(self.model_rig, self.track_config, detector=self.settings.detector,
+                                min_length=float(np.clip(0.5 * lengths.min(), 10.0, 40.0)),
+                                recover=self.settings.recover, min_conditioning=0.0)
+        run = _Run(trk)
+        self._runs[b] = run
+        if not ok:
+            run.lost = True
+            return None
+        res = trk.initialise(imgs[0], imgs[1], model_image_segments=(segs[0], segs[1]), polarity=(pols[0], pols[1]),
+                             max_distance=self.settings.init_max_distance_px, occluders=(occs[0], occs[1]))
+        return self._lines(run, res, axis, axis if self.settings.initialisation == "true_pose" else None, T_obj_rig, seg_obj)
+
+    def _lines(self, run: "_Run", res, axis, carried, T_obj_rig, seg_obj):
+        """The object lines in both images from one tracked frame; updates the run's state."""
         if self._lost(res):
             run.lost = True
             return None
         qs = (res.quality_left, res.quality_right)
         lines, fits, ends = [], [], []
-        for cam, q in zip(self.model_rig.cameras, qs):
+        for c, (cam, q) in enumerate(zip(self.model_rig.cameras, qs)):
             f = _fits(q)
             if self.rods:
                 seen = ~q.lost.reshape(self.n, 2)  # (rod, silhouette)
@@ -527,11 +572,11 @@ class ImageMeasurer:
                     # radius and the predicted axis give the axis line
                     use_m = ~seen[:, 0]
                     ls = np.where(use_m[:, None], q.lines[1::2], q.lines[0::2])
-                    l0[one] = rod_axis_from_silhouette(ls[one], cam.K, cam.to_camera(axis[one]),
+                    l0[one] = rod_axis_from_silhouette(ls[one], cam.K, cam.to_camera(axis[c][one]),
                                                        0.5 * self.settings.rod_diameter_m)
-                    for k in fp:
-                        fp[k] = np.where(_bcast(use_m, fp[k]), fm[k], fp[k])
-                        fm[k] = np.where(_bcast(one, fm[k]), fp[k], fm[k])
+                    for key in fp:
+                        fp[key] = np.where(_bcast(use_m, fp[key]), fm[key], fp[key])
+                        fm[key] = np.where(_bcast(one, fm[key]), fp[key], fm[key])
                 f = _combine_fits(l0, fp, fm, one)
                 seg2 = np.where(seen[:, :, None, None], q.segments.reshape(self.n, 2, 2, 2), np.nan)
             else:
@@ -539,14 +584,17 @@ class ImageMeasurer:
                 seg2 = q.segments[:, None]
             lines.append(l0)
             fits.append(f)
-            ends.append(_extent_on_lines(l0, seg2))
+            if carried is not None:
+                # the axis keeps its predicted extent in this image, moved onto the measured line
+                # (the visible parts of the edges would shrink it near joints and occlusions)
+                pe, _ = cam.project_points(carried[c])
+                ends.append(pe - (np.einsum("nek,nk->ne", pe, l0[:, :2]) + l0[:, None, 2])[..., None] * l0[:, None, :2])
+            else:
+                ends.append(_extent_on_lines(l0, seg2))
         rec = self.model_rig.reconstruct(lines[0], lines[1], min_conditioning=0.0)
-        if carried is not None:
-            # the axis keeps its predicted extent, slid onto the measured line (the visible
-            # parts of the edges would shrink it near joints and occlusions)
-            X = _closest_on_lines(rec.v, rec.w, carried)
-        else:
-            X = associate.endpoints_3d(self.model_rig, rec.v, rec.w, ends[0])
+        # the 3D axis as seen from each camera: that camera's rays through its image end points
+        # meet the reconstructed line (with calibration errors the two differ along the line)
+        X = np.stack([_backproject(cam, rec.v, rec.w, e) for cam, e in zip(self.model_rig.cameras, ends)])
         if np.all(np.isfinite(X)):
             run.centre3d = X
         elif run.centre3d is None:
@@ -611,6 +659,7 @@ class ImageMeasurer:
         X = rig_frame_segments(T, seg)
         off = np.full(L.shape[1:3] + (2,), np.nan)
         ang = np.full_like(off, np.nan)
+        dist = np.full_like(off, np.nan)
         for c, cam in enumerate(self.sc.rig.cameras):
             with np.errstate(invalid="ignore", divide="ignore"):
                 px, _ = cam.project_points(X)
@@ -621,7 +670,9 @@ class ImageMeasurer:
                 off[..., c] = np.abs(np.sum(l[..., :2] * mid, -1) + l[..., 2])
                 cr = np.abs(l[..., 0] * u[..., 0] + l[..., 1] * u[..., 1])  # |n · u| = sin(angle)
                 ang[..., c] = np.degrees(np.arcsin(np.clip(cr, 0.0, 1.0)))
-        self.line_errors.append({"iteration": int(iteration), "offset_px": off, "angle_deg": ang})
+                e = np.sum(l[..., None, :2] * px, -1) + l[..., None, 2]  # signed distances of the true ends
+                dist[..., c] = np.sqrt((e[..., 0] ** 2 + e[..., 0] * e[..., 1] + e[..., 1] ** 2) / 3.0)
+        self.line_errors.append({"iteration": int(iteration), "offset_px": off, "angle_deg": ang, "distance_px": dist})
 
     def line_error_summary(self, last: int | None = None) -> dict:
         """RMS offset (px) and angle (deg) of the measured image lines over all recorded
@@ -629,12 +680,13 @@ class ImageMeasurer:
         rec = self.line_errors if last is None else self.line_errors[-last:]
         if not rec:
             return {"rms_offset_px": float("nan"), "rms_angle_deg": float("nan"), "samples": 0}
-        off = np.concatenate([r["offset_px"].ravel() for r in rec])
-        ang = np.concatenate([r["angle_deg"].ravel() for r in rec])
-        ok = np.isfinite(off) & np.isfinite(ang)
-        return {"rms_offset_px": float(np.sqrt(np.mean(off[ok] ** 2))) if ok.any() else float("nan"),
-                "rms_angle_deg": float(np.sqrt(np.mean(ang[ok] ** 2))) if ok.any() else float("nan"),
-                "samples": int(ok.sum())}
+        off, ang, dist = (np.concatenate([r[k].ravel() for r in rec]) for k in ("offset_px", "angle_deg", "distance_px"))
+        ok = np.isfinite(off) & np.isfinite(ang) & np.isfinite(dist)
+
+        def rms(x):
+            return float(np.sqrt(np.mean(x[ok] ** 2))) if ok.any() else float("nan")
+
+        return {"rms_offset_px": rms(off), "rms_angle_deg": rms(ang), "rms_distance_px": rms(dist), "samples": int(ok.sum())}
 
 
 # --------------------------------------------------------------------------------------------
@@ -701,20 +753,45 @@ def _extent_on_lines(l0, segs) -> np.ndarray:
     return np.stack([foot + lo[:, None] * d, foot + hi[:, None] * d], 1)
 
 
-def _trim(segs, margin: float) -> np.ndarray:
-    """Segments ``(M, 2, 2)`` shortened by ``margin`` px at both ends (at most a quarter of each)."""
-    d = segs[:, 1] - segs[:, 0]
-    L = np.linalg.norm(d, axis=-1)
-    cut = np.minimum(margin, 0.25 * L)
-    u = d / np.maximum(L, 1e-12)[:, None]
-    return np.stack([segs[:, 0] + cut[:, None] * u, segs[:, 1] - cut[:, None] * u], 1)
+def _thin_boxes(segs, half_width: float = 0.5) -> np.ndarray:
+    """Convex boxes ``(..., 4, 2)`` around pixel segments ``(..., 2, 2)`` (``half_width`` px each side and end)."""
+    p, q = segs[..., 0, :], segs[..., 1, :]
+    d = q - p
+    u = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    nrm = np.stack([-u[..., 1], u[..., 0]], -1) * half_width
+    a, b = p - half_width * u, q + half_width * u
+    return np.stack([a - nrm, b - nrm, b + nrm, a + nrm], -2)
 
 
-def _closest_on_lines(v, w, X) -> np.ndarray:
-    """Closest points ``(n, 2, 3)`` on lines ``(v, w) (n, 3)`` to points ``X (n, 2, 3)``."""
-    P0 = np.cross(v, w)  # the line's point closest to the origin (|v| = 1)
-    s = np.einsum("nek,nk->ne", X - P0[:, None], v)
-    return P0[:, None] + s[..., None] * v[:, None]
+def _backproject(cam, v, w, px) -> np.ndarray:
+    """Points ``(n, 2, 3)`` of the lines ``(v, w) (n, 3)`` (rig frame) seen at pixels ``px (n, 2, 2)``
+    of ``cam``: the closest point of each line to the viewing ray."""
+    h = np.concatenate([px, np.ones(px.shape[:-1] + (1,))], -1)
+    d = (h @ np.linalg.inv(cam.K).T) @ cam.R
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    v = v[:, None]
+    P0 = np.cross(v, w[:, None])
+    e = cam.center - P0
+    g = np.sum(v * d, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (np.sum(v * e, -1) - g * np.sum(d * e, -1)) / (1.0 - g * g)
+    return P0 + a[..., None] * v
+
+
+def _interpolate_segments(prev, now, s: float) -> np.ndarray:
+    """Segments a fraction ``s`` of the way from ``prev`` to ``now`` ``(n, 2, 3)``: each turned by
+    ``s`` × its smallest rotation about its first end point, which moves by ``s`` × its motion."""
+    if np.array_equal(prev, now):
+        return np.asarray(now, float)
+    a = prev[:, 1] - prev[:, 0]
+    b = now[:, 1] - now[:, 0]
+    ax = np.cross(a, b)
+    sn = np.linalg.norm(ax, axis=-1)
+    ang = np.arctan2(sn, np.sum(a * b, -1))
+    k = np.where(sn[:, None] > 1e-15, ax / np.maximum(sn, 1e-300)[:, None], 0.0)
+    R = so3.exp(k * (s * ang)[:, None])
+    P = prev[:, 0] + s * (now[:, 0] - prev[:, 0])
+    return np.einsum("nij,nej->nei", R, prev - prev[:, :1]) + P[:, None]
 
 
 def _move_with_segments(X, prev, now) -> np.ndarray:

@@ -219,7 +219,9 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     dmin = dim_minor[:, None, None] - 1
     inimg = (mi >= 0) & (mi <= dmin)
     mic = np.clip(mi, 0, dmin)
-    maj = major.astype(np.int64)[..., None]
+    # padding samples (k ≥ n) and lines entirely beyond the image have major coordinates
+    # outside it: clip them for indexing (they are not sampled)
+    maj = np.clip(major, 0, (dim_major - 1)[:, None]).astype(np.int64)[..., None]
     off = (image_index.astype(np.int64) * H * Wd)[:, None, None]
     flat = np.where(rowscan[:, None, None], maj * Wd + mic, mic * Wd + maj) + off
     P = stack.reshape(-1)[flat].astype(np.float32)
