@@ -148,6 +148,16 @@ def test_output_folder_of_another_campaign_and_extending_runs(tmp_path):
     assert fresh.chunks_resumed == 0 and fresh.chunks_computed == 2
 
 
+def test_chunks_of_other_code_are_not_reused(tmp_path, monkeypatch):
+    out = tmp_path / "o"
+    runner.run_campaign(small(runs=8), out, RunOptions(workers=1, **QUIET), write_report=False)
+    monkeypatch.setattr(runner, "code_hash", lambda spec=None: "edited-code")
+    with pytest.raises(ConfigError, match="same campaign computed by other stereovs sources"):
+        runner.run_campaign(small(runs=8), out, RunOptions(workers=1, **QUIET), write_report=False)
+    again = runner.run_campaign(small(runs=8), out, RunOptions(workers=1, overwrite=True, **QUIET), write_report=False)
+    assert again.chunks_resumed == 0 and again.chunks_computed == 2
+
+
 def test_plan_cuts_missing_runs_at_chunk_multiples():
     c = small(runs=20, chunk_runs=8)
     have = {"pbvs-euclidean": [(runner.Chunk("pbvs-euclidean", 3, 10), {})], "pbvs-two-lines": []}

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from stereovs.campaign import stats
-from stereovs.campaign.runner import COLUMNS, CampaignResult
+from stereovs.campaign.runner import COLUMNS, CampaignResult, code_hash
 
 _COLORS = {
     "converged_at_goal": "#2ca02c", "converged_elsewhere": "#ff7f0e", "local_minimum": "#9467bd",
@@ -88,6 +88,7 @@ def summarise(result: CampaignResult) -> dict:
         "retried_chunks": result.retried_chunks,
         "execution": {
             **result.engine,
+            "code_hash": code_hash(spec),
             "elapsed_s": result.elapsed_s,
             "chunks_total": result.chunks_total,
             "chunks_resumed": result.chunks_resumed,

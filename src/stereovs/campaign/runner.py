@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import functools
+import hashlib
 import json
 import multiprocessing
 import os
@@ -219,7 +221,7 @@ def read_chunk(path: Path, law: str, fingerprint: str) -> tuple[Chunk, dict] | N
 
 def stored_chunks(out: Path, spec: CampaignSpec) -> dict[str, list[tuple[Chunk, dict]]]:
     """Valid stored chunks of each law of ``spec``."""
-    fp = spec.fingerprint()
+    fp = run_fingerprint(spec)
     found: dict[str, list] = {}
     for law in spec.laws:
         d = _law_dir(out, law)
@@ -285,11 +287,54 @@ def _empty(key: str) -> np.ndarray:
     return np.zeros(0, np.int64)
 
 
+@functools.lru_cache(maxsize=8)
+def _sources_hash(extra: tuple[str, ...]) -> str:
+    import stereovs
+
+    root = Path(stereovs.__file__).resolve().parent
+    h = hashlib.sha256(getattr(stereovs, "__version__", "").encode())
+    for p in sorted(root.rglob("*.py")):
+        rel = p.relative_to(root)
+        top = rel.parts[0] if len(rel.parts) > 1 else ""
+        if top in _OPTIONAL_PACKAGES and top not in extra or top == "cli":
+            continue
+        if rel.as_posix() in ("campaign/report.py", "campaign/stats.py"):
+            continue
+        h.update(rel.as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+#: sub-packages that compute runs only when a scenario uses them (robot plants, rendered images)
+_OPTIONAL_PACKAGES = ("robot", "vision")
+
+
+def code_hash(spec: CampaignSpec | None = None) -> str:
+    """Hash of the stereovs sources that compute the runs of ``spec``: every module but the CLI
+    and the campaign's statistics and report, plus ``robot/`` or ``vision/`` when a case uses a
+    robot plant or another measurement mode than ideal lines. Stored chunks are reused only
+    by the same code."""
+    extra = set()
+    for case in spec.cases if spec is not None else ():
+        sc = case.scenario()
+        if sc.robot.get("model", "none") != "none":
+            extra.add("robot")
+        if sc.measurement.get("mode", "lines") != "lines":
+            extra.update(("robot", "vision"))
+    return _sources_hash(tuple(sorted(extra)))
+
+
+def run_fingerprint(spec: CampaignSpec) -> str:
+    """What a stored chunk must carry to be reused: the campaign's fingerprint and the code's."""
+    return f"{spec.fingerprint()}:{code_hash(spec)}"
+
+
 def _prepare_out(out: Path, spec: CampaignSpec, overwrite: bool) -> None:
-    """Create the folder; refuse to mix with a different campaign unless ``overwrite``."""
+    """Create the folder; refuse to mix with a different campaign (or the same campaign computed
+    by other stereovs sources) unless ``overwrite``."""
     out.mkdir(parents=True, exist_ok=True)
     manifest = out / "campaign.json"
-    fp = spec.fingerprint()
+    fp = run_fingerprint(spec)
     if manifest.exists():
         try:
             old = json.loads(manifest.read_text(encoding="utf-8")).get("fingerprint")
@@ -297,10 +342,10 @@ def _prepare_out(out: Path, spec: CampaignSpec, overwrite: bool) -> None:
             old = None
         if old != fp:
             if not overwrite:
-                raise ConfigError(
-                    f"{out}: holds another campaign (fingerprint {old}, this one {fp}); "
-                    "use --overwrite to discard it, or another --out"
-                )
+                same = isinstance(old, str) and old.split(":")[0] == spec.fingerprint()
+                why = (f"the same campaign computed by other stereovs sources (code {old.split(':')[-1]}, now {code_hash(spec)})"
+                       if same else f"another campaign (fingerprint {old}, this one {fp})")
+                raise ConfigError(f"{out}: holds {why}; use --overwrite to discard it, or another --out")
             shutil.rmtree(out / "chunks", ignore_errors=True)
     for tmp in (out / "chunks").glob("*/.*.tmp") if (out / "chunks").is_dir() else []:
         tmp.unlink(missing_ok=True)  # left by a killed campaign
@@ -545,7 +590,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunO
     todo = plan(spec, stored)
     resumed = sum(len(v) for v in stored.values())
     result = CampaignResult(spec, out, {}, chunks_total=resumed + len(todo), chunks_resumed=resumed)
-    fp = spec.fingerprint()
+    fp = run_fingerprint(spec)
     t0 = time.perf_counter()
     if todo:
         prog = Progress(sum(c.n for c in todo), len(todo), f"campaign {spec.name}", options.progress)
