@@ -261,13 +261,15 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
             obj_geoms.append(f'<geom name="rod{i}" type="cylinder" fromto="{_f(a)} {_f(b)}" size="{r:.9g}" '
                              f'material="bright" contype="0" conaffinity="0"/>')
         table_mat = "dark"
-    # table: its top 2 cm below the lowest object point (world z), under the object
+    # table: its top 2 cm below the lowest object point (world z), centred under the object;
+    # the robot's pedestal stands in it with the table's colour, so that flat shading shows
+    # no edge where they meet (only the table's outer edges, 0.7 m from the object)
     p_world = pts @ T_wo[:3, :3].T + T_wo[:3, 3]
     top = float(p_world[:, 2].min()) - 0.02 - (look.rod_diameter_m if look.style == "rods" else 0.0)
     cxy = p_world[:, :2].mean(axis=0)
     leg = max((top + 1.2 - 0.04) / 2.0, 0.05)
     table = (f'<body name="table" pos="{_f([cxy[0], cxy[1], top - 0.02])}">'
-             f'<geom name="table_top" type="box" size="0.6 0.6 0.02" material="{table_mat}"/>'
+             f'<geom name="table_top" type="box" size="0.7 0.7 0.02" material="{table_mat}"/>'
              f'<geom name="table_leg" type="cylinder" size="0.04 {leg:.6g}" pos="0 0 {-leg - 0.02:.6g}" '
              f'material="grey"/></body>')
 
@@ -283,7 +285,7 @@ def build_mjcf(robot: DHRobot | None, rig: StereoRig, T_world_obj, segments_obj,
                                'material="grey" contype="0" conaffinity="0"/>')
     if robot is not None:
         body = _arm_xml(robot, rig_xml)
-        pedestal = '<geom name="pedestal" type="cylinder" size="0.1 0.3" pos="0 0 -0.3" material="grey"/>'
+        pedestal = f'<geom name="pedestal" type="cylinder" size="0.1 0.6" pos="0 0 -0.6" material="{table_mat}"/>'
         actuators = "".join(
             f'<velocity name="v{i + 1}" joint="q{i + 1}" kv="{VELOCITY_KV:g}" ctrlrange="{-robot.speed_limits[i]:.9g} '
             f'{robot.speed_limits[i]:.9g}" ctrllimited="true"/>' for i in range(robot.n_joints))
