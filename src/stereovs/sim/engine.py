@@ -141,6 +141,8 @@ def simulate(
     for it in range(sc.iterations + 1):
         seg = sc.object.segments_at(q) if k else sc.object.segments[None]
         obs, vis = measurer.measure(T, seg, it)
+        if hasattr(plant, "observe"):  # robot plants' safety layer watches the measurements
+            plant.observe(obs, vis, it * sc.dt)
         out, new_state = law.step(obs, state)
         active = ~done
         for key, val in new_state.items():
@@ -212,7 +214,8 @@ def simulate(
                 plant_hist.setdefault(key, []).append(np.asarray(val).copy())
         path += np.linalg.norm(T_new[:, :3, 3] - T[:, :3, 3], axis=1)
         T = T_new.copy()
-        q = q + jr * sc.dt
+        # the object's joint motors (a robot plant may model their speed limit)
+        q = plant.step_object_joints(q, jr, sc.dt) if hasattr(plant, "step_object_joints") else q + jr * sc.dt
         iters += run
     joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
     # ground truth of the lines: the true final object lines against the desired ones

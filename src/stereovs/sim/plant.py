@@ -18,6 +18,11 @@ safety outcome that stops that run (e.g. ``joint_limit``). Plants are batch-firs
   - ``step(twist (B, 6), dt, active (B,)) -> PlantStep``: apply the commands (zero for
     finished runs) for ``dt``; ``PlantStep.outcome`` names a safety stop ('' = none).
 
+  - ``observe(obs, vis, time_s)`` (optional): called after every measurement, for safety
+    checks on the measurements (watchdog, feature count, fit quality);
+  - ``step_object_joints(q, joint_rates, dt) -> q`` (optional): the articulated object's
+    joint motors (e.g. a speed limit); without it the engine integrates the rates exactly.
+
   The engine records the values as ``history["robot_<key>"]`` (one row per measurement).
 """
 
