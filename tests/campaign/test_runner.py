@@ -42,6 +42,21 @@ def test_same_results_for_any_engine_workers_and_chunking(tmp_path):
     assert sum(",converged_at_goal," in ln for ln in lines) > 24
 
 
+def test_dask_engine_with_a_scheduler_address(tmp_path):
+    import distributed
+
+    c = small(runs=8, chunk_runs=4, laws=["pbvs-euclidean"])
+    ref = runner.run_campaign(c, tmp_path / "ref", RunOptions(workers=1, **QUIET))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:  # a scheduler on loopback, worker threads
+        addr = cluster.scheduler_address
+        assert addr.startswith("tcp://127.0.0.1:")
+        res = runner.run_campaign(c, tmp_path / "d", RunOptions(engine="dask", scheduler=addr, **QUIET))
+    assert res.complete and res.engine["scheduler"] == addr and res.chunks_computed == 2
+    assert (tmp_path / "d" / "runs.csv").read_bytes() == (tmp_path / "ref" / "runs.csv").read_bytes()
+    assert ref.chunks_computed == 2
+
+
 def test_a_batch_of_one_equals_its_row_in_a_batch():
     c = small(noise={"pixel": 0.5})
     for law in c.laws:

@@ -439,7 +439,7 @@ class _InProcess:
     def outcome(job):
         return job.result, job.exc
 
-    def close(self):
+    def close(self, abort: bool = False):
         pass
 
 
@@ -498,8 +498,17 @@ class _LocalPool:
             )
         return (None, exc) if exc is not None else (fut.result(), None)
 
-    def close(self):
-        self.pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, abort: bool = False):
+        """Wait for the workers; on ``abort`` (an exception or Ctrl-C) stop them at once — the
+        chunks still running are lost, the written ones stay."""
+        if abort:
+            terminate = getattr(self.pool, "terminate_workers", None)  # Python ≥ 3.14
+            if terminate is not None:
+                terminate()
+            else:
+                for proc in list((getattr(self.pool, "_processes", None) or {}).values()):
+                    proc.terminate()
+        self.pool.shutdown(wait=not abort, cancel_futures=True)
 
 
 class _Dask:
@@ -549,8 +558,8 @@ class _Dask:
             return None, RuntimeError("the Dask task was cancelled (worker lost?)")
         return fut.result(), None
 
-    def close(self):
-        self.client.close()
+    def close(self, abort: bool = False):
+        self.client.close()  # releases the pending tasks (on abort too)
         if self.cluster is not None:
             self.cluster.close()
 
@@ -596,6 +605,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunO
         prog = Progress(sum(c.n for c in todo), len(todo), f"campaign {spec.name}", options.progress)
         eng = _make_engine(options)
         result.engine = dict(eng.info)
+        ok = False
         try:
             pending = {eng.submit(spec, c): (c, 1) for c in todo}
             while pending:
@@ -616,8 +626,9 @@ def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunO
                                                      "attempts": attempt, "error": f"{type(exc).__name__}: {exc}",
                                                      "traceback": _error_text(exc)})
                         prog.update(0, failed=True)
+            ok = True
         finally:
-            eng.close()
+            eng.close(abort=not ok)
         prog.update(0, final=True)
     else:
         result.engine = {"engine": options.engine, "workers": 0, "mode": "nothing to compute (all chunks on disk)"}

@@ -92,7 +92,13 @@ def run_campaign_cmd(args) -> int:
     opts = runner.RunOptions(engine=args.engine, workers=args.workers, scheduler=args.scheduler,
                              progress=not args.quiet, overwrite=args.overwrite)
     out = Path(args.out or Path("out") / "campaigns" / camp.name)
-    result = runner.run_campaign(camp, out, opts, write_report=False)
+    try:
+        result = runner.run_campaign(camp, out, opts, write_report=False)
+    except KeyboardInterrupt:
+        n = len(list((out / "chunks").glob("*/runs-*.npz")))
+        print(f"\nstereovs: interrupted; {n} chunk(s) are on disk in {out}; run the same command to resume",
+              file=sys.stderr)
+        return 130
     from stereovs.campaign import report
 
     summary = report.write_all(result, figures=not args.no_plots)
