@@ -89,3 +89,31 @@ def test_bad_inputs(rig, scene):
         trk.update(L[:-2], R[:-2])
     with pytest.raises(GeometryError, match="behind"):
         trk.initialise(L, R, model_segments=scene.edges - np.array([0, 0, 2.0]))
+
+
+def test_image_segment_predictions_polarity_and_occluders(rig, scene):
+    """Per-image 2D predictions (not the images of one 3D segment), known polarities, occluders."""
+    E, vg, wg = _gt(scene)
+    L, R = r.render_stereo(rig, scene, rng=11, noise_sigma=2.0, blur_sigma=1.0)
+    pred = (L.segments, R.segments)
+    pol = (-np.ones(3), -np.ones(3))  # the triangle is bright inside, on the − side of its edges
+    trk = StereoLineTracker(rig)
+    res = trk.initialise(L.image, R.image, model_image_segments=pred, polarity=pol)
+    assert not res.lost.any() and np.all(trk.polarity[0] == -1)
+    assert np.abs(res.w - wg).max() < 2e-3
+    res = trk.update(L.image, R.image, predicted_segments=pred)
+    assert not res.lost.any()
+    # the wrong polarity finds no edge
+    bad = StereoLineTracker(rig, recover=False)
+    assert bad.initialise(L.image, R.image, model_image_segments=pred, polarity=(np.ones(3), np.ones(3))).lost.all()
+    # an occluder over edge 0 of the left image hides it (and it is not searched for again)
+    cover = np.array([[-40.0, -40.0], [640.0, -40.0], [640.0, 440.0], [-40.0, 440.0]])
+    occ = ([cover[None], None, None], [None, None, None])
+    res = trk.update(L.image, R.image, predicted_segments=pred, occluders=occ)
+    assert res.lost[0] and res.reason[0] == "left:occluded" and not res.recovered[0] and not res.lost[1:].any()
+    with pytest.raises(GeometryError, match="not both"):
+        trk.update(L.image, R.image, predicted_lines=E, predicted_segments=pred)
+    with pytest.raises(GeometryError, match="pair"):
+        trk.update(L.image, R.image, predicted_segments=L.segments)
+    with pytest.raises(GeometryError, match="polarity"):
+        trk.initialise(L.image, R.image, model_image_segments=pred, polarity=(np.full(3, 2.0), np.ones(3)))

@@ -70,3 +70,17 @@ def test_objects():
     assert np.all(np.minimum(ang, 180 - ang) >= 19.9)  # no near-horizontal edge
     with pytest.raises(GeometryError):
         r.PlanarObject((np.zeros((2, 3)),))
+
+
+def test_coverage_box_is_the_full_coverage_restricted_to_the_box():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        P = rng.uniform([-30, -30], [130, 110], size=(int(rng.integers(3, 7)), 2))
+        full = r.coverage(P, 100, 80)
+        x0, y0, box = r.coverage_box(P, 100, 80)
+        out = np.zeros_like(full)
+        out[y0 : y0 + box.shape[0], x0 : x0 + box.shape[1]] = box
+        assert np.array_equal(out, full)
+    # entirely outside: an empty box, and no coverage
+    x0, y0, box = r.coverage_box(np.array([[-50.0, 10], [-20, 10], [-30, 40]]), 100, 80)
+    assert box.size == 0 and r.coverage(np.array([[-50.0, 10], [-20, 10], [-30, 40]]), 100, 80).sum() == 0

@@ -63,3 +63,36 @@ def test_loss_occlusion_low_contrast_and_leaving(rig, scene):
     assert np.all(mf.lost) and set(mf.reasons) <= {"low_contrast", "few_inliers"}
     out = tr.track_lines(v.image, v.segments + np.array([700.0, 0.0]))
     assert np.all(out.lost) and set(out.reasons) == {"out_of_image"}
+
+
+def test_occluders_skip_the_samples_near_another_part(rig):
+    """A bright bar crossing a bright square's edge: without occluders the edge is biased where
+    they merge; with the bar as an occluder the edge is measured on its free length only."""
+    import numpy as np
+
+    cam = rig.left
+    sq = np.array([[-0.05, -0.05, 1.0], [0.05, -0.05, 1.0], [0.05, 0.05, 1.0], [-0.05, 0.05, 1.0]])
+    bar = np.array([[0.045, -0.012, 1.0], [0.09, -0.03, 1.0], [0.09, 0.0, 1.0], [0.045, 0.018, 1.0]])
+    v = r.render(cam, [sq, bar], blur_sigma=1.0, dtype=np.float32)
+    edge = v.segments[1][None]  # the square's right edge, partly under the bar
+    px, _ = cam.project_points(bar)
+    plain = tr.track_lines(v.image, edge)
+    occl = tr.track_lines(v.image, edge, occluders=[px[None]])
+    o_plain, _ = line_errors(plain.lines, v.lines[1:2], v.segments[1:2])
+    o_occl, a_occl = line_errors(occl.lines, v.lines[1:2], v.segments[1:2])
+    assert o_occl[0] < 0.01 and a_occl[0] < 0.01 and o_plain[0] > 5 * o_occl[0]
+    assert occl.n_expected[0] < plain.n_expected[0] - 10 and not occl.lost[0]
+    # covered entirely: reported occluded, not searched
+    whole = np.array([[0.03, -0.07, 1.0], [0.07, -0.07, 1.0], [0.07, 0.07, 1.0], [0.03, 0.07, 1.0]])
+    hid = tr.track_lines(v.image, edge, occluders=[cam.project_points(whole)[0][None]])
+    assert hid.lost[0] and hid.reasons == ["occluded"] and hid.n_expected[0] == 0
+
+
+def test_lines_beyond_the_image_next_to_long_ones(rig, scene):
+    """A line whose samples lie beyond the image bottom, tracked with a longer one (padding)."""
+    import numpy as np
+
+    v = r.render(rig.left, scene, noise_sigma=2, rng=3)
+    far = np.array([[[100.0, 450.0], [130.0, 520.0]]])  # below the 400-row image
+    m = tr.track_lines(v.image, np.concatenate([v.segments, far]))
+    assert not m.lost[:3].any() and m.lost[3] and m.reasons[3] == "out_of_image"

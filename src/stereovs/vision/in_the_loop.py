@@ -345,6 +345,11 @@ class ImageMeasurer:
     def validate_table(cls, table: dict, sc) -> None:
         s = settings_from_table(table, sc)
         src = sc.source
+        if sc.noise.pixel > 0:
+            raise ConfigError(
+                f"{src}: measurement.mode: [noise] pixel = {sc.noise.pixel:g} is the ideal-line noise model and is not used "
+                f"with mode 'images', whose noise is measurement.sensor_noise_grey; remove [noise] (or set noise.pixel = 0)"
+            )
         if s.object_style == "polygon":
             if sc.object.n_joints:
                 raise ConfigError(f"{src}: measurement.object_style: 'polygon' needs a rigid object; use 'rods' for an articulated one")
