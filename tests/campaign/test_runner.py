@@ -103,7 +103,7 @@ def test_resume_after_kill_loses_nothing(tmp_path):
 
 def test_a_failing_chunk_is_retried_once(tmp_path, monkeypatch):
     c = small()
-    ref = runner.run_campaign(c, tmp_path / "ref", RunOptions(workers=1, **QUIET))
+    runner.run_campaign(c, tmp_path / "ref", RunOptions(workers=1, **QUIET))
     real = runner.run_chunk
     calls = []
 

@@ -115,7 +115,7 @@ def test_uniform_angle_distribution_and_range():
 def test_haar_angle_distribution():
     ang, *_ = _draws(StartSpec(rotation_deg=(0.0, 120.0), angle_distribution="haar"))
     b = np.radians(120.0)
-    cdf = lambda x: (np.radians(x) - np.sin(np.radians(x))) / (b - np.sin(b))  # noqa: E731
+    cdf = lambda x: (np.radians(x) - np.sin(np.radians(x))) / (b - np.sin(b))
     assert ang.max() <= 120.0
     assert sps.kstest(ang, cdf).pvalue > 1e-3
     assert sps.kstest((ang / 120.0), "uniform").pvalue < 1e-6  # and not uniform
@@ -123,7 +123,7 @@ def test_haar_angle_distribution():
 
 def test_volume_translation_distribution():
     _, _, d, _ = _draws(StartSpec(translation_m=(0.1, 0.3), translation_distribution="volume"))
-    cdf = lambda r: (r**3 - 0.1**3) / (0.3**3 - 0.1**3)  # noqa: E731
+    cdf = lambda r: (r**3 - 0.1**3) / (0.3**3 - 0.1**3)
     assert sps.kstest(d, cdf).pvalue > 1e-3
 
 

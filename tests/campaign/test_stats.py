@@ -14,8 +14,7 @@ from stereovs.campaign import stats
 
 @pytest.mark.parametrize("k,n", [(0, 10), (1, 10), (5, 10), (10, 10), (707, 1000), (3, 1), (0, 1), (999, 1000), (17, 40)])
 def test_wilson_matches_scipy(k, n):
-    if k > n:
-        k = n
+    k = min(k, n)
     lo, hi = stats.wilson_interval(k, n)
     ci = sps.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
     assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)

@@ -395,7 +395,7 @@ class Progress:
 def _fmt_s(s: float) -> str:
     if not np.isfinite(s):
         return "?"
-    s = int(round(s))
+    s = round(s)
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 

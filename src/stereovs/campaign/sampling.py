@@ -75,7 +75,7 @@ def haar_angle_deg(u, lo_deg: float, hi_deg: float) -> np.ndarray:
     """Inverse CDF of the rotation angle of a uniform (Haar) rotation, density ∝ 1 − cos θ,
     restricted to ``[lo_deg, hi_deg]`` (vectorised bisection on θ − sin θ)."""
     a, b = np.radians(lo_deg), np.radians(hi_deg)
-    G = lambda th: th - np.sin(th)  # noqa: E731
+    G = lambda th: th - np.sin(th)
     g = G(a) + np.asarray(u, float) * (G(b) - G(a))
     lo, hi = np.full(np.shape(g), a), np.full(np.shape(g), b)
     for _ in range(60):
@@ -168,5 +168,5 @@ def pilot_acceptance(sc, start: StartSpec, center_m, seed: int, n: int = 256) ->
     """Fraction of first candidates accepted for ``n`` runs (a quick check that the ranges are
     not hopeless before launching a campaign)."""
     ids = np.arange(n)
-    a, ax, d, t = draw_offsets(start, start_keys(seed, ids), 0)
+    a, ax, _, t = draw_offsets(start, start_keys(seed, ids), 0)
     return float(np.mean(acceptable(sc, start_poses(sc.T_rig_obj_desired, center_m, a, ax, t), start.min_conditioning)))

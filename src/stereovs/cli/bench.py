@@ -103,7 +103,7 @@ def gather(quick: bool = False, only: list[str] | None = None, folder: str | Non
         t = time.perf_counter()
         try:
             mod = _load(available[name])
-            fn = getattr(mod, "run")
+            fn = mod.run
             res = fn(**_kwargs(fn, QUICK.get(name, {}) if quick else {}))
             if not isinstance(res, dict):
                 raise TypeError(f"run() returned {type(res).__name__}, not a dict")
