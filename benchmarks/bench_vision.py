@@ -8,6 +8,25 @@ the true one at the true segment mid-point (px, RMS), angle in degrees (RMS). Th
 for the angle. Latency: one ``StereoLineTracker.update`` of 3 lines in both 600×400 images
 (reconstruction included), 300 updates; full-image LSD detection; each with a baseline
 measured in the same run (a fixed 200×200 float64 ``np.dot``) and the ratio.
+
+Image-in-the-loop servoing (``servo``): pbvs-euclidean on ``fig3_4_euclidean`` with
+``[measurement] mode = "images"`` (rods, contrast 200, blur σ = 1 px, sensor noise σ = 5 grey
+levels) against the ideal-line engine in the same process, on the same starts:
+
+* ``image_iterations_per_s`` — one run, servo iterations per second (render both images +
+  track + reconstruct + law + integrate), and ``image_measure_ms_median`` — the measurer's
+  share (render, track, reconstruct) per iteration;
+* ``ideal_iterations_per_s`` — the same loop with ideal lines through the thesis noise model
+  (the half-width that gives the tracker's RMS line error, below), and
+  ``image_rate_ratio_to_ideal`` = image / ideal;
+* ``final_error_ratio_image_to_ideal`` — over ``runs`` runs: the RMS of the final rotation and
+  translation errors, image mode over ideal mode, at an equal line-error budget (the
+  ideal-line noise ``equivalent_noise_pixel`` = √(3N/2) × the tracker's RMS distance from the
+  true segments, N = 100 points, ``docs/vision.md``), and ``tail_error_ratio_image_to_ideal``
+  — the same for the RMS error over the last 20 iterations of each run (the noise floor).
+
+Sizes follow ``seeds`` and ``updates`` so that ``stereovs bench --quick`` stays short:
+``runs = min(4, seeds)``, 150 iterations (20 when ``updates < 100``).
 """
 
 from __future__ import annotations
@@ -85,7 +104,84 @@ def run(seeds: int = 10, updates: int = 300) -> dict:
         out[k.replace("_ms_", "_ratio_to_np_dot_")] = out[k] / dmed
     out["vision_track_update_ratio_to_lsd"] = out["vision_track_update_ms_median"] / out["vision_detect_ms_median"]
     out["vision_track_update_target_ms"] = 2.0
+    out["servo"] = _servo(runs=max(1, min(4, seeds)), iterations=150 if updates >= 100 else 20)
+    for k in ("image_iterations_per_s", "image_rate_ratio_to_ideal", "final_error_ratio_image_to_ideal"):
+        out[f"vision_servo_{k}"] = out["servo"][k]
     return out
+
+
+def _servo(runs: int, iterations: int) -> dict:
+    from stereovs.sim import engine, scenario
+
+    made, times = [], []
+    orig = engine.make_measurer
+
+    def make(*args, **kwargs):  # keep the measurer and time its calls
+        m = orig(*args, **kwargs)
+        f = m.measure
+
+        def timed(*a):
+            t = time.perf_counter()
+            r_ = f(*a)
+            times.append(time.perf_counter() - t)
+            return r_
+
+        m.measure = timed
+        made.append(m)
+        return m
+
+    engine.make_measurer = make
+    try:
+        over = [f"iterations={iterations}"]
+        sc_img = scenario.load("fig3_4_euclidean", over + ['measurement.mode="images"', "measurement.sensor_noise_grey=5.0"])
+        T0 = np.repeat(sc_img.T_rig_obj_initial[None], runs, 0)
+        img = engine.simulate(sc_img, T0, run_ids=np.arange(runs))
+        acc = made[-1].line_error_summary()
+        a = float(np.sqrt(3.0 * 100 / 2.0) * acc["rms_distance_px"])
+        sc_ideal = scenario.load("fig3_4_euclidean", over + [f"noise.pixel={a}", "noise.points_per_line=100"])
+        ideal = engine.simulate(sc_ideal, T0, run_ids=np.arange(runs))
+        # rates: one run each
+        times.clear()
+        t = time.perf_counter()
+        one = engine.simulate(sc_img, T0[:1], run_ids=[0], record=False)
+        t_img = (time.perf_counter() - t) / (one.iterations[0] + 1)
+        meas = float(np.median(times)) * 1e3
+        t = time.perf_counter()
+        one_l = engine.simulate(sc_ideal, T0[:1], run_ids=[0], record=False)
+        t_ideal = (time.perf_counter() - t) / (one_l.iterations[0] + 1)
+    finally:
+        engine.make_measurer = orig
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x))))
+
+    def tail(res, key, n=20):
+        h = res.history[key]
+        return rms(np.concatenate([h[max(i - n, 0) : i + 1, b] for b, i in enumerate(res.iterations)]))
+
+    return {
+        "scenario": "fig3_4_euclidean", "law": sc_img.law, "runs": runs, "sensor_noise_grey": 5.0,
+        "image_status": [str(x) for x in img.status], "ideal_status": [str(x) for x in ideal.status],
+        "image_reached_goal": bool(img.reached_goal.all()), "ideal_reached_goal": bool(ideal.reached_goal.all()),
+        "tracker_rms_distance_px": acc["rms_distance_px"], "tracker_rms_offset_px": acc["rms_offset_px"],
+        "tracker_rms_angle_deg": acc["rms_angle_deg"], "equivalent_noise_pixel": a,
+        "image_final_rotation_deg_rms": rms(img.final_rotation_error_deg),
+        "image_final_translation_m_rms": rms(img.final_translation_error_m),
+        "ideal_final_rotation_deg_rms": rms(ideal.final_rotation_error_deg),
+        "ideal_final_translation_m_rms": rms(ideal.final_translation_error_m),
+        "final_error_ratio_image_to_ideal": {
+            "rotation": rms(img.final_rotation_error_deg) / rms(ideal.final_rotation_error_deg),
+            "translation": rms(img.final_translation_error_m) / rms(ideal.final_translation_error_m),
+        },
+        "tail_error_ratio_image_to_ideal": {
+            "rotation": tail(img, "rotation_error_deg") / tail(ideal, "rotation_error_deg"),
+            "translation": tail(img, "translation_error_m") / tail(ideal, "translation_error_m"),
+        },
+        "image_iterations_per_s": 1.0 / t_img,
+        "image_measure_ms_median": meas,
+        "ideal_iterations_per_s": 1.0 / t_ideal,
+        "image_rate_ratio_to_ideal": t_ideal / t_img,
+    }
 
 
 if __name__ == "__main__":

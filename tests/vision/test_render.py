@@ -84,3 +84,14 @@ def test_coverage_box_is_the_full_coverage_restricted_to_the_box():
     # entirely outside: an empty box, and no coverage
     x0, y0, box = r.coverage_box(np.array([[-50.0, 10], [-20, 10], [-30, 40]]), 100, 80)
     assert box.size == 0 and r.coverage(np.array([[-50.0, 10], [-20, 10], [-30, 40]]), 100, 80).sum() == 0
+
+
+def test_blur_of_the_painted_box_is_the_full_image_blur(rig, scene):
+    import cv2
+
+    for obj in (scene, scene.transformed(t=[0.23, 0.0, 0.0])):  # inside, and cut by the image border
+        v = r.render(rig.left, obj, blur_sigma=1.3, dtype=np.float64)
+        sharp = r.render(rig.left, obj, dtype=np.float64).image
+        ks = 2 * int(np.ceil(4.0 * 1.3)) + 1
+        full = cv2.GaussianBlur(sharp, (ks, ks), 1.3, borderType=cv2.BORDER_REPLICATE)
+        assert np.abs(v.image - full).max() < 1e-9

@@ -96,3 +96,22 @@ def test_lines_beyond_the_image_next_to_long_ones(rig, scene):
     far = np.array([[[100.0, 450.0], [130.0, 520.0]]])  # below the 400-row image
     m = tr.track_lines(v.image, np.concatenate([v.segments, far]))
     assert not m.lost[:3].any() and m.lost[3] and m.reasons[3] == "out_of_image"
+
+
+def test_occluder_planes_fast_path_equals_the_general_one():
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    base = np.array([[0.0, 0.0], [10.0, 0.0], [12.0, 8.0], [1.0, 9.0]])
+    occ = [base[None] + rng.normal(0, 1, (2, 4, 2)) + [30.0 * i, 5.0] for i in range(3)]
+    occ[1] = occ[1][:, ::-1]  # the other orientation
+    occ.append(None)
+    (Pf, uf), (Pg, ug) = tr._uniform_planes(occ, 4), tr._general_planes(occ, 4)
+    assert np.array_equal(uf, ug) and uf[:3].all() and not uf[3].any()
+    X = rng.uniform(-10, 110, (50, 2))
+
+    def bound(P):  # the max over each polygon's half-planes at the points: (M, points, Q)
+        return (X[None, :, None, None, 0] * P[:, None, ..., 0] + X[None, :, None, None, 1] * P[:, None, ..., 1]
+                + P[:, None, ..., 2]).max(-1)
+
+    np.testing.assert_allclose(bound(Pf)[:3], bound(Pg)[:3], atol=1e-9)

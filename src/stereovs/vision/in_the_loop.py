@@ -420,8 +420,17 @@ class ImageMeasurer:
             for c in range(2):
                 entropy = [key, int(iteration), c, NOISE_TAG] + ([int(sub)] if sub else [])
                 gen = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
-                imgs[c] = imgs[c] + np.float32(s.sensor_noise_grey) * gen.standard_normal((H, W), dtype=np.float32)
-        return [im if im.dtype == np.uint8 else np.clip(np.rint(im), 0, 255).astype(np.uint8) for im in imgs]
+                n = gen.standard_normal((H, W), dtype=np.float32)
+                n *= np.float32(s.sensor_noise_grey)
+                imgs[c] = imgs[c] + n
+        out = []
+        for im in imgs:  # round and saturate to uint8 (in place on our float copies)
+            if im.dtype != np.uint8:
+                np.rint(im, out=im)
+                np.clip(im, 0, 255, out=im)
+                im = im.astype(np.uint8)
+            out.append(im)
+        return out
 
     # --- predicted edges ------------------------------------------------------------------
     def _edges(self, axes):

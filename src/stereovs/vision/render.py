@@ -14,7 +14,8 @@ Conventions
   ``LINE_8`` and downsamples with ``INTER_AREA`` (``LINE_AA`` grows shapes by ~0.6 px and is
   never used).
 * Polygons are painted in order (painter's algorithm), each with its own grey level.
-* Then an optional Gaussian blur (``blur_sigma`` px, optics) and additive Gaussian sensor
+* Then an optional Gaussian blur (``blur_sigma`` px, optics; computed over the painted
+  pixels grown by the kernel, the rest being uniform background) and additive Gaussian sensor
   noise (``noise_sigma`` grey levels, from a seedable ``numpy.random.Generator``); output
   ``uint8`` (rounded, clipped to 0–255) or ``float32`` (unclipped).
 * Ground truth: the projected polygon edges as oriented image lines ``(a, b, c)``,
@@ -351,6 +352,7 @@ def render(
     img = np.full((H, W), float(background))
     union = np.zeros((H, W))
     lines, segs, e3d, pidx, clipped = [], [], [], [], []
+    box = (W, H, 0, 0)  # pixels painted: x0, y0, x1, y1 (the rest is background)
     for k, (P, lev) in enumerate(zip(polys, levels)):
         Xc = camera.to_camera(P)
         if np.any(Xc[:, 2] < near):
@@ -373,6 +375,7 @@ def render(
             win = (slice(y0, y0 + cov.shape[0]), slice(x0, x0 + cov.shape[1]))
             img[win] = img[win] * (1.0 - cov) + level * cov
             union[win] = np.maximum(union[win], cov)
+            box = (min(box[0], x0), min(box[1], y0), max(box[2], x0 + cov.shape[1]), max(box[3], y0 + cov.shape[0]))
         # ground truth edges: rig-frame 3D segments of the clipped polygon
         Xr = (C - camera.t) @ camera.R  # back to the rig frame
         nxt = np.roll(np.arange(len(C)), -1)
@@ -385,9 +388,13 @@ def render(
             e3d.extend(np.stack([Xr[i_], Xr[j_]], axis=1))
             pidx.extend([k] * len(i_))
             clipped.extend((src[i_] < 0).tolist())
-    if blur_sigma > 0:
+    if blur_sigma > 0 and box[2] > box[0]:
+        # the background is uniform: blurring the painted box grown by the kernel radius is
+        # the whole image's blur (replicated borders are background or the image's own)
         ks = 2 * int(np.ceil(4.0 * blur_sigma)) + 1
-        img = cv2.GaussianBlur(img, (ks, ks), blur_sigma, borderType=cv2.BORDER_REPLICATE)
+        g = ks // 2 + 1
+        win = (slice(max(box[1] - g, 0), min(box[3] + g, H)), slice(max(box[0] - g, 0), min(box[2] + g, W)))
+        img[win] = cv2.GaussianBlur(img[win], (ks, ks), blur_sigma, borderType=cv2.BORDER_REPLICATE)
     if noise_sigma > 0:
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         img = img + gen.normal(0.0, noise_sigma, img.shape)

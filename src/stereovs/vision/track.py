@@ -146,7 +146,14 @@ def default_occluder_margin(cfg: TrackConfig) -> float:
 
 
 def _occluder_planes(occluders, M):
-    """Half-planes ``(M, E, 3)`` (outward unit normals, offsets) of convex occluders; padding rows are 0."""
+    """Half-planes ``(M, Q, E, 3)`` (outward unit normals, offsets) of convex occluders and the mask
+    ``(M, Q)`` of real ones."""
+    fast = _uniform_planes(occluders, M)
+    return fast if fast is not None else _general_planes(occluders, M)
+
+
+def _general_planes(occluders, M):
+    """:func:`_occluder_planes` for ragged occluders (any number of polygons and vertices per line)."""
     rows = []
     for i in range(M):
         polys = [] if occluders is None or occluders[i] is None else list(np.asarray(occluders[i], float).reshape(-1, *np.shape(occluders[i])[-2:]))
@@ -174,6 +181,32 @@ def _occluder_planes(occluders, M):
             out[i, q, len(p) :] = p[0]  # repeat a real plane (max over planes unchanged)
             used[i, q] = True
     return out, used
+
+
+def _uniform_planes(occluders, M):
+    """Vectorised :func:`_occluder_planes` when every line has None or the same ``(Q, V, 2)`` array."""
+    shapes = {np.shape(o) for o in occluders if o is not None}
+    if len(shapes) != 1:
+        return None
+    shape = next(iter(shapes))
+    if len(shape) != 3 or shape[-1] != 2 or shape[1] < 3:
+        return None
+    has = np.array([o is not None for o in occluders])
+    P = np.zeros((M,) + shape)
+    P[has] = np.stack([np.asarray(o, float) for o in occluders if o is not None])
+    if not np.all(np.isfinite(P)):
+        return None
+    Q = np.roll(P, -1, axis=-2)
+    area = 0.5 * np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], -1)  # (M, Q)
+    d = Q - P
+    L = np.hypot(d[..., 0], d[..., 1])
+    if np.any(has[:, None, None] & (L <= 1e-9)):
+        return None  # repeated vertices: the general path drops those edges
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nrm = np.sign(area)[..., None, None] * np.stack([d[..., 1], -d[..., 0]], -1) / L[..., None]
+    planes = np.concatenate([nrm, -np.sum(nrm * P, -1, keepdims=True)], -1)
+    used = has[:, None] & (np.abs(area) >= 1e-9)
+    return np.where(used[..., None, None], planes, 0.0), used
 
 
 def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
