@@ -309,3 +309,28 @@ def test_settings_defaults_and_documented_keys():
     # every key of the table is documented in the settings' docstring
     for f in itl.ImageSettings.__dataclass_fields__:
         assert f"``{f}``" in itl.ImageSettings.__doc__, f
+
+
+@pytest.mark.parametrize("style", ["rods", "polygon"])
+def test_observation_semantics_and_fit_summaries(style):
+    """The observation is shaped and signed like the ideal-line one; the fits summarise the
+    tracked points (finite, on the measured lines) so that pose refinement can use them."""
+    name = "fig3_4_euclidean" if style == "rods" else "images_euclidean"
+    sc = scenario.load(name, [IMAGES])
+    tgt = build_target(sc)
+    m = itl.ImageMeasurer(sc, sc.model_rig, tgt, rnd.run_keys(sc.seed, [0]))
+    T = se3.inverse(sc.T_rig_obj_desired)[None]
+    obs, vis = m.measure(T, sc.object.segments[None], 0)
+    assert obs.v.shape == (1, 3, 3) and obs.valid.all() and not vis.tracking_lost[0]
+    assert np.all(np.sum(obs.v * tgt.v, -1) > 0.999) and np.all(np.sum(obs.l_left[..., :2] * tgt.l_left[..., :2], -1) > 0)
+    np.testing.assert_allclose(obs.w[0], tgt.w, atol=1e-3)  # at the goal: the desired lines (m; σ = 2 grey levels)
+    for f, l in ((obs.fits_left, obs.l_left), (obs.fits_right, obs.l_right)):
+        assert all(np.all(np.isfinite(getattr(f, k))) for k in ("line", "centroid", "direction", "spread", "count", "residual_rms"))
+        assert np.minimum(np.abs(f.line - l).max(-1), np.abs(f.line + l).max(-1)).max() < 1e-9  # ± the measured line
+        assert np.abs(np.sum(f.line[..., :2] * f.centroid, -1) + f.line[..., 2]).max() < 0.05
+        assert np.all(f.count > 20) and np.all(f.spread > 5) and np.all(f.residual_rms < 0.2)
+    # pose refinement on the fits runs in the loop
+    sc2 = scenario.load(name, [IMAGES, "law_options.refine=true", "iterations=8"]) if style == "rods" else None
+    if sc2 is not None:
+        res = engine.simulate(sc2, record=False)
+        assert res.status[0] == "max_iterations" and res.final_rotation_error_deg[0] < res.initial_rotation_error_deg[0]

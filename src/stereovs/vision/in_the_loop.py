@@ -71,6 +71,7 @@ uses the ground truth; nothing of it reaches the controller.
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 from dataclasses import dataclass
 
 import cv2
@@ -90,6 +91,8 @@ __all__ = ["ImageSettings", "ImageMeasurer", "rod_generators", "rod_axis_lines",
 
 #: tag mixed into the seed of the sensor noise (keeps it apart from other keyed streams)
 NOISE_TAG = 0x1A6E5
+#: measurements whose per-line errors are kept in :attr:`ImageMeasurer.line_errors`
+ERROR_HISTORY = 500
 STYLES = ("rods", "polygon")
 INITIALISATIONS = ("true_pose", "target")
 PREDICTIONS = ("odometry", "none")
@@ -382,8 +385,10 @@ class ImageMeasurer:
         self.track_config = self.settings.track_config()
         self._runs: dict[int, _Run] = {}
         self._bright = 1.0 if self.settings.foreground_grey >= self.settings.background_grey else -1.0
-        #: per measured iteration: {"iteration", "offset_px" (B, n, 2), "angle_deg" (B, n, 2)} (left, right)
-        self.line_errors: list[dict] = []
+        #: the last ``ERROR_HISTORY`` measurements: {"iteration", "offset_px", "angle_deg", "distance_px"},
+        #: arrays (B, n, 2) (run, line, left/right camera); all of them are summed in ``_err_sums``
+        self.line_errors: deque = deque(maxlen=ERROR_HISTORY)
+        self._err_sums = {"offset_px": 0.0, "angle_deg": 0.0, "distance_px": 0.0, "samples": 0}
 
     # --- images ---------------------------------------------------------------------------
     def _polygons(self, cam, seg_rig) -> list[np.ndarray]:
@@ -686,21 +691,29 @@ class ImageMeasurer:
                 ang[..., c] = np.degrees(np.arcsin(np.clip(cr, 0.0, 1.0)))
                 e = np.sum(l[..., None, :2] * px, -1) + l[..., None, 2]  # signed distances of the true ends
                 dist[..., c] = np.sqrt((e[..., 0] ** 2 + e[..., 0] * e[..., 1] + e[..., 1] ** 2) / 3.0)
-        self.line_errors.append({"iteration": int(iteration), "offset_px": off, "angle_deg": ang, "distance_px": dist})
+        rec = {"iteration": int(iteration), "offset_px": off, "angle_deg": ang, "distance_px": dist}
+        self.line_errors.append(rec)
+        ok = np.isfinite(off) & np.isfinite(ang) & np.isfinite(dist)
+        for k in ("offset_px", "angle_deg", "distance_px"):
+            self._err_sums[k] += float(np.sum(rec[k][ok] ** 2))
+        self._err_sums["samples"] += int(ok.sum())
 
     def line_error_summary(self, last: int | None = None) -> dict:
-        """RMS offset (px) and angle (deg) of the measured image lines over all recorded
-        iterations (or the ``last`` ones), runs, lines and cameras (finite values only)."""
-        rec = self.line_errors if last is None else self.line_errors[-last:]
-        if not rec:
-            return {"rms_offset_px": float("nan"), "rms_angle_deg": float("nan"), "samples": 0}
-        off, ang, dist = (np.concatenate([r[k].ravel() for r in rec]) for k in ("offset_px", "angle_deg", "distance_px"))
-        ok = np.isfinite(off) & np.isfinite(ang) & np.isfinite(dist)
-
-        def rms(x):
-            return float(np.sqrt(np.mean(x[ok] ** 2))) if ok.any() else float("nan")
-
-        return {"rms_offset_px": rms(off), "rms_angle_deg": rms(ang), "rms_distance_px": rms(dist), "samples": int(ok.sum())}
+        """RMS offset (px), angle (deg) and distance from the true segment (px) of the measured
+        image lines over every measurement so far (or the ``last`` ones, at most
+        ``ERROR_HISTORY``), all runs, lines and cameras (finite values only)."""
+        keys = ("offset_px", "angle_deg", "distance_px")
+        if last is None:
+            sums, n = self._err_sums, self._err_sums["samples"]
+        else:
+            rec = list(self.line_errors)[-last:]
+            vals = {k: np.concatenate([r[k].ravel() for r in rec]) if rec else np.zeros(0) for k in keys}
+            ok = np.all([np.isfinite(v) for v in vals.values()], axis=0) if rec else np.zeros(0, bool)
+            sums = {k: float(np.sum(vals[k][ok] ** 2)) for k in keys}
+            n = int(ok.sum())
+        out = {f"rms_{k}": float(np.sqrt(sums[k] / n)) if n else float("nan") for k in keys}
+        out["samples"] = n
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -715,16 +728,16 @@ def _align(x, ref):
 
 def _fits(q) -> dict:
     """ImageLineFit fields ``(M, …)`` of the tracked edges: the inlier points about the tracked line."""
-    P = np.where(q.inliers[..., None], q.points, 0.0)
-    wt = q.inliers.astype(float)
+    inl = q.inliers & np.all(np.isfinite(q.points), -1)
+    P = np.where(inl[..., None], q.points, 0.0)
+    wt = inl.astype(float)
     n = wt.sum(-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = P.sum(-2) / n[:, None]
         l = q.lines
         d = np.stack([l[:, 1], -l[:, 0]], -1)
-        D = q.points - c[:, None]
-        along = np.einsum("mnk,mk->mn", D, d)
-        spread = np.sqrt(np.sum(wt * along**2, -1) / n)
+        along = np.where(inl, np.einsum("mnk,mk->mn", P - c[:, None], d), 0.0)
+        spread = np.sqrt(np.sum(along**2, -1) / n)
     return {"line": l, "centroid": c, "direction": d, "spread": spread, "count": n, "residual_rms": q.rms}
 
 
