@@ -97,7 +97,9 @@ def test_state_vector_kinematics_match_finite_differences(seg, rig_name, V, W):
     pred = svs.interaction(so, sv, g) @ tw
     np.testing.assert_allclose(fd, pred, rtol=1e-5, atol=1e-6 * np.abs(pred).max() + 1e-12)
     fds = (svs.half_squared_distance(svp, g) - svs.half_squared_distance(svm, g)) / (2 * h)
-    np.testing.assert_allclose(fds, svs.distance_interaction(so, sv, g) @ tw[:3], rtol=1e-5, atol=1e-9)
+    # central differences carry a rounding error ~ eps·|s|/h: the absolute tolerance scales with s
+    s0 = abs(float(svs.half_squared_distance(sv, g)))
+    np.testing.assert_allclose(fds, svs.distance_interaction(so, sv, g) @ tw[:3], rtol=1e-5, atol=1e-8 * max(1.0, s0))
 
 
 @given(segments_in_front(), vec3)

@@ -20,6 +20,7 @@ desired ones instead (direction within ``2 sin(goal_rotation/2)``, moment within
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,58 +126,71 @@ def simulate(
     settle_ratio = stop.settled_ratio if noisy else min(stop.settled_ratio, 1e-6)
     plant = make_plant(sc, T)
     measurer = make_measurer(sc, model_rig, target, keys)
+    # Finished runs are masked; when the measurer and the plant can work on a subset of the
+    # batch (and no history is recorded), only the active runs are computed.
+    subset = (not record and getattr(plant, "supports_runs", False)
+              and "runs" in inspect.signature(measurer.measure).parameters and not hasattr(plant, "observe"))
     T_des = sc.T_rig_obj_desired
     status = np.full(B, "max_iterations", dtype=object)
     done = np.zeros(B, bool)
     iters = np.zeros(B, int)
     path = np.zeros(B)
-    e0 = None
+    e0 = np.full(B, np.nan)
     W = stop.settle_window
     ring = np.full((2 * W, B), np.nan)
-    final = {}
+    final = {"rot": np.zeros(B), "tr": np.zeros(B), "q": q.copy(), "rot0": np.zeros(B), "tr0": np.zeros(B)}
     hist: dict[str, list] = {key: [] for key in ("T_obj_rig", "twist", "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m", "joints", "joint_rates")}
     plant_hist: dict[str, list] = {key: [np.asarray(val).copy()] for key, val in plant.initial_record().items()}
     plant_outcome = np.full(B, "", dtype=object)
     last_task = np.full(B, np.nan)
     for it in range(sc.iterations + 1):
-        seg = sc.object.segments_at(q) if k else sc.object.segments[None]
-        obs, vis = measurer.measure(T, seg, it)
+        a = np.flatnonzero(~done) if subset else slice(None)  # the runs computed this iteration
+        Ta, qa = T[a], q[a]
+        seg = sc.object.segments_at(qa) if k else sc.object.segments[None]
+        obs, vis = measurer.measure(Ta, seg, it, runs=a) if subset else measurer.measure(T, seg, it)
         if hasattr(plant, "observe"):  # robot plants' safety layer watches the measurements
             plant.observe(obs, vis, it * sc.dt)
-        out, new_state = law.step(obs, state)
-        active = ~done
+        out, new_state = law.step(obs, {key: val[a] for key, val in state.items()})
+        active = ~done[a]
         for key, val in new_state.items():
-            state[key] = np.where(active.reshape((-1,) + (1,) * (np.ndim(val) - 1)), val, state[key]) if key in state else val
-        Tdc = T_des @ T
+            val = np.asarray(val)
+            if key not in state:
+                state[key] = np.zeros((B,) + val.shape[1:], val.dtype)
+            state[key][a] = np.where(active.reshape((-1,) + (1,) * (val.ndim - 1)), val, state[key][a])
+        Tdc = T_des @ Ta
         rot_err = np.degrees(so3.angle(Tdc[:, :3, :3]))
         tr_err = np.linalg.norm(Tdc[:, :3, 3], axis=1)
         tn = out.task_norm
-        if e0 is None:
+        if it == 0:
             e0 = np.where(np.isfinite(tn), tn, np.nan)
-        ring[it % (2 * W)] = tn
+        ring[it % (2 * W), a] = tn
         # --- stop rule (only runs still active) ---
         lost = ~vis.in_image if vis.tracking_lost is None else (~vis.in_image | vis.tracking_lost)
         sing = (~obs.valid.all(axis=1) | out.singular) & ~lost
-        pose_bad = ~np.all(np.isfinite(T), axis=(1, 2)) | (np.linalg.norm(T[:, :3, 3], axis=1) > 1e3)
-        div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0, 1e-12)) | pose_bad
+        pose_bad = ~np.all(np.isfinite(Ta), axis=(1, 2)) | (np.linalg.norm(Ta[:, :3, 3], axis=1) > 1e3)
+        e0a = e0[a]
+        div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0a, 1e-12)) | pose_bad
         conv = tn < stop.task_tolerance
-        settled = np.zeros(B, bool)
-        m_new = tn
+        settled = np.zeros(tn.shape, bool)
+        at_floor = np.zeros(tn.shape, bool)
         if it >= 2 * W:
-            idx_new = [(it - j) % (2 * W) for j in range(W)]
-            idx_old = [(it - W - j) % (2 * W) for j in range(W)]
-            m_new = np.mean(ring[idx_new], axis=0)
-            m_old = np.mean(ring[idx_old], axis=0)
-            settled = m_new > (1.0 - stop.settle_improvement) * m_old
-        code = np.where(plant_outcome != "", plant_outcome, "")
+            r = ring[:, a]
+            new_w = r[[(it - j) % (2 * W) for j in range(W)]]
+            old_w = r[[(it - W - j) % (2 * W) for j in range(W)]]
+            m_new = np.mean(new_w, axis=0)
+            settled = m_new > (1.0 - stop.settle_improvement) * np.mean(old_w, axis=0)
+            at_floor = m_new <= settle_ratio * e0a
+            if noisy:  # noise-dominated task: its mean within noise_floor_ratio × its spread
+                at_floor |= m_new <= stop.noise_floor_ratio * np.std(new_w, axis=0)
+        code = plant_outcome[a].copy()
         for mask, name in (
             (lost, "feature_lost"), (sing, "singular"), (div, "diverged"), (conv, "converged"),
-            (settled & (m_new <= settle_ratio * e0), "converged"), (settled, "local_minimum"),
+            (settled & at_floor, "converged"), (settled, "local_minimum"),
         ):
             code = np.where((code == "") & mask, name, code)
         newly = active & (code != "")
-        status = np.where(newly, code, status)
-        last_task = np.where(active, tn, last_task)
+        status[a] = np.where(newly, code, status[a])
+        last_task[a] = np.where(active, tn, last_task[a])
         if record:
             hist["T_obj_rig"].append(T.copy())
             hist["task_norm"].append(tn.copy())
@@ -185,38 +199,36 @@ def simulate(
             hist["rotation_error_deg"].append(rot_err)
             hist["translation_error_m"].append(tr_err)
             hist["joints"].append(q.copy())
-        final.setdefault("rot", rot_err.copy())
-        final.setdefault("tr", tr_err.copy())
-        final["rot"] = np.where(active, rot_err, final["rot"])
-        final["tr"] = np.where(active, tr_err, final["tr"])
-        final["q"] = np.where(active[:, None], q, final.get("q", q))
+        final["rot"][a] = np.where(active, rot_err, final["rot"][a])
+        final["tr"][a] = np.where(active, tr_err, final["tr"][a])
+        final["q"][a] = np.where(active[:, None], qa, final["q"][a])
         if it == 0:
             final["rot0"], final["tr0"] = rot_err.copy(), tr_err.copy()
-        done |= newly
+        done[a] |= newly
         if it == sc.iterations or done.all():
             if record:
                 hist["twist"].append(np.zeros((B, 6)))
                 hist["joint_rates"].append(np.zeros((B, k)))
             break
         # --- command and integration (finished runs stand still) ---
-        run = ~done
+        run = ~done[a]
         twist = np.where(run[:, None], saturate(out.twist, sc.saturation), 0.0)
-        jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((B, k))
+        jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
         jr = np.where(run[:, None], jr, 0.0)
         if record:
             hist["twist"].append(twist.copy())
             hist["joint_rates"].append(jr.copy())
-        ps = plant.step(twist, sc.dt, run)
+        ps = plant.step(twist, sc.dt, run, runs=a) if subset else plant.step(twist, sc.dt, run)
         T_new = ps.T_obj_rig
-        plant_outcome = np.where(run, ps.outcome, "")
+        plant_outcome[a] = np.where(run, ps.outcome, "")
         if record:
             for key, val in ps.record.items():
                 plant_hist.setdefault(key, []).append(np.asarray(val).copy())
-        path += np.linalg.norm(T_new[:, :3, 3] - T[:, :3, 3], axis=1)
-        T = T_new.copy()
+        path[a] += np.linalg.norm(T_new[:, :3, 3] - Ta[:, :3, 3], axis=1)
+        T[a] = T_new
         # the object's joint motors (a robot plant may model their speed limit)
-        q = plant.step_object_joints(q, jr, sc.dt) if hasattr(plant, "step_object_joints") else q + jr * sc.dt
-        iters += run
+        q[a] = plant.step_object_joints(qa, jr, sc.dt) if hasattr(plant, "step_object_joints") else qa + jr * sc.dt
+        iters[a] += run
     joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
     # ground truth of the lines: the true final object lines against the desired ones
     q_fin = final["q"] if k else None

@@ -6,7 +6,9 @@
   (:mod:`stereovs.vision.in_the_loop`), registered in :data:`MEASURERS` by import path.
 
 A measurer is built once per simulation with ``(scenario, model_rig, target, keys)`` and
-called once per iteration with the true rig poses and the object segments; it returns the
+called once per iteration with the true rig poses and the object segments (optionally with
+``runs=``, the indices of the batch's runs being measured, so that finished runs are skipped);
+it returns the
 :class:`~stereovs.control.base.Observation` for the law and the true
 :class:`~stereovs.sim.measure.Visibility` (whose ``tracking_lost`` may flag runs whose
 tracker lost a line). It validates its own ``[measurement]`` table (``validate_table``).
@@ -40,9 +42,10 @@ class LineMeasurer:
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys
 
-    def measure(self, T_obj_rig, seg_obj, iteration: int):
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None)):
+        """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice)."""
         sc = self.sc
-        return measure(T_obj_rig, seg_obj, sc.rig, self.model_rig, self.target, sc.noise, self.keys, iteration,
+        return measure(T_obj_rig, seg_obj, sc.rig, self.model_rig, self.target, sc.noise, self.keys[runs], iteration,
                        sc.oriented_lines, sc.stop)
 
 

@@ -51,6 +51,7 @@ class PerfectIntegrator:
 
     name = "none"
     record_keys: tuple[str, ...] = ()
+    supports_runs = True  # step() can move a subset of the batch (``runs``)
 
     def __init__(self, T_obj_rig):
         self.T = np.asarray(T_obj_rig, float).copy()
@@ -59,9 +60,11 @@ class PerfectIntegrator:
     def from_table(cls, table, sc, T_obj_rig):
         return cls(T_obj_rig)
 
-    def step(self, twist, dt: float, active) -> PlantStep:
-        self.T = self.T @ se3.exp(twist * dt)
-        return PlantStep(self.T, np.full(self.T.shape[0], "", dtype=object))
+    def step(self, twist, dt: float, active, runs=slice(None)) -> PlantStep:
+        """Move the runs ``runs`` (indices or a slice of the batch) by their screws ``twist``."""
+        T = self.T[runs] @ se3.exp(twist * dt)
+        self.T[runs] = T
+        return PlantStep(T, np.full(T.shape[0], "", dtype=object))
 
     def initial_record(self) -> dict:
         return {}

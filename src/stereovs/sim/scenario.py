@@ -60,6 +60,7 @@ SECTION_KEYS = {
     "stop": {
         "task_tolerance", "goal_rotation_deg", "goal_translation_m", "settle_window", "settle_improvement",
         "settled_ratio", "divergence_factor", "image_margin_px", "min_conditioning", "min_depth_m",
+        "noise_floor_ratio",
     },
     "saturation": {"max_linear_m", "max_angular_deg"},
     "meta": {"title", "figure", "thesis_outcome", "description", "tags"},
@@ -120,8 +121,10 @@ class StopSpec:
     ``converged``: task norm < ``task_tolerance``, or — with noisy measurements — the task has
     settled (mean over the last ``settle_window`` iterations improved by less than
     ``settle_improvement`` relative to the window before) at a mean ≤ ``settled_ratio`` × its
-    initial value (with ideal lines: ≤ min(``settled_ratio``, 1e-6), the numerical floor).
-    Settled above that: ``local_minimum``. ``diverged``: task > ``divergence_factor`` × initial, or non-finite.
+    initial value (with ideal lines: ≤ min(``settled_ratio``, 1e-6), the numerical floor), or —
+    with noisy measurements — a mean within ``noise_floor_ratio`` × its standard deviation over
+    the window (a noise-dominated task: the noise floor, whatever the start).
+    Settled otherwise: ``local_minimum``. ``diverged``: task > ``divergence_factor`` × initial, or non-finite.
     ``feature_lost``: an end point leaves an image (``image_margin_px``) or comes closer than
     ``min_depth_m`` to a camera. ``singular``: a line's conditioning ≤ ``min_conditioning`` or
     the law's matrix is singular. ``reached_goal``: ground-truth rig pose within
@@ -138,6 +141,7 @@ class StopSpec:
     image_margin_px: float = 0.0
     min_conditioning: float = 1e-6
     min_depth_m: float = 0.05
+    noise_floor_ratio: float = 15.0
 
 
 @dataclass(frozen=True)
@@ -441,6 +445,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
         image_margin_px=rd.number(st, "image_margin_px", "stop.image_margin_px", d.image_margin_px, nonneg=True),
         min_conditioning=rd.number(st, "min_conditioning", "stop.min_conditioning", d.min_conditioning, nonneg=True),
         min_depth_m=rd.number(st, "min_depth_m", "stop.min_depth_m", d.min_depth_m, nonneg=True),
+        noise_floor_ratio=rd.number(st, "noise_floor_ratio", "stop.noise_floor_ratio", d.noise_floor_ratio, nonneg=True),
     )
     sat = rd.table(data, "saturation", SECTION_KEYS["saturation"])
     saturation = Saturation(
