@@ -330,6 +330,7 @@ class _Run:
     centre3d: np.ndarray | None = None  # (2, n, 2, 3) last measured axis segments per camera, rig frame
     T_prev: np.ndarray | None = None
     seg_prev: np.ndarray | None = None
+    shifts: np.ndarray | None = None  # (2, M, 2, 2) image correction of each predicted edge end (px)
 
 
 class ImageMeasurer:
@@ -438,17 +439,18 @@ class ImageMeasurer:
         return out
 
     # --- predicted edges ------------------------------------------------------------------
-    def _edges(self, axes):
+    def _edges(self, axes, shifts=None):
         """Predicted edges in both model images from axis segments ``(2, n, 2, 3)`` (rig frame, per camera).
 
         Returns ``(segments [(M, 2, 2)] × 2, polarities [(M,)] × 2, occluders [list of M] × 2, ok)``:
         the polarity of every edge (bright inside; 0 with an image source) and its occluders
         — everything near which no estimator window may read (:func:`stereovs.vision.track.track_lines`):
         for a rod's silhouette the outlines of the other rods and its own two end caps, for a
-        polygon's edge the other edges (its corners).
+        polygon's edge the other edges (its corners). ``shifts (2, M, 2, 2)``: pixel corrections
+        added to the predicted edge ends (the last frame's measured minus predicted).
         """
         segs, pols, occs = [], [], []
-        for cam, seg_rig in zip(self.model_rig.cameras, axes):
+        for c, (cam, seg_rig) in enumerate(zip(self.model_rig.cameras, axes)):
             if self.rods:
                 gen, good = rod_generators(cam.center, seg_rig, 0.5 * self.settings.rod_diameter_m)
                 if not good.all():
@@ -459,6 +461,8 @@ class ImageMeasurer:
             px, z = cam.project_points(X)
             if not (np.all(z > 1e-6) and np.all(np.isfinite(px))):
                 return None, None, None, False
+            if shifts is not None:
+                px = px + shifts[c]
             if self.rods:
                 other = px.reshape(-1, 2, 2, 2)[:, ::-1].reshape(-1, 2, 2).mean(1)  # the other silhouette's mid-point
                 pol = _edge_polarity(px, other)
@@ -529,7 +533,7 @@ class ImageMeasurer:
                 T_j, seg_j = np.asarray(T_obj_rig, float), np.asarray(seg_obj, float)
             imgs = self._images(b, T_j, seg_j, iteration, sub=k - j)
             axis = self._predict(run, T_j, seg_j)
-            segs, _, occs, ok = self._edges(axis)
+            segs, _, occs, ok = self._edges(axis, run.shifts)
             if not ok:
                 run.lost = True
                 return None
@@ -603,13 +607,15 @@ class ImageMeasurer:
                 seg2 = q.segments[:, None]
             lines.append(l0)
             fits.append(f)
+            seen_ext = _extent_on_lines(l0, seg2)
             if carried is not None:
                 # the axis keeps its predicted extent in this image, moved onto the measured line
-                # (the visible parts of the edges would shrink it near joints and occlusions)
+                # (the visible parts of the edges would shrink it near joints and occlusions),
+                # slid along it just enough to cover the visible parts (no drift along the line)
                 pe, _ = cam.project_points(carried[c])
-                ends.append(pe - (np.einsum("nek,nk->ne", pe, l0[:, :2]) + l0[:, None, 2])[..., None] * l0[:, None, :2])
+                ends.append(_anchor_joints(l0, _cover(l0, pe, seen_ext), _shared_ends(seg_obj)))
             else:
-                ends.append(_extent_on_lines(l0, seg2))
+                ends.append(seen_ext)
         rec = self.model_rig.reconstruct(lines[0], lines[1], min_conditioning=0.0)
         # the 3D axis as seen from each camera: that camera's rays through its image end points
         # meet the reconstructed line (with calibration errors the two differ along the line)
@@ -619,7 +625,27 @@ class ImageMeasurer:
         elif run.centre3d is None:
             run.centre3d = axis
         run.T_prev, run.seg_prev = np.array(T_obj_rig, float), np.array(seg_obj, float)
+        run.shifts = self._shifts(run, qs)
         return np.stack(lines), fits
+
+    def _shifts(self, run: "_Run", qs) -> np.ndarray | None:
+        """Image corrections of the predicted edges: for every edge measured in this frame, the
+        vector from each end of its model prediction (the measured axes through the model rig,
+        with the rod radius) to the measured edge line; edges not measured keep their previous
+        correction. Without calibration errors they are at the noise level; with them they
+        carry the image-space bias of the model's 3D geometry (e.g. a rod's predicted width,
+        which depends on the reconstructed depth) from one frame to the next."""
+        segs, _, _, ok = self._edges(run.centre3d)
+        if not ok:
+            return run.shifts
+        out = np.zeros((2,) + segs[0].shape) if run.shifts is None else run.shifts.copy()
+        for c, q in enumerate(qs):
+            l = q.lines
+            dist = np.einsum("mek,mk->me", segs[c], l[:, :2]) + l[:, None, 2]
+            shift = -dist[..., None] * l[:, None, :2]
+            good = ~q.lost & np.all(np.isfinite(shift), axis=(1, 2))
+            out[c][good] = shift[good]
+        return out
 
     def _lost(self, res) -> bool:
         """A polygon edge lost in an image, or both silhouettes of a rod lost in an image."""
@@ -778,6 +804,66 @@ def _extent_on_lines(l0, segs) -> np.ndarray:
         lo, hi = np.nanmin(s[..., 0], -1), np.nanmax(s[..., 1], -1)
     # segments are oriented like the lines: start has the smaller abscissa
     return np.stack([foot + lo[:, None] * d, foot + hi[:, None] * d], 1)
+
+
+def _cover(l0, pred, seen) -> np.ndarray:
+    """Segments ``(n, 2, 2)`` on lines ``l0``: the predicted ends ``pred`` projected on them, then
+    slid along them (length kept) by the least amount that makes them cover ``seen`` (the
+    visible extent) — or centred on it when it is longer."""
+    d = np.stack([l0[:, 1], -l0[:, 0]], -1)
+    foot = -l0[:, 2:3] * l0[:, :2]
+    sp = np.einsum("nek,nk->ne", pred, d)
+    ss = np.einsum("nek,nk->ne", seen, d)
+    p0, p1 = sp.min(-1), sp.max(-1)
+    a, b = ss.min(-1), ss.max(-1)
+    L = p1 - p0
+    lo, hi = b - L, a  # the start positions that cover [a, b]
+    with np.errstate(invalid="ignore"):
+        s0 = np.where(lo <= hi, np.clip(p0, lo, hi), 0.5 * (lo + hi))
+        s0 = np.where(np.isfinite(s0), s0, p0)
+    fwd = sp[:, 1] >= sp[:, 0]  # keep the order of the predicted ends
+    s_start = np.where(fwd, s0, s0 + L)
+    s_end = np.where(fwd, s0 + L, s0)
+    return np.stack([foot + s_start[:, None] * d, foot + s_end[:, None] * d], 1)
+
+
+def _shared_ends(seg) -> list[tuple[int, int, int, int]]:
+    """End points shared by two segments ``(n, 2, 3)``: ``(i, e, j, f)`` with ``seg[i, e] = seg[j, f]``, i < j."""
+    n = len(seg)
+    tol = 1e-9 * max(float(np.ptp(seg.reshape(-1, 3), axis=0).max()), 1e-3)
+    out = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            for e in (0, 1):
+                for f in (0, 1):
+                    if np.linalg.norm(seg[i, e] - seg[j, f]) <= tol:
+                        out.append((i, e, j, f))
+    return out
+
+
+def _anchor_joints(l0, ends, shared, min_sin: float = 0.1) -> np.ndarray:
+    """Put the ends of segments ``ends (n, 2, 2)`` (on lines ``l0 (n, 3)``) that the object shares
+    with another line (a vertex, a joint) at the intersection of the two measured lines — a
+    measurement, so the extents cannot drift along the lines — when they cross at more than
+    ``asin(min_sin)``; a segment with one such end keeps its length on the other side."""
+    out = ends.copy()
+    fixed = np.zeros(ends.shape[:2], bool)
+    for i, e, j, f in shared:
+        x = np.cross(l0[i], l0[j])
+        sin = abs(l0[i, 0] * l0[j, 1] - l0[i, 1] * l0[j, 0])
+        if sin < min_sin or not np.isfinite(x).all() or abs(x[2]) < 1e-12:
+            continue
+        p = x[:2] / x[2]
+        out[i, e], out[j, f] = p, p
+        fixed[i, e] = fixed[j, f] = True
+    one = fixed.sum(1) == 1
+    for i in np.flatnonzero(one):
+        e = int(np.flatnonzero(fixed[i])[0])
+        L = np.linalg.norm(ends[i, 1] - ends[i, 0])
+        d = np.array([l0[i, 1], -l0[i, 0]])
+        d = d if np.dot(ends[i, 1] - ends[i, 0], d) >= 0 else -d  # from end 0 to end 1
+        out[i, 1 - e] = out[i, e] + (L if e == 0 else -L) * d
+    return out
 
 
 def _thin_boxes(segs, half_width: float = 0.5) -> np.ndarray:
