@@ -70,7 +70,8 @@ class Camera:
         B = Kinv.T @ so3.skew(t) @ R
         object.__setattr__(self, "_A", A)
         object.__setattr__(self, "_B", B)
-        object.__setattr__(self, "_KtR", (K.T @ R).T)  # maps l -> n = Rᵀ Kᵀ l via l @ _KtR
+        object.__setattr__(self, "_KR_T", (K @ R).T.copy())  # X @ _KR_T + _Kt = K (R X + t)
+        object.__setattr__(self, "_Kt", K @ t)
 
     # --- geometry -------------------------------------------------------------------------
     @property
@@ -106,11 +107,12 @@ class Camera:
         Points at or behind the centre (depth ≤ 0) get NaN pixels; check ``depth > 0``.
         """
         X = as_array("X", X, (3,))
-        Xc = self.to_camera(X)
-        z = Xc[..., 2]
+        flat = X.reshape(-1, 3)
+        h = flat @ self._KR_T + self._Kt  # K (R X + t): one product for the whole batch
+        z = h[:, 2]
         zs = np.where(z > 0, z, np.nan)
-        h = Xc @ self.K.T
-        return h[..., :2] / zs[..., None], z
+        px = h[:, :2] / zs[:, None]
+        return px.reshape(X.shape[:-1] + (2,)), z.reshape(X.shape[:-1])
 
     def in_image(self, px, margin: float = 0.0) -> np.ndarray:
         """True where pixels lie inside the image (with ``margin`` pixels kept free)."""

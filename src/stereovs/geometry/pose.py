@@ -75,22 +75,31 @@ def _adjugate_t(X):
     return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
 
 
-def umeyama_rotation(C, iterations: int = 10) -> np.ndarray:
+def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
 
-    Fast path: the orthogonal polar factor of C by the determinant-scaled Newton iteration
-    ``X ← ½ (γX + (γX)⁻ᵀ)`` (equal to Umeyama's ``U S Vᵀ`` when ``det C > 0``). Matrices that
-    are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not converge go
-    through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
+    Fast path: the orthogonal polar factor of C (equal to Umeyama's ``U S Vᵀ`` when
+    ``det C > 0``) by the determinant-scaled Newton iteration ``X ← ½ (γX + (γX)⁻ᵀ)``. For
+    ``C = Σ w v_ref v_curᵀ`` and ``M = Σ w v_cur v_curᵀ`` given, it starts from ``C M⁻¹`` —
+    exactly the rotation for consistent lines (then ``C = R M``) — and needs few steps.
+    Matrices that are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not
+    converge go through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
     """
     C = np.asarray(C, float)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
-    X = C / np.where(scale > 0, scale, 1.0)[..., None, None]
-    _, det0 = _adjugate_t(X)
+    Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
+    _, det0 = _adjugate_t(Cn)
     ok = det0 > 1e-3
+    X = Cn
+    n_iter = 10
+    if M is not None:
+        cofM, detM = _adjugate_t(np.asarray(M, float))
+        good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
+        X = np.where(good[..., None, None], C @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
+        n_iter = iterations if np.all(good | ~ok) else 10
     X = np.where(ok[..., None, None], X, np.eye(3))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(iterations):
+        for _ in range(n_iter):
             cof, det = _adjugate_t(X)
             g = np.abs(det) ** (-1.0 / 3.0)
             X = 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None])
@@ -131,8 +140,8 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -
     # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
     a = wv * v_ref
     C = np.swapaxes(a, -1, -2) @ v_cur
-    R = umeyama_rotation(C)
     M = np.swapaxes(wv * v_cur, -1, -2) @ v_cur
+    R = umeyama_rotation(C, M)
     tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
