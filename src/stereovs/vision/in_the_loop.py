@@ -45,23 +45,39 @@ Association, prediction and loss
   index and orientation, so tracked line ``i`` is object line ``i`` — the order the laws
   expect. The polarity of every edge is known from the model (bright inside).
 * **Frame to frame** (``prediction = "odometry"``, default): the lines measured at the
-  previous iteration (3D, reconstructed with the model rig, end points from the left image)
-  are moved by the motion since then — the rig's motion and, for articulated objects, each
-  link's motion (what the robot's odometry and the commanded joint rates give; in the
-  simulator the relative motion between the two true poses, which for the perfect
-  integrator is exactly ``exp(τ dt)`` of the command) — and projected with the model rig:
-  that is the prediction around which each edge is searched (``search_radius_px``). No
-  absolute ground truth enters the prediction. ``prediction = "none"``: the last measured
-  segments (only for small motions per iteration).
-* **Loss**: an edge the tracker loses (out of the image, too few inliers, low contrast) and
-  cannot recover by re-detection around its prediction (``recover``) sets
+  previous frame (3D, reconstructed with the model rig; their end points, per camera, where
+  that camera's rays through its image end points meet the line) are moved by the motion
+  since then — the rig's motion and, for articulated objects, each link's motion (what the
+  robot's odometry and the commanded joint rates give; in the simulator the relative motion
+  between the two true poses, which for the perfect integrator is exactly ``exp(τ dt)`` of
+  the command) — and projected with the model rig, plus the image correction measured at
+  the previous frame (measured edge minus its model prediction: it carries the image-space
+  bias of the model's 3D geometry under calibration errors, e.g. a rod's predicted width,
+  and is at the noise level without them). That is the prediction around which each edge
+  is searched (``search_radius_px``). No absolute ground truth enters the prediction. When
+  the predicted motion of an edge exceeds ``max_motion_px``, intermediate camera frames are
+  rendered along the motion (constant velocity, up to ``max_frames_per_iteration``) and
+  tracked in turn: a camera faster than the control loop, as the thesis's 75 fps cameras.
+  ``prediction = "none"``: the last measured segments (small motions per iteration only).
+* **Visibility**: each edge is measured on its visible length only. The predicted outlines
+  of the *other* rods (and a rod's own end caps, a polygon's other edges) are occluders for
+  the tracker: no sample whose estimator window reaches them is used, so edges merging with
+  another bright rod or crossing it are not biased. A rod with one silhouette hidden is
+  measured from the other one, its radius and the predicted axis
+  (:func:`rod_axis_from_silhouette`). Along each line the extent is the predicted one, slid
+  to cover the visible parts, with the ends the object shares between two lines (a vertex,
+  a joint) at the intersection of the two measured lines, so it does not drift.
+* **Loss**: an edge the tracker loses (out of the image, too few inliers, low contrast,
+  hidden) and cannot recover by re-detection around its prediction (``recover``) — a
+  polygon edge, or both silhouettes of a rod, in either image — sets
   ``Visibility.tracking_lost`` for the run: the engine then stops it with ``feature_lost``.
   A lost run stays lost (NaN lines, never a stale value). Lines that are tracked but
   ill-conditioned are *not* lost: they are reconstructed with ``stop.min_conditioning`` and
   reported invalid, exactly as ideal lines (the engine's ``singular``).
 
-Diagnostics: :attr:`ImageMeasurer.line_errors` holds, per iteration, per run, line and
-camera, the distance (px) of each measured image line from the true one at the true
+Diagnostics: :attr:`ImageMeasurer.line_errors` holds, for the last ``ERROR_HISTORY``
+measurements, per run, line and camera (and :meth:`ImageMeasurer.line_error_summary` sums
+over all of them), the distance (px) of each measured image line from the true one at the true
 segment's mid-point, the angle between them (degrees), and the RMS distance of the measured
 line from the true segment along its length (px) — the tracker's accuracy in the loop, used
 to set a comparable noise level for the ideal-line mode (``docs/vision.md``). Computing them
