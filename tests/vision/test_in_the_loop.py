@@ -334,3 +334,18 @@ def test_observation_semantics_and_fit_summaries(style):
     if sc2 is not None:
         res = engine.simulate(sc2, record=False)
         assert res.status[0] == "max_iterations" and res.final_rotation_error_deg[0] < res.initial_rotation_error_deg[0]
+
+
+def test_target_initialisation_and_no_prediction_need_a_near_start():
+    """``initialisation = "target"`` associates with the model at the goal, ``prediction = "none"``
+    tracks from the last segments: both work near the goal, neither from fig3_4's far start."""
+    sc = scenario.load("fig3_4_euclidean", [IMAGES, 'measurement.initialisation="target"', "iterations=10"])
+    near = sc.T_rig_obj_desired @ se3.make(so3.from_rotvec_deg([1.0, -1.0, 1.5]), [0.005, -0.004, 0.01])
+    res = engine.simulate(sc, near[None], record=False)
+    assert res.status[0] == "max_iterations" and res.final_translation_error_m[0] < 0.5 * res.initial_translation_error_m[0]
+    assert engine.simulate(sc, record=False).status[0] == "feature_lost"  # far start: nothing matches
+    slow = scenario.load("fig3_4_euclidean", [IMAGES, 'measurement.prediction="none"', "gain=0.02", "iterations=10"])
+    res = engine.simulate(slow, near[None], record=False)
+    assert res.status[0] == "max_iterations" and res.final_rotation_error_deg[0] < res.initial_rotation_error_deg[0]
+    fast = scenario.load("fig3_4_euclidean", [IMAGES, 'measurement.prediction="none"', "iterations=10"])
+    assert engine.simulate(fast, record=False).status[0] == "feature_lost"  # 4° and 5 cm per iteration

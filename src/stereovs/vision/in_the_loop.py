@@ -555,7 +555,7 @@ class ImageMeasurer:
                 return None
             pred = (segs[0], segs[1]) if self.settings.prediction == "odometry" else None
             res = run.tracker.update(imgs[0], imgs[1], predicted_segments=pred, occluders=(occs[0], occs[1]))
-            out = self._lines(run, res, axis, axis, T_j, seg_j)
+            out = self._lines(run, res, axis, T_j, seg_j)
             if out is None:
                 return None
         return out
@@ -590,10 +590,11 @@ class ImageMeasurer:
             return None
         res = trk.initialise(imgs[0], imgs[1], model_image_segments=(segs[0], segs[1]), polarity=(pols[0], pols[1]),
                              max_distance=self.settings.init_max_distance_px, occluders=(occs[0], occs[1]))
-        return self._lines(run, res, axis, axis if self.settings.initialisation == "true_pose" else None, T_obj_rig, seg_obj)
+        return self._lines(run, res, axis, T_obj_rig, seg_obj)
 
-    def _lines(self, run: "_Run", res, axis, carried, T_obj_rig, seg_obj):
-        """The object lines in both images from one tracked frame; updates the run's state."""
+    def _lines(self, run: "_Run", res, axis, T_obj_rig, seg_obj):
+        """The object lines in both images from one tracked frame (``axis (2, n, 2, 3)``: the
+        predicted axes, per camera); updates the run's state."""
         if self._lost(res):
             run.lost = True
             return None
@@ -623,15 +624,12 @@ class ImageMeasurer:
                 seg2 = q.segments[:, None]
             lines.append(l0)
             fits.append(f)
-            seen_ext = _extent_on_lines(l0, seg2)
-            if carried is not None:
-                # the axis keeps its predicted extent in this image, moved onto the measured line
-                # (the visible parts of the edges would shrink it near joints and occlusions),
-                # slid along it just enough to cover the visible parts (no drift along the line)
-                pe, _ = cam.project_points(carried[c])
-                ends.append(_anchor_joints(l0, _cover(l0, pe, seen_ext), _shared_ends(seg_obj)))
-            else:
-                ends.append(seen_ext)
+            # the axis keeps its predicted extent in this image, moved onto the measured line (the
+            # visible parts of the edges would shrink it near joints and occlusions), slid along
+            # it just enough to cover the visible parts, with the object's vertices and joints at
+            # the intersections of the measured lines (no drift along the lines)
+            pe, _ = cam.project_points(axis[c])
+            ends.append(_anchor_joints(l0, _cover(l0, pe, _extent_on_lines(l0, seg2)), _shared_ends(seg_obj)))
         rec = self.model_rig.reconstruct(lines[0], lines[1], min_conditioning=0.0)
         # the 3D axis as seen from each camera: that camera's rays through its image end points
         # meet the reconstructed line (with calibration errors the two differ along the line)
