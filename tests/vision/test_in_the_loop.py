@@ -349,3 +349,19 @@ def test_target_initialisation_and_no_prediction_need_a_near_start():
     assert res.status[0] == "max_iterations" and res.final_rotation_error_deg[0] < res.initial_rotation_error_deg[0]
     fast = scenario.load("fig3_4_euclidean", [IMAGES, 'measurement.prediction="none"', "iterations=10"])
     assert engine.simulate(fast, record=False).status[0] == "feature_lost"  # 4° and 5 cm per iteration
+
+
+def test_subsets_of_runs_are_measured_under_their_own_index():
+    """The engine may measure only the active runs (``runs=``): run 1 alone gives what it gives in
+    the full batch (its own tracker, its own noise)."""
+    sc, m_all = _measurer(["measurement.sensor_noise_grey=5.0"], n_runs=2)
+    _, m_sub = _measurer(["measurement.sensor_noise_grey=5.0"], n_runs=2)
+    T = se3.inverse(np.stack([sc.T_rig_obj_initial, sc.T_rig_obj_desired]))
+    seg = sc.object.segments[None]
+    for it in range(3):
+        full, _ = m_all.measure(T, seg, it)
+        one, vis = m_sub.measure(T[1:], seg, it, runs=np.array([1]))
+        np.testing.assert_array_equal(one.l_left[0], full.l_left[1])
+        assert vis.tracking_lost.shape == (1,)
+    with pytest.raises(Exception, match="poses for runs"):
+        m_sub.measure(T, seg, 3, runs=np.array([1]))

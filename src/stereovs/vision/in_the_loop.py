@@ -103,7 +103,7 @@ from stereovs.vision.detect import DETECTORS
 from stereovs.vision.pipeline import StereoLineTracker
 from stereovs.vision.track import TrackConfig
 
-__all__ = ["ImageSettings", "ImageMeasurer", "rod_generators", "rod_axis_lines", "rod_axis_from_silhouette", "settings_from_table"]
+__all__ = ["ImageMeasurer", "ImageSettings", "rod_axis_from_silhouette", "rod_axis_lines", "rod_generators", "settings_from_table"]
 
 #: tag mixed into the seed of the sensor noise (keeps it apart from other keyed streams)
 NOISE_TAG = 0x1A6E5
@@ -322,7 +322,7 @@ def _closed_planar_loop(seg) -> str | None:
             return f"the segments must form a closed loop (line {i} ends where line {(i + 1) % n} starts); gap {gap:.3g} m"
     V = seg[:, 0]
     c = V.mean(0)
-    _, sv, vt = np.linalg.svd(V - c)
+    sv = np.linalg.svd(V - c, compute_uv=False)
     if sv[-1] > tol * np.sqrt(n):
         return f"the loop must be planar (off-plane spread {sv[-1] / np.sqrt(n):.3g} m)"
     return None
@@ -560,7 +560,7 @@ class ImageMeasurer:
                 return None
         return out
 
-    def _frames(self, run: "_Run", T_obj_rig, seg_obj) -> int:
+    def _frames(self, run: _Run, T_obj_rig, seg_obj) -> int:
         """Number of camera frames for this iteration (1 unless the predicted motion is large)."""
         s = self.settings
         if s.prediction != "odometry" or s.max_frames_per_iteration == 1:
@@ -592,7 +592,7 @@ class ImageMeasurer:
                              max_distance=self.settings.init_max_distance_px, occluders=(occs[0], occs[1]))
         return self._lines(run, res, axis, T_obj_rig, seg_obj)
 
-    def _lines(self, run: "_Run", res, axis, T_obj_rig, seg_obj):
+    def _lines(self, run: _Run, res, axis, T_obj_rig, seg_obj):
         """The object lines in both images from one tracked frame (``axis (2, n, 2, 3)``: the
         predicted axes, per camera); updates the run's state."""
         if self._lost(res):
@@ -642,7 +642,7 @@ class ImageMeasurer:
         run.shifts = self._shifts(run, qs)
         return np.stack(lines), fits
 
-    def _shifts(self, run: "_Run", qs) -> np.ndarray | None:
+    def _shifts(self, run: _Run, qs) -> np.ndarray | None:
         """Image corrections of the predicted edges: for every edge measured in this frame, the
         vector from each end of its model prediction (the measured axes through the model rig,
         with the rod radius) to the measured edge line; edges not measured keep their previous
@@ -670,26 +670,31 @@ class ImageMeasurer:
         return False
 
     # --- the interface ------------------------------------------------------------------------
-    def measure(self, T_obj_rig, seg_obj, iteration: int):
-        """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`
-        with ``tracking_lost (B,)`` (see the module doc)."""
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None)):
+        """One measurement of the runs ``runs`` of the batch (indices or a slice; their poses
+        ``T_obj_rig (B', 4, 4)`` and segments): an :class:`Observation` and the true
+        :class:`Visibility` with ``tracking_lost (B',)`` (see the module doc). Each run keeps its
+        tracker across calls, so a run is always given under its own index."""
         sc, n = self.sc, self.n
         T = np.asarray(T_obj_rig, float)
         B = T.shape[0]
+        idx = np.arange(len(self.keys))[runs]
+        if len(idx) != B:
+            raise GeometryError(f"ImageMeasurer.measure: {B} poses for runs {idx.tolist()} of a batch of {len(self.keys)}")
         seg = np.broadcast_to(np.asarray(seg_obj, float), (B, n, 2, 3))
         vis = visibility(sc.rig, T, seg, sc.stop)
         L = np.full((2, B, n, 3), np.nan)
         F = {k: np.full((2, B, n) + sh, np.nan) for k, sh in _FIT_SHAPES.items()}
         lost = np.zeros(B, bool)
         for b in range(B):
-            out = self._track(b, T[b], seg[b], iteration)
+            out = self._track(int(idx[b]), T[b], seg[b], iteration)
             if out is None:
                 lost[b] = True
                 continue
             L[:, b] = out[0]
             for c in range(2):
-                for k in F:
-                    F[k][c, b] = out[1][c][k]
+                for k, arr in F.items():
+                    arr[c, b] = out[1][c][k]
         self._record_errors(T, seg, L, iteration)
         fl, fr = (ImageLineFit(**{k: F[k][c] for k in F}) for c in range(2))
         rec = self.model_rig.reconstruct(L[0], L[1], min_conditioning=sc.stop.min_conditioning)
