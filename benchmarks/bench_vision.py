@@ -26,7 +26,7 @@ levels) against the ideal-line engine in the same process, on the same starts:
   — the same for the RMS error over the last 20 iterations of each run (the noise floor).
 
 Sizes follow ``seeds`` and ``updates`` so that ``stereovs bench --quick`` stays short:
-``runs = min(4, seeds)``, 150 iterations (20 when ``updates < 100``).
+``runs = min(6, seeds)``, 150 iterations (20 when ``updates < 100``).
 """
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ def run(seeds: int = 10, updates: int = 300) -> dict:
         out[k.replace("_ms_", "_ratio_to_np_dot_")] = out[k] / dmed
     out["vision_track_update_ratio_to_lsd"] = out["vision_track_update_ms_median"] / out["vision_detect_ms_median"]
     out["vision_track_update_target_ms"] = 2.0
-    out["servo"] = _servo(runs=max(1, min(4, seeds)), iterations=150 if updates >= 100 else 20)
+    out["servo"] = _servo(runs=max(1, min(6, seeds)), iterations=150 if updates >= 100 else 20)
     for k in ("image_iterations_per_s", "image_rate_ratio_to_ideal", "final_error_ratio_image_to_ideal"):
         out[f"vision_servo_{k}"] = out["servo"][k]
     return out

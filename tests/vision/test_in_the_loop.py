@@ -88,7 +88,7 @@ def test_closed_loop_reaches_the_goal_and_matches_the_ideal_mode_at_equal_line_e
     (distance from the true segment, px) as the tracker measured in the loop. Final errors: the
     RMS over the runs of the error at the last iteration, and of the error over the last 20
     iterations (the noise floor each run settled at: the stabler of the two)."""
-    B = 4
+    B = 6
     sc = scenario.load("fig3_4_euclidean", [IMAGES, "measurement.sensor_noise_grey=5.0", "iterations=150"])
     T0 = np.repeat(sc.T_rig_obj_initial[None], B, 0)
     img = engine.simulate(sc, T0, run_ids=np.arange(B))

@@ -176,7 +176,7 @@ class StereoLineTracker:
             d = det.detect(g, self.detector, min_length=self.min_length, refine=False)
             dets.append(d)
         if model_segments is None and model_image_segments is None:
-            segs, pols = [], []
+            segs = []
             for k, g in enumerate((gl, gr)):
                 m = track_lines(g, dets[k].endpoints, np.zeros(len(dets[k])), config=cfg,
                                 undistort=[self._undistort[k]], fit_segments=self.lenses[k].undistort(dets[k].endpoints))
