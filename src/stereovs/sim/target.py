@@ -3,9 +3,9 @@
 ``"model"`` (default, as in the thesis simulations): the exact object lines at the desired
 pose, and their images through the controller's rig model. With calibration errors the loop
 then converges to a pose off the goal (the static errors of Fig. 3.6 and 3.13).
-``"taught"``: teach by showing — the features measured (noise-free) at the desired pose
-through the true cameras and reconstructed with the controller's model; calibration errors
-then cancel at the goal.
+``"taught"``: teach by showing — the features measured at the desired pose through the true
+cameras (ideal lines without noise, or the scenario's image measurer) and reconstructed with
+the controller's model; calibration errors then cancel at the goal.
 """
 
 from __future__ import annotations
@@ -26,11 +26,18 @@ def build_target(sc, mode: str = "model") -> Target:
     if mode == "model":
         v, w = plucker.transform(R, t, v_obj[0], w_obj[0])
         ll, lr = model.project_lines(v, w)
-    else:
+    elif sc.measurement.get("mode", "lines") == "lines":
         obs, _ = measure(
             se3.inverse(sc.T_rig_obj_desired)[None], seg, sc.rig, model, None,
             type(sc.noise)(0.0, sc.noise.points_per_line), np.zeros(1, np.uint64), 0, True, sc.stop,
         )
+        v, w, ll, lr = obs.v[0], obs.w[0], obs.l_left[0], obs.l_right[0]
+    else:  # taught through the scenario's own measurer (rendered images + tracking)
+        from stereovs.sim.measurement import make_measurer
+        from stereovs.sim.noise import run_keys
+
+        obs, _ = make_measurer(sc, model, None, run_keys(sc.seed, [0])).measure(
+            se3.inverse(sc.T_rig_obj_desired)[None], seg, 0)
         v, w, ll, lr = obs.v[0], obs.w[0], obs.l_left[0], obs.l_right[0]
     k = sc.object.n_joints
     if k:
