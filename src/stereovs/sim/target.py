@@ -4,8 +4,9 @@
 pose, and their images through the controller's rig model. With calibration errors the loop
 then converges to a pose off the goal (the static errors of Fig. 3.6 and 3.13).
 ``"taught"``: teach by showing — the features measured at the desired pose through the true
-cameras (ideal lines without noise, or the scenario's image measurer) and reconstructed with
-the controller's model; calibration errors then cancel at the goal.
+cameras (ideal lines without noise, or the scenario's image measurer averaged over
+``TEACH_FRAMES`` frames) and reconstructed with the controller's model; calibration errors
+then cancel at the goal.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ import numpy as np
 from stereovs.control.base import Target
 from stereovs.geometry import plucker, se3
 from stereovs.sim.measure import measure
+
+#: frames averaged when the target is taught through rendered images
+TEACH_FRAMES = 10
 
 
 def build_target(sc, mode: str = "model") -> Target:
@@ -36,9 +40,18 @@ def build_target(sc, mode: str = "model") -> Target:
         from stereovs.sim.measurement import make_measurer
         from stereovs.sim.noise import run_keys
 
-        obs, _ = make_measurer(sc, model, None, run_keys(sc.seed, [0])).measure(
-            se3.inverse(sc.T_rig_obj_desired)[None], seg, 0)
-        v, w, ll, lr = obs.v[0], obs.w[0], obs.l_left[0], obs.l_right[0]
+        # average TEACH_FRAMES frames at the goal, as an operator teaching the pose would
+        meas = make_measurer(sc, model, None, run_keys(sc.seed, [2**31 - 1]))
+        T_goal = se3.inverse(sc.T_rig_obj_desired)[None]
+        frames = [meas.measure(T_goal, seg, i)[0] for i in range(TEACH_FRAMES)]
+        v = np.mean([f.v[0] for f in frames], axis=0)
+        w = np.mean([f.w[0] for f in frames], axis=0)
+        v, w = plucker.normalize(v, w)
+        w = w - np.sum(v * w, axis=-1, keepdims=True) * v  # back onto the Plücker quadric
+        ll = np.mean([f.l_left[0] for f in frames], axis=0)
+        lr = np.mean([f.l_right[0] for f in frames], axis=0)
+        ll = ll / np.hypot(ll[:, 0], ll[:, 1])[:, None]
+        lr = lr / np.hypot(lr[:, 0], lr[:, 1])[:, None]
     k = sc.object.n_joints
     if k:
         axes = sc.object.joint_axes_at(sc.joints_desired[None])[0] @ R.T  # rig frame
