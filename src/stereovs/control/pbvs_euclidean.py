@@ -28,7 +28,7 @@ def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=N
     wts = obs.valid.astype(float)
     v = np.where(obs.valid[..., None], obs.v, 0.0)
     w = np.where(obs.valid[..., None], obs.w, 0.0)
-    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False)
+    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False, residuals=False)
     R, t, valid = est.R, est.t, est.valid
     if refine and obs.fits_left is not None and obs.fits_right is not None and np.all(obs.valid):
         ref = pose_refine.refine(R, t, v_ref, w_ref, law.rig, obs.fits_left, obs.fits_right)

@@ -98,12 +98,19 @@ def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
         X = np.where(good[..., None, None], C @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
         n_iter = iterations if np.all(good | ~ok) else 10
     X = np.where(ok[..., None, None], X, np.eye(3))
+
+    def orth_err(X):
+        return np.max(np.abs(np.swapaxes(X, -1, -2) @ X - np.eye(3)), axis=(-1, -2))
+
+    err = orth_err(X)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for _ in range(n_iter):
+            if not np.any(ok & ~(err < 1e-12)):
+                break  # converged (consistent lines: C M⁻¹ is already the rotation)
             cof, det = _adjugate_t(X)
             g = np.abs(det) ** (-1.0 / 3.0)
             X = 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None])
-    err = np.max(np.abs(np.swapaxes(X, -1, -2) @ X - np.eye(3)), axis=(-1, -2))
+            err = orth_err(X)
     ok &= np.isfinite(err) & (err < 1e-12)
     if not np.all(ok):
         bad = ~ok
@@ -117,12 +124,13 @@ def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
     return X
 
 
-def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -> PoseEstimate:
+def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, residuals: bool = True) -> PoseEstimate:
     """Batched pose from lines with a validity mask (never raises on degenerate geometry).
 
     ``weights (..., n)`` (optional, ≥ 0) weight each line in both least-squares problems;
     a zero weight removes a line (e.g. a line that was not reconstructed).
     ``sign_rule`` applies ``v_refᵀ v_cur > 0`` (§3.1.2); switch it off for oriented lines.
+    ``residuals=False`` skips the residual RMS (returned as NaN), for servo loops.
     """
     v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
     if sign_rule:
@@ -155,11 +163,14 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True) -
     t = _solve3(A_safe, b)
     t = np.where(valid[..., None], t, 0.0)
     R = np.where(valid[..., None, None], R, np.eye(3))
-    Rv = v_cur @ np.swapaxes(R, -1, -2)
-    Rw = np.where(valid[..., None, None], Rw, w_cur)
-    rv = v_ref - Rv
-    rw = w_ref - Rw - _cross(t[..., None, :], Rv)
-    res = np.sqrt(np.mean(np.sum(rv * rv + rw * rw, axis=-1), axis=-1) / 2.0)
+    if residuals:
+        Rv = v_cur @ np.swapaxes(R, -1, -2)
+        Rw = np.where(valid[..., None, None], Rw, w_cur)
+        rv = v_ref - Rv
+        rw = w_ref - Rw - _cross(t[..., None, :], Rv)
+        res = np.sqrt(np.mean(np.sum(rv * rv + rw * rw, axis=-1), axis=-1) / 2.0)
+    else:
+        res = np.full(valid.shape, np.nan)
     return PoseEstimate(R, t, valid, spread, res)
 
 
