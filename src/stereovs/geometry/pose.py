@@ -75,13 +75,14 @@ def _adjugate_t(X):
     return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
 
 
-def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
+def umeyama_rotation(C, M=None, iterations: int = 10) -> np.ndarray:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
 
     Fast path: the orthogonal polar factor of C (equal to Umeyama's ``U S Vᵀ`` when
     ``det C > 0``) by the determinant-scaled Newton iteration ``X ← ½ (γX + (γX)⁻ᵀ)``. For
     ``C = Σ w v_ref v_curᵀ`` and ``M = Σ w v_cur v_curᵀ`` given, it starts from ``C M⁻¹`` —
-    exactly the rotation for consistent lines (then ``C = R M``) — and needs few steps.
+    exactly the rotation for consistent lines (then ``C = R M``) — and needs few steps; each
+    matrix stops when orthogonal to 1e-12, so a result never depends on the rest of the batch.
     Matrices that are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not
     converge go through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
     """
@@ -91,12 +92,10 @@ def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
     _, det0 = _adjugate_t(Cn)
     ok = det0 > 1e-3
     X = Cn
-    n_iter = 10
     if M is not None:
         cofM, detM = _adjugate_t(np.asarray(M, float))
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
         X = np.where(good[..., None, None], C @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
-        n_iter = iterations if np.all(good | ~ok) else 10
     X = np.where(ok[..., None, None], X, np.eye(3))
 
     def orth_err(X):
@@ -104,13 +103,14 @@ def umeyama_rotation(C, M=None, iterations: int = 4) -> np.ndarray:
 
     err = orth_err(X)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(n_iter):
-            if not np.any(ok & ~(err < 1e-12)):
+        for _ in range(iterations):
+            todo = ok & ~(err < 1e-12)  # each matrix stops on its own: results do not depend on the batch
+            if not np.any(todo):
                 break  # converged (consistent lines: C M⁻¹ is already the rotation)
             cof, det = _adjugate_t(X)
             g = np.abs(det) ** (-1.0 / 3.0)
-            X = 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None])
-            err = orth_err(X)
+            X = np.where(todo[..., None, None], 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None]), X)
+            err = np.where(todo, orth_err(X), err)
     ok &= np.isfinite(err) & (err < 1e-12)
     if not np.all(ok):
         bad = ~ok

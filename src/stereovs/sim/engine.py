@@ -78,6 +78,15 @@ class BatchResult:
         }
 
 
+def _gt_errors(T_des, T_obj_rig):
+    """Ground-truth rotation (deg) and translation (m) errors of rig poses against the goal."""
+    # elementwise products (no BLAS): the same bits for a run whatever the batch around it
+    R_des, t_des = T_des[:3, :3], T_des[:3, 3]
+    R = np.sum(R_des[None, :, :, None] * T_obj_rig[:, None, :3, :3], axis=2)
+    t = np.sum(R_des[None] * T_obj_rig[:, None, :3, 3], axis=2) + t_des
+    return np.degrees(so3.angle(R)), np.linalg.norm(t, axis=1)
+
+
 def saturate(twist, sat) -> np.ndarray:
     """Scale each screw as a whole so that ``|V| ≤ max_linear`` and ``|Ω| ≤ max_angular``."""
     scale = np.ones(twist.shape[0])
@@ -138,7 +147,7 @@ def simulate(
     e0 = np.full(B, np.nan)
     W = stop.settle_window
     ring = np.full((2 * W, B), np.nan)
-    final = {"rot": np.zeros(B), "tr": np.zeros(B), "q": q.copy(), "rot0": np.zeros(B), "tr0": np.zeros(B)}
+    final = {"rot0": np.zeros(B), "tr0": np.zeros(B)}
     hist: dict[str, list] = {key: [] for key in ("T_obj_rig", "twist", "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m", "joints", "joint_rates")}
     plant_hist: dict[str, list] = {key: [np.asarray(val).copy()] for key, val in plant.initial_record().items()}
     plant_outcome = np.full(B, "", dtype=object)
@@ -157,9 +166,8 @@ def simulate(
             if key not in state:
                 state[key] = np.zeros((B,) + val.shape[1:], val.dtype)
             state[key][a] = np.where(active.reshape((-1,) + (1,) * (val.ndim - 1)), val, state[key][a])
-        Tdc = T_des @ Ta
-        rot_err = np.degrees(so3.angle(Tdc[:, :3, :3]))
-        tr_err = np.linalg.norm(Tdc[:, :3, 3], axis=1)
+        if record or it == 0:  # ground truth; without a history only the start and the end are needed
+            rot_err, tr_err = _gt_errors(T_des, Ta)
         tn = out.task_norm
         if it == 0:
             e0 = np.where(np.isfinite(tn), tn, np.nan)
@@ -199,9 +207,6 @@ def simulate(
             hist["rotation_error_deg"].append(rot_err)
             hist["translation_error_m"].append(tr_err)
             hist["joints"].append(q.copy())
-        final["rot"][a] = np.where(active, rot_err, final["rot"][a])
-        final["tr"][a] = np.where(active, tr_err, final["tr"][a])
-        final["q"][a] = np.where(active[:, None], qa, final["q"][a])
         if it == 0:
             final["rot0"], final["tr0"] = rot_err.copy(), tr_err.copy()
         done[a] |= newly
@@ -229,6 +234,9 @@ def simulate(
         # the object's joint motors (a robot plant may model their speed limit)
         q[a] = plant.step_object_joints(qa, jr, sc.dt) if hasattr(plant, "step_object_joints") else qa + jr * sc.dt
         iters[a] += run
+    # a finished run stands still: its final errors are those of its last measurement
+    final["rot"], final["tr"] = _gt_errors(T_des, T)
+    final["q"] = q
     joint_err = np.degrees(np.abs(final["q"] - sc.joints_desired[None])) if k else np.zeros((B, 0))
     # ground truth of the lines: the true final object lines against the desired ones
     q_fin = final["q"] if k else None
