@@ -6,12 +6,12 @@ import pytest
 
 from stereovs import lines
 from stereovs.control import registry
-from stereovs.control.base import Observation, Target
 from stereovs.control.pbvs_two_lines import PBVSTwoLines, virtual_line
 from stereovs.errors import ConfigError
-from stereovs.geometry import se3, so3
+from stereovs.geometry import so3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import engine, scenario
+from tests.helpers import observation as _obs, rig_displacement as _rig_displacement, starts as _starts, target as _target
 
 OPTIONS = [
     ['law_options.pose_law="plucker"'],
@@ -24,28 +24,6 @@ OPTIONS = [
 @pytest.fixture(scope="module")
 def sc():
     return scenario.load("two_lines_plucker")
-
-
-def _starts(sc, rotvecs_deg, offsets):
-    R_des, t_des = se3.split(sc.T_rig_obj_desired)
-    return np.stack([se3.make(so3.from_rotvec_deg(r) @ R_des, t_des + np.asarray(t)) for r, t in zip(rotvecs_deg, offsets)])
-
-
-def _rig_displacement(sc, rotvec_deg, t):
-    return (se3.inverse(se3.make(so3.from_rotvec_deg(rotvec_deg), t)) @ sc.T_rig_obj_desired)[None]
-
-
-def _obs(v, w):
-    v = np.asarray(v, float)[None]
-    w = np.asarray(w, float)[None]
-    n = v.shape[1]
-    z = np.zeros((1, n, 3))
-    return Observation(v, w, np.ones((1, n), bool), np.ones((1, n)), z, z)
-
-
-def _target(v, w):
-    z = np.zeros_like(np.asarray(v, float))
-    return Target(np.asarray(v, float), np.asarray(w, float), z, z)
 
 
 def test_registered_for_exactly_two_lines():

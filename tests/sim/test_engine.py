@@ -8,22 +8,12 @@ from stereovs.control.base import ControlLaw
 from stereovs.control.pbvs_euclidean import PBVSEuclidean
 from stereovs.geometry import se3, so3
 from stereovs.sim import engine, scenario
+from tests.helpers import rig_displacement as _rig_displacement, starts as _starts
 
 
 @pytest.fixture(scope="module")
 def sc():
     return scenario.load("fig3_4_euclidean")
-
-
-def _starts(sc, rotvecs_deg, offsets):
-    """Initial object poses in the rig frame: rotated about its own origin (degrees) and shifted (m)."""
-    R_des, t_des = se3.split(sc.T_rig_obj_desired)
-    return np.stack([se3.make(so3.from_rotvec_deg(r) @ R_des, t_des + np.asarray(t)) for r, t in zip(rotvecs_deg, offsets)])
-
-
-def _rig_displacement(sc, rotvec_deg, t):
-    """Initial object pose for a rig displacement (R, t) = T_des_cur."""
-    return (se3.inverse(se3.make(so3.from_rotvec_deg(rotvec_deg), t)) @ sc.T_rig_obj_desired)[None]
 
 
 def test_converges_to_the_ground_truth_goal_from_several_starts(sc):
