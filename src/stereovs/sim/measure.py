@@ -125,6 +125,16 @@ def measure(
         f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
         fits.append(f)
     fl, fr = fits
+    return observation_from_fits(fl, fr, model_rig, target, oriented, stop, vis.in_image), vis
+
+
+def observation_from_fits(fl, fr, model_rig: StereoRig, target: Target | None, oriented: bool, stop, usable) -> Observation:
+    """The controller's :class:`Observation` from measured image-line fits of both cameras.
+
+    Reconstructs with the controller's rig model, aligns signs with the target (sign rule
+    ``v·v* > 0`` and ``(a, b)·(a*, b*) > 0``) unless the lines are oriented, and masks runs
+    or lines that are not ``usable`` (``(B,)`` or ``(B, n)``) — NaN, never stale values.
+    """
     rec = model_rig.reconstruct(fl.line, fr.line, min_conditioning=stop.min_conditioning)
     v, w = rec.v, rec.w
     ll, lr = fl.line, fr.line
@@ -133,8 +143,9 @@ def measure(
         v, w = v * s, w * s
         ll = ll * _align(ll[..., :2], target.l_left[..., :2])[..., None]
         lr = lr * _align(lr[..., :2], target.l_right[..., :2])[..., None]
-    valid = rec.valid & vis.in_image[:, None]
-    obs = Observation(
+    usable = np.asarray(usable, bool)
+    valid = rec.valid & (usable[:, None] if usable.ndim == 1 else usable)
+    return Observation(
         v=np.where(valid[..., None], v, np.nan),
         w=np.where(valid[..., None], w, np.nan),
         valid=valid,
@@ -144,4 +155,3 @@ def measure(
         fits_left=fl,
         fits_right=fr,
     )
-    return obs, vis
