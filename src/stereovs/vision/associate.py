@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from stereovs.geometry._vec import cross
 from stereovs.vision import fit
 
 __all__ = ["match_segments", "match_stereo", "segment_overlap", "epipolar_overlap", "assign", "endpoints_3d"]
@@ -179,16 +180,23 @@ def endpoints_3d(rig, v, w, seg_left) -> np.ndarray:
     Each end point's viewing ray from the left centre is intersected (closest point) with
     the 3D line. NaN for invalid lines.
     """
-    cam = rig.left
+    return _endpoints_3d(ray_matrix(rig.left), rig.left.center, v, w, seg_left)
+
+
+def ray_matrix(cam) -> np.ndarray:
+    """``A (3, 3)`` with ``(u, v, 1) A`` the rig-frame direction of the ray through pixel ``(u, v)``."""
+    return np.linalg.inv(cam.K).T @ cam.R
+
+
+def _endpoints_3d(A, C, v, w, seg_left) -> np.ndarray:
+    """:func:`endpoints_3d` with the left camera's :func:`ray_matrix` ``A`` and centre ``C``."""
     seg = np.asarray(seg_left, float)
-    h = np.concatenate([seg, np.ones(seg.shape[:-1] + (1,))], -1)
-    rays = (h @ np.linalg.inv(cam.K).T) @ cam.R  # directions in the rig frame
-    C = cam.center
     v = np.asarray(v, float)[..., None, :]
     w = np.asarray(w, float)[..., None, :]
+    rays = seg[..., 0:1] * A[0] + seg[..., 1:2] * A[1] + A[2]  # directions in the rig frame
+    d = rays / np.sqrt(np.sum(rays * rays, -1, keepdims=True))
     # closest point on the 3D line (P0 = v × w, direction v) to the ray C + s d
-    P0 = np.cross(v, w)
-    d = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    P0 = cross(v, w)
     e = C - P0
     g = np.sum(v * d, -1)
     den = 1.0 - g * g

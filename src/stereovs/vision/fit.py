@@ -67,18 +67,22 @@ def fit_tls(points, weights=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _moments_line(F, wt):
-    """TLS line from moment features ``F (..., N, 5) = (x, y, x², y², xy)`` (centred coordinates)."""
-    sw = wt.sum(-1)
-    Mo = np.einsum("...n,...nk->...k", wt, F)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx, my = Mo[..., 0] / sw, Mo[..., 1] / sw
-        sxx = Mo[..., 2] - sw * mx * mx
-        syy = Mo[..., 3] - sw * my * my
-        sxy = Mo[..., 4] - sw * mx * my
-        th = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    a, b = -np.sin(th), np.cos(th)
-    line = np.stack([a, b, -(a * mx + b * my)], -1)
-    return np.where((sw > 0)[..., None], line, np.nan)
+    """TLS lines ``(B, 3)`` from moment features ``F (B, 6, N) = (x, y, 1, x², y², xy)`` (centred
+    coordinates) and weights ``wt (B, N)``; NaN where the total weight is 0 (the caller silences
+    the floating-point warnings)."""
+    Mo = np.matmul(F, wt[..., None])[..., 0]  # (B, 6) weighted sums
+    sw = Mo[:, 2]
+    mx, my = Mo[:, 0] / sw, Mo[:, 1] / sw
+    sxx = Mo[:, 3] - sw * mx * mx
+    syy = Mo[:, 4] - sw * my * my
+    sxy = Mo[:, 5] - sw * mx * my
+    th = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    line = np.empty((len(Mo), 3))
+    np.negative(np.sin(th), out=line[:, 0])
+    np.cos(th, out=line[:, 1])
+    line[:, 2] = -(line[:, 0] * mx + line[:, 1] * my)
+    np.copyto(line, np.nan, where=~(sw > 0)[:, None])
+    return line
 
 
 def fit_tukey(
@@ -99,43 +103,73 @@ def fit_tukey(
     scale (...))``; inliers are the points with a non-zero final weight.
     """
     P, W0 = _check(points, weights)
+    batch, N = P.shape[:-2], P.shape[-2]
+    P = P.reshape(-1, N, 2)
+    W0 = W0.reshape(-1, N)
+    B = len(P)
     active = W0 > 0
+    inactive = ~active
     # centre each set on its first active point: conditioning of the moment sums
-    first = np.argmax(active, axis=-1)
-    ref = np.take_along_axis(P, first[..., None, None], -2)
-    Q = np.where(active[..., None], P - ref, 0.0)
-    x, y = Q[..., 0], Q[..., 1]
-    F = np.stack([x, y, x * x, y * y, x * y], -1)
-    if init is None:
-        line = _moments_line(F, W0)
-    else:
-        L = np.asarray(init, float)
-        line = np.concatenate([L[..., :2], (L[..., 2] + L[..., 0] * ref[..., 0, 0] + L[..., 1] * ref[..., 0, 1])[..., None]], -1)
-    scale = np.full(P.shape[:-2], min_scale)
-    wt = W0
-    for it in range(max(int(iterations), 1)):
-        r = x * line[..., None, 0] + y * line[..., None, 1] + line[..., None, 2]
-        scale = np.maximum(1.4826 * masked_median(np.abs(r), active), min_scale)
-        u2 = (r / (c * scale[..., None])) ** 2
-        wt = np.where(active & (u2 < 1.0), (1.0 - u2) ** 2, 0.0) * W0
-        new = _moments_line(F, wt)
-        ok = np.all(np.isfinite(new), axis=-1)
-        line = np.where(ok[..., None], new, line)
-    r = x * line[..., None, 0] + y * line[..., None, 1] + line[..., None, 2]
-    inl = active & (np.abs(r) < c * scale[..., None])
-    n = inl.sum(-1)
+    ref = P[np.arange(B), np.argmax(active, axis=-1)]  # (B, 2)
+    F = np.empty((B, 6, N))  # moment features (x, y, 1, x², y², xy); rows 0–2 give residuals
+    x, y = F[:, 0], F[:, 1]
+    np.subtract(P[..., 0], ref[:, 0:1], out=x)
+    np.subtract(P[..., 1], ref[:, 1:2], out=y)
+    np.copyto(x, 0.0, where=inactive)
+    np.copyto(y, 0.0, where=inactive)
+    F[:, 2] = 1.0
+    np.multiply(x, x, out=F[:, 3])
+    np.multiply(y, y, out=F[:, 4])
+    np.multiply(x, y, out=F[:, 5])
+    XY1 = F[:, :3]
+
+    def residuals(line):
+        return np.matmul(line[:, None, :], XY1)[:, 0]
+
+    # median of |r| over the active points (a fixed mask): flat positions of the middle pair
+    n_act = active.sum(-1)
+    mid = np.stack([np.maximum((n_act - 1) // 2, 0), np.minimum(n_act // 2, N - 1)]) + np.arange(B) * N
+    none = n_act == 0
+    anynone = bool(none.any())
+    scale = np.full(B, float(min_scale))
     with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(np.where(inl, r * r, 0.0).sum(-1) / n)
+        if init is None:
+            line = _moments_line(F, W0)
+        else:
+            L = np.broadcast_to(np.asarray(init, float), batch + (3,)).reshape(-1, 3)
+            line = np.concatenate([L[:, :2], (L[:, 2] + L[:, 0] * ref[:, 0] + L[:, 1] * ref[:, 1])[:, None]], -1)
+        for it in range(max(int(iterations), 1)):
+            r = residuals(line)
+            ar = np.abs(r)
+            np.copyto(ar, np.inf, where=inactive)
+            ar.sort(axis=-1)
+            med = ar.reshape(-1)[mid].sum(0)
+            med *= 0.5
+            if anynone:
+                np.copyto(med, 0.0, where=none)
+            scale = np.maximum(1.4826 * med, min_scale)
+            # biweight (1 − u²)² for u = r / (c σ) < 1, else 0 (W0 is 0 on inactive points)
+            u2 = r / (c * scale[:, None])
+            u2 *= u2
+            wt = 1.0 - u2
+            np.maximum(wt, 0.0, out=wt)
+            wt *= wt
+            wt *= W0
+            new = _moments_line(F, wt)
+            line = np.where(np.isfinite(new).all(-1)[:, None], new, line)
+        r = residuals(line)
+        inl = active & (np.abs(r) < c * scale[:, None])
+        rms = np.sqrt(np.where(inl, r * r, 0.0).sum(-1) / inl.sum(-1))
     # back to image coordinates
-    c0 = line[..., 2] - line[..., 0] * ref[..., 0, 0] - line[..., 1] * ref[..., 0, 1]
-    line = np.concatenate([line[..., :2], c0[..., None]], -1)
-    return line, inl, rms, scale
+    line = line.copy()
+    line[:, 2] -= line[:, 0] * ref[:, 0] + line[:, 1] * ref[:, 1]
+    return line.reshape(batch + (3,)), inl.reshape(batch + (N,)), rms.reshape(batch), scale.reshape(batch)
 
 
 def masked_median(x, mask) -> np.ndarray:
     """Median over the last axis of ``x`` where ``mask`` is True (0 where nothing is selected)."""
     x = np.where(mask, x, np.inf)
-    n = np.count_nonzero(mask, axis=-1)
+    n = np.asarray(mask, bool).sum(-1)
     xs = np.sort(x, axis=-1).reshape(-1, x.shape[-1])
     nf = n.reshape(-1)
     r = np.arange(len(nf))
@@ -163,29 +197,38 @@ def segment_endpoints(lines, points, mask=None) -> np.ndarray:
     """
     L = np.asarray(lines, float)
     P = np.asarray(points, float)
-    m = np.ones(P.shape[:-1], bool) if mask is None else np.asarray(mask, bool)
-    d = np.stack([L[..., 1], -L[..., 0]], axis=-1)
-    foot = -L[..., 2:3] * L[..., :2]  # closest point of the line to the origin
-    s = np.einsum("...nk,...k->...n", P, d)
-    s_lo = np.where(m, s, np.inf).min(-1)
-    s_hi = np.where(m, s, -np.inf).max(-1)
-    none = ~np.any(m, axis=-1)
-    s_lo = np.where(none, np.nan, s_lo)
-    s_hi = np.where(none, np.nan, s_hi)
-    p0 = foot + s_lo[..., None] * d
-    p1 = foot + s_hi[..., None] * d
-    return np.stack([p0, p1], axis=-2)
+    a, b = L[..., 0:1], L[..., 1:2]
+    with np.errstate(invalid="ignore"):
+        s = P[..., 0] * b - P[..., 1] * a  # position along the direction (b, −a)
+    if mask is None:
+        s_lo, s_hi = s.min(-1), s.max(-1)
+    else:
+        m = np.asarray(mask, bool)
+        s_lo = np.where(m, s, np.inf).min(-1)
+        s_hi = np.where(m, s, -np.inf).max(-1)
+        none = ~m.any(-1)
+        s_lo = np.where(none, np.nan, s_lo)
+        s_hi = np.where(none, np.nan, s_hi)
+    out = np.empty(L.shape[:-1] + (2, 2))
+    fx, fy = -L[..., 2] * L[..., 0], -L[..., 2] * L[..., 1]  # closest point of the line to the origin
+    for k, sk in enumerate((s_lo, s_hi)):
+        out[..., k, 0] = fx + sk * L[..., 1]
+        out[..., k, 1] = fy - sk * L[..., 0]
+    return out
 
 
 def line_through(p0, p1) -> np.ndarray:
     """Oriented lines ``∝ p0 × p1`` through pixel pairs ``(..., 2)``, ``a² + b² = 1``."""
     p0 = np.asarray(p0, float)
     p1 = np.asarray(p1, float)
-    h0 = np.concatenate([p0, np.ones(p0.shape[:-1] + (1,))], -1)
-    h1 = np.concatenate([p1, np.ones(p1.shape[:-1] + (1,))], -1)
-    l = np.cross(h0, h1)
+    x0, y0, x1, y1 = p0[..., 0], p0[..., 1], p1[..., 0], p1[..., 1]
+    l = np.empty(np.broadcast_shapes(p0.shape, p1.shape)[:-1] + (3,))
+    np.subtract(y0, y1, out=l[..., 0])  # (x0, y0, 1) × (x1, y1, 1)
+    np.subtract(x1, x0, out=l[..., 1])
+    np.subtract(x0 * y1, y0 * x1, out=l[..., 2])
     with np.errstate(invalid="ignore", divide="ignore"):
-        return l / np.hypot(l[..., 0], l[..., 1])[..., None]
+        l /= np.hypot(l[..., 0], l[..., 1])[..., None]
+    return l
 
 
 def line_angle_deg(l1, l2) -> np.ndarray:

@@ -113,6 +113,7 @@ class StereoLineTracker:
         self.min_conditioning = float(min_conditioning)
         self._distorted = not all(l.is_identity for l in lenses)
         self._undistort = [None if l.is_identity else l.undistort for l in lenses]
+        self._rays = (None, None)  # (left camera, its ray matrix), for the 3D end points
         self._reset(np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0), np.zeros(0))
 
     # --- state -------------------------------------------------------------------------
@@ -313,7 +314,9 @@ class StereoLineTracker:
                 reason.append("ill_conditioned")
             else:
                 reason.append("ok")
-        X = associate.endpoints_3d(rig, rec.v, rec.w, q[0].segments)
+        if self._rays[0] is not rig.left:
+            self._rays = (rig.left, associate.ray_matrix(rig.left))
+        X = associate._endpoints_3d(self._rays[1], rig.left.center, rec.v, rec.w, q[0].segments)
         nan3 = lost[:, None]
         self.lost = lost
         return StereoLines(

@@ -127,16 +127,17 @@ class LineMeasurement:
         return LineMeasurement(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
 
 
-def _stack_images(images) -> np.ndarray:
+def _image_list(images) -> list[np.ndarray]:
+    """The images as a list of 2D arrays of one size (not stacked: the profiles are read from each)."""
     if isinstance(images, np.ndarray) and images.ndim == 2:
-        images = [images]
-    imgs = list(images)
+        return [images]
+    imgs = [np.asarray(im) for im in images]
     if not imgs:
         raise GeometryError("track_lines: no image")
     shapes = {im.shape for im in imgs}
     if len(shapes) != 1 or len(next(iter(shapes))) != 2:
         raise GeometryError(f"track_lines: images must be 2D grey images of one size, got {sorted(shapes)}")
-    return imgs[0][None] if len(imgs) == 1 else np.stack(imgs)
+    return imgs
 
 
 def default_occluder_margin(cfg: TrackConfig) -> float:
@@ -209,15 +210,20 @@ def _uniform_planes(occluders, M):
     return np.where(used[..., None, None], planes, 0.0), used
 
 
-def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
+def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
     """Edge points for every sample of every line; returns points, valid, contrast, n_expected,
-    vis_len (px in the image), open_len (px in the image and outside the occluders), sign."""
-    nimg, H, Wd = stack.shape
+    vis_len (px in the image), open_len (px in the image and outside the occluders), sign.
+
+    ``images``: a sequence of same-size 2D images. Layout: the profiles are ``(K, M, N)``
+    (profile pixel, line, sample) so that every step runs over contiguous rows of all samples
+    of all lines at once."""
+    H, Wd = images[0].shape
     M = len(lines)
     a, b, c = lines[:, 0], lines[:, 1], lines[:, 2]
     rowscan = np.abs(a) >= np.abs(b)  # minor axis = x, samples at integer rows
     n_minor = np.where(rowscan, a, b)
     n_major = np.where(rowscan, b, a)
+    abs_minor = np.abs(n_minor)
     dim_major = np.where(rowscan, H, Wd)
     dim_minor = np.where(rowscan, Wd, H)
     # extent along the major axis
@@ -225,7 +231,7 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     m1 = np.where(rowscan, seg[:, 1, 1], seg[:, 1, 0])
     lo_seg, hi_seg = np.minimum(m0, m1), np.maximum(m0, m1)
     # direction component along the major axis = |n_minor| (unit direction (b, −a))
-    ext = cfg.extend * np.abs(n_minor)
+    ext = cfg.extend * abs_minor
     lo = np.maximum(np.ceil(lo_seg - ext), 0)
     hi = np.minimum(np.floor(hi_seg + ext), dim_major - 1)
     count = np.maximum(hi - lo + 1, 0)
@@ -241,26 +247,40 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
     # transition half-width from the blur, stretched by the obliquity of the edge to the axis;
     # ``m`` plateau pixels on each side estimate the two grey levels
     psf = np.sqrt(cfg.blur_sigma**2 + 1.0 / 12.0)
-    Wi = np.ceil(3.0 * psf / np.abs(n_minor)).astype(np.int64)
+    Wi = np.ceil(3.0 * psf / abs_minor).astype(np.int64)
     m = int(cfg.plateau)
     S = int(np.ceil(cfg.search_radius))
     h = S + int(Wi.max()) + m + 1
     K = 2 * h + 1
-    j = np.arange(K)
+    R = M * N
     centre = np.rint(np.where(np.isfinite(minor_pred), minor_pred, -1e6)).astype(np.int64)
-    mi = centre[..., None] + (j - h)  # (M, N, K) minor indices
-    dmin = dim_minor[:, None, None] - 1
-    inimg = (mi >= 0) & (mi <= dmin)
-    mic = np.clip(mi, 0, dmin)
-    # padding samples (k ≥ n) and lines entirely beyond the image have major coordinates
-    # outside it: clip them for indexing (they are not sampled)
-    maj = np.clip(major, 0, (dim_major - 1)[:, None]).astype(np.int64)[..., None]
-    off = (image_index.astype(np.int64) * H * Wd)[:, None, None]
-    flat = np.where(rowscan[:, None, None], maj * Wd + mic, mic * Wd + maj) + off
-    P = stack.reshape(-1)[flat].astype(np.float32)
-    visible = inseg & inimg[..., h]
-    vis_len = visible.sum(-1) * stride / np.maximum(np.abs(n_minor), 1e-12)
-    hidden = np.zeros(visible.shape, bool)
+    start = centre - h  # minor index of profile pixel 0
+    dmin = (dim_minor - 1)[:, None]
+    # profile pixel j of a sample sits at ``base + j · step`` in its (flattened) image; samples
+    # whose profile leaves the image read the clipped (nearest in-image) pixels instead
+    maj = np.clip(major, 0, (dim_major - 1)[:, None]).astype(np.int64)
+    step = np.where(rowscan, 1, Wd)[:, None]
+    cross = (start < 0) | (centre + h > dmin)
+    base = np.where(rowscan[:, None], maj * Wd, maj) + start * step
+    flat = np.arange(K)[:, None, None] * step + base  # (K, M, N)
+    anycross = bool(cross.any())
+    if anycross:
+        mic = np.clip(start[cross] + np.arange(K)[:, None], 0, np.broadcast_to(dmin, cross.shape)[cross])
+        flat[:, cross] = np.where(rowscan[:, None], maj * Wd, maj)[cross] + mic * np.broadcast_to(step, cross.shape)[cross]
+    P = np.empty((K, M, N), np.float32)
+    for i, img in enumerate(images):
+        sel = image_index == i
+        if not sel.any():
+            continue
+        src = img.reshape(-1)
+        nz = np.flatnonzero(sel)
+        if nz[-1] - nz[0] + 1 == len(nz):  # contiguous block of lines (the usual layout)
+            P[:, nz[0] : nz[-1] + 1] = src[flat[:, nz[0] : nz[-1] + 1]]
+        else:
+            P[:, sel] = src[flat[:, sel]]
+    visible = inseg & (centre >= 0) & (centre <= dmin)
+    vis_len = visible.sum(-1) * stride / np.maximum(abs_minor, 1e-12)
+    hidden = None
     if planes is not None:
         # a sample is hidden when its estimator window — ±(W + plateau + 1) px along the minor
         # axis around the predicted edge point — meets an occluder dilated by ``margin``
@@ -279,53 +299,67 @@ def _measure(stack, lines, seg, polarity, image_index, cfg: TrackConfig, min_con
         never = np.any((g == 0) & (f0 > 0), axis=-1)
         meets = ~never & (np.maximum(lower, -Lw[..., 0]) <= np.minimum(upper, Lw[..., 0]))
         hidden = np.any(used[:, None, :] & meets, axis=-1)
-    sampled = sampled & ~hidden
-    n_expected = (visible & ~hidden).sum(-1)
-    open_len = n_expected * stride / np.maximum(np.abs(n_minor), 1e-12)
+        sampled = sampled & ~hidden
+        n_expected = (visible & ~hidden).sum(-1)
+    else:
+        n_expected = visible.sum(-1)
+    open_len = n_expected * stride / np.maximum(abs_minor, 1e-12)
 
     # steps between j and j+1 (decrease along +minor) in the search range j ∈ [j0, j1)
     j0, j1 = h - S - 1, h + S + 1
-    dP = P[..., j0:j1] - P[..., j0 + 1 : j1 + 1]
+    dP = P[j0:j1] - P[j0 + 1 : j1 + 1]  # (j1 − j0, M, N)
     # sign s: +1 when the intensity decreases along +minor at the edge
     s = -np.sign(n_minor * polarity)
     auto = polarity == 0
     if np.any(auto):
         # unknown polarity: majority sign of the strongest steps near the prediction
-        da = dP[auto]
-        jj = np.argmax(np.abs(da), -1)
-        sg = np.sign(np.take_along_axis(da, jj[..., None], -1)[..., 0])
+        da = dP[:, auto]
+        jj = np.argmax(np.abs(da), 0)
+        sg = np.sign(np.take_along_axis(da, jj[None], 0)[0])
         sg = np.where(sampled[auto], sg, 0.0)
         s[auto] = np.where(sg.sum(-1) >= 0, 1.0, -1.0)
-    D = dP * s.astype(np.float32)[:, None, None]
-    D = np.where(inimg[..., j0:j1] & inimg[..., j0 + 1 : j1 + 1], D, -np.inf)
-    jc = np.argmax(D, -1) + j0
-    Dmax = D.max(-1)
-    aw = np.clip(jc - Wi[:, None] - m + 1, 0, K - 1)
-    bw = np.clip(jc + Wi[:, None] + m, 0, K - 1)
-    Cz = np.concatenate([np.zeros(P.shape[:-1] + (1,), P.dtype), np.cumsum(P, -1)], -1)
+    D = dP * s.astype(np.float32)[:, None]
+    if anycross:
+        # steps with a pixel outside the image are not candidates
+        q = start[cross] + np.arange(j0, j1)[:, None]
+        D[:, cross] = np.where((q >= 0) & (q + 1 <= np.broadcast_to(dmin, cross.shape)[cross]), D[:, cross], -np.inf)
+    ar = np.arange(R).reshape(M, N)
 
-    rows = np.arange(aw.size).reshape(aw.shape)
+    def at(X, idx):  # X[idx, line, sample] per sample, by flat indexing
+        return X.reshape(-1)[idx * R + ar]
 
-    def at(X, idx):  # X[..., idx] per sample, by flat indexing (cheaper than take_along_axis)
-        return X.reshape(-1)[rows * X.shape[-1] + idx]
-
-    L0 = (at(Cz, aw + m) - at(Cz, aw)) / m
-    L1 = (at(Cz, bw + 1) - at(Cz, bw + 1 - m)) / m
-    inner = at(Cz, bw + 1 - m) - at(Cz, aw + m)  # transition pixels only
+    jd = np.argmax(D, 0)
+    Dmax = at(D, jd)
+    jc = jd + j0
+    # estimator window [aw, bw]: with jc ∈ [h − S − 1, h + S], 1 ≤ aw ≤ bw ≤ K − 2 (h covers it)
+    aw = jc - (Wi + (m - 1))[:, None]
+    bw = jc + (Wi + m)[:, None]
+    Cz = np.empty((K + 1, M, N), P.dtype)
+    Cz[0] = 0.0
+    for i in range(K):  # running sums row by row: same order as np.cumsum, much faster on (K, R)
+        np.add(Cz[i], P[i], out=Cz[i + 1])
+    ia, ib = aw * R + ar, bw * R + ar  # flat indices of the window ends, row 0 of X
+    c_a, c_am = Cz.reshape(-1)[ia], Cz.reshape(-1)[ia + m * R]
+    c_b1, c_bm = Cz.reshape(-1)[ib + R], Cz.reshape(-1)[ib + (1 - m) * R]
+    L0 = (c_am - c_a) / m
+    L1 = (c_b1 - c_bm) / m
+    inner = c_bm - c_am  # transition pixels only
     n_inner = (bw - aw + 1 - 2 * m).astype(np.float32)
-    step = L0 - L1
+    step_ = L0 - L1
     with np.errstate(invalid="ignore", divide="ignore"):
-        usum = (inner - n_inner * L1) / step  # plateau pixels contribute exactly m and 0
-    e_minor = centre - h + aw + m - 0.5 + usum
-    contrast = s[:, None] * step
-    win_ok = at(inimg, aw) & at(inimg, bw)
-    flat = np.maximum(np.abs(at(P, aw) - at(P, aw + m - 1)), np.abs(at(P, bw) - at(P, bw - m + 1)))
+        usum = (inner - n_inner * L1) / step_  # plateau pixels contribute exactly m and 0
+    e_minor = start + aw + m - 0.5 + usum
+    contrast = s[:, None] * step_
+    win_ok = (start + aw >= 0) & (start + bw <= dmin)
+    Pf = P.reshape(-1)
+    flatness = np.maximum(np.abs(Pf[ia] - Pf[ia + (m - 1) * R]), np.abs(Pf[ib] - Pf[ib - (m - 1) * R]))
     valid = sampled & win_ok & np.isfinite(Dmax) & (Dmax > 0) & (contrast >= min_contrast_pts)
-    valid &= flat <= 0.3 * contrast + 0.5 * min_contrast_pts
+    valid &= flatness <= 0.3 * contrast + 0.5 * min_contrast_pts
     valid &= (usum > -0.5) & (usum < n_inner + 0.5)
-    x = np.where(rowscan[:, None], e_minor, major)
-    y = np.where(rowscan[:, None], major, e_minor)
-    pts = np.stack([x, y], -1).astype(float)
+    pts = np.empty((M, N, 2))
+    rs = rowscan[:, None]
+    pts[..., 0] = np.where(rs, e_minor, major)
+    pts[..., 1] = np.where(rs, major, e_minor)
     sign_pol = -s * np.sign(n_minor)  # polarity w.r.t. the oriented line
     return pts, valid, contrast, n_expected, vis_len, open_len, sign_pol
 
@@ -351,13 +385,13 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     :func:`default_occluder_margin`), are skipped (module doc).
     """
     cfg = config or TrackConfig()
-    stack = _stack_images(images)
+    imgs = _image_list(images)
     seg = np.asarray(segments, float).reshape(-1, 2, 2)
     M = len(seg)
     pol = np.zeros(M) if polarity is None else np.broadcast_to(np.asarray(polarity, float), (M,)).copy()
     idx = np.zeros(M, int) if image_index is None else np.broadcast_to(np.asarray(image_index, int), (M,))
-    if M and (idx.min() < 0 or idx.max() >= len(stack)):
-        raise GeometryError(f"track_lines: image_index out of range for {len(stack)} image(s)")
+    if M and (idx.min() < 0 or idx.max() >= len(imgs)):
+        raise GeometryError(f"track_lines: image_index out of range for {len(imgs)} image(s)")
     finite = np.all(np.isfinite(seg.reshape(M, 4)), -1) & (np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1) > 1e-6)
     if M == 0:
         z = np.zeros(0)
@@ -369,7 +403,7 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
         raise GeometryError(f"track_lines: {len(occluders)} occluder entries for {M} lines")
     planes = _occluder_planes(occluders, M) if occluders is not None else None
     margin = default_occluder_margin(cfg) if occluder_margin is None else float(occluder_margin)
-    pts, valid, contrast, n_exp, vis_len, open_len, pol_meas = _measure(stack, pred, segf, pol, idx, cfg, cfg.min_contrast,
+    pts, valid, contrast, n_exp, vis_len, open_len, pol_meas = _measure(imgs, pred, segf, pol, idx, cfg, cfg.min_contrast,
                                                                         planes, margin)
     valid &= finite[:, None]
     if undistort is not None:
