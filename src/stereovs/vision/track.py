@@ -262,12 +262,14 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     step = np.where(rowscan, 1, Wd)[:, None]
     cross = (start < 0) | (centre + h > dmin)
     base = np.where(rowscan[:, None], maj * Wd, maj) + start * step
-    flat = np.arange(K)[:, None, None] * step + base  # (K, M, N)
+    # indices line by line, (M, K, N): each image's lines are one contiguous block to gather
+    flat = (np.arange(K)[None, :, None] * step[:, :, None]) + base[:, None, :]
     anycross = bool(cross.any())
     if anycross:
-        mic = np.clip(start[cross] + np.arange(K)[:, None], 0, np.broadcast_to(dmin, cross.shape)[cross])
-        flat[:, cross] = np.where(rowscan[:, None], maj * Wd, maj)[cross] + mic * np.broadcast_to(step, cross.shape)[cross]
-    P = np.empty((K, M, N), np.float32)
+        mic = np.clip(start[cross][:, None] + np.arange(K), 0, np.broadcast_to(dmin, cross.shape)[cross][:, None])
+        flat.transpose(0, 2, 1)[cross] = (np.where(rowscan[:, None], maj * Wd, maj)[cross][:, None]
+                                          + mic * np.broadcast_to(step, cross.shape)[cross][:, None])
+    G = np.empty((M, K, N), np.result_type(*images))
     for i, img in enumerate(images):
         sel = image_index == i
         if not sel.any():
@@ -275,9 +277,11 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
         src = img.reshape(-1)
         nz = np.flatnonzero(sel)
         if nz[-1] - nz[0] + 1 == len(nz):  # contiguous block of lines (the usual layout)
-            P[:, nz[0] : nz[-1] + 1] = src[flat[:, nz[0] : nz[-1] + 1]]
+            G[nz[0] : nz[-1] + 1] = src[flat[nz[0] : nz[-1] + 1]]
         else:
-            P[:, sel] = src[flat[:, sel]]
+            G[sel] = src[flat[sel]]
+    P = np.empty((K, M, N), np.float32)  # (K, M, N): every step below runs over all samples at once
+    P[...] = G.transpose(1, 0, 2)
     visible = inseg & (centre >= 0) & (centre <= dmin)
     vis_len = visible.sum(-1) * stride / np.maximum(abs_minor, 1e-12)
     hidden = None
@@ -392,7 +396,8 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     idx = np.zeros(M, int) if image_index is None else np.broadcast_to(np.asarray(image_index, int), (M,))
     if M and (idx.min() < 0 or idx.max() >= len(imgs)):
         raise GeometryError(f"track_lines: image_index out of range for {len(imgs)} image(s)")
-    finite = np.all(np.isfinite(seg.reshape(M, 4)), -1) & (np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1) > 1e-6)
+    d = seg[:, 1] - seg[:, 0]
+    finite = np.isfinite(seg.reshape(M, 4)).all(-1) & (np.hypot(d[:, 0], d[:, 1]) > 1e-6)
     if M == 0:
         z = np.zeros(0)
         return LineMeasurement(np.zeros((0, 3)), np.zeros((0, 2, 2)), z, z.astype(int), z.astype(int), z, z, z,
