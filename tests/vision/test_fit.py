@@ -38,3 +38,18 @@ def test_segment_endpoints_order_and_orientation():
     assert np.allclose(e, [[1, 1], [8, 8]])
     assert np.allclose(fit.orient_lines(-l, l), l)
     assert abs(fit.line_angle_deg(l, -l)) < 1e-9
+
+
+def test_tukey_empty_sets_and_initial_line():
+    """A set without points gives a NaN line and the minimum scale; ``init`` converges to the same line (IRLS, to 1e-4)."""
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 100, 80)
+    P = np.stack([t, 0.5 * t + 3 + rng.normal(0, 0.1, t.size)], -1)
+    P = np.stack([P, P + np.array([0.0, 40.0])])
+    W = np.ones(P.shape[:-1], bool)
+    W[1] = False
+    lines, inl, rms, scale = fit.fit_tukey(P, W, min_scale=0.05)
+    assert np.all(np.isnan(lines[1])) and not inl[1].any() and scale[1] == 0.05
+    assert np.isfinite(lines[0]).all() and inl[0].mean() > 0.9
+    again, _, _, _ = fit.fit_tukey(P[0], W[0], min_scale=0.05, init=lines[0] + np.array([0.0, 0.0, 0.5]))
+    np.testing.assert_allclose(again, lines[0], atol=1e-4)

@@ -115,3 +115,28 @@ def test_occluder_planes_fast_path_equals_the_general_one():
                 + P[:, None, ..., 2]).max(-1)
 
     np.testing.assert_allclose(bound(Pf)[:3], bound(Pg)[:3], atol=1e-9)
+
+
+def test_lines_of_several_images_in_any_order_equal_one_image_at_a_time(rig, scene):
+    """The batch reads each line's profiles from its own image: interleaved image indices, a
+    float image and predictions crossing the image border give the per-image results."""
+    a = r.render(rig.left, scene, noise_sigma=3.0, blur_sigma=1.0, rng=0)
+    b = r.render(rig.left, scene, noise_sigma=3.0, blur_sigma=1.0, rng=1)
+    imgs = [a.image, b.image.astype(float)]
+    segs = np.concatenate([a.segments, b.segments + np.array([0.5, -0.5])])
+    segs[2] += np.array([0.0, -250.0])  # partly above the image
+    idx = np.array([0, 1, 0, 1, 0, 1])
+    order = np.array([0, 3, 1, 4, 2, 5])  # lines of image 0 and 1 interleaved
+    pol = np.array([1.0, 0.0, -1.0, 1.0, 0.0, 1.0])
+    both = tr.track_lines(imgs, segs[order], pol[order], idx)
+    for k in (0, 1):
+        sel = idx == k
+        one = tr.track_lines(imgs[k], segs[order][sel], pol[order][sel])
+        ref = both.select(np.flatnonzero(sel))
+        n = one.points.shape[1]
+        assert np.array_equal(one.lost, ref.lost) and np.array_equal(one.reason_code, ref.reason_code)
+        np.testing.assert_allclose(one.lines, ref.lines, atol=1e-9)
+        np.testing.assert_allclose(one.segments, ref.segments, atol=1e-9)
+        np.testing.assert_array_equal(one.n_inliers, ref.n_inliers)
+        np.testing.assert_array_equal(one.inliers, ref.inliers[:, :n])
+        assert not ref.inliers[:, n:].any()
