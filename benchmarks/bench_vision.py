@@ -6,8 +6,10 @@ noise σ ∈ {2, 5}, blur ∈ {0, 1.5} px, 10 seeds; offset = distance of the me
 the true one at the true segment mid-point (px, RMS), angle in degrees (RMS). The floor is
 ``σ / (contrast · √length)`` px for the offset and ``σ √12 / (contrast · length^1.5)`` rad
 for the angle. Latency: one ``StereoLineTracker.update`` of 3 lines in both 600×400 images
-(reconstruction included), 300 updates; full-image LSD detection; each with a baseline
-measured in the same run (a fixed 200×200 float64 ``np.dot``) and the ratio.
+(reconstruction included), 300 updates, and its measurement share alone
+(``vision_track_lines_ms_median``: one ``track_lines`` batch of the 6 lines of both images);
+full-image LSD detection; each with a baseline measured in the same run (a fixed 200×200
+float64 ``np.dot``) and the ratio.
 
 Image-in-the-loop servoing (``servo``): pbvs-euclidean on ``fig3_4_euclidean`` with
 ``[measurement] mode = "images"`` (rods, contrast 200, blur σ = 1 px, sensor noise σ = 5 grey
@@ -94,11 +96,15 @@ def run(seeds: int = 10, updates: int = 300) -> dict:
     trk = StereoLineTracker(rig)
     trk.initialise(L.image, R.image, model_segments=scene.edges)
     upd = _timeit(lambda: trk.update(L.image, R.image), updates)
+    # breakdown: the measurement alone (both images, one batch), as the update calls it
+    segs, pol, idx = np.concatenate(trk.segments), np.concatenate(trk.polarity), np.repeat([0, 1], trk.n_lines)
+    meas = _timeit(lambda: tr.track_lines([L.image, R.image], segs, pol, idx, trk.config, fit_segments=segs), updates)
     lsd = _timeit(lambda: det.detect(L.image, "lsd", refine=False), 50)
     dmed = float(np.median(base))
     out["baseline_np_dot_200_ms_median"] = dmed
     out["vision_track_update_ms_median"] = float(np.median(upd))
     out["vision_track_update_ms_p99"] = float(np.percentile(upd, 99))
+    out["vision_track_lines_ms_median"] = float(np.median(meas))
     out["vision_detect_ms_median"] = float(np.median(lsd))
     for k in ("vision_track_update_ms_median", "vision_track_update_ms_p99", "vision_detect_ms_median"):
         out[k.replace("_ms_", "_ratio_to_np_dot_")] = out[k] / dmed

@@ -193,13 +193,12 @@ def _endpoints_3d(A, C, v, w, seg_left) -> np.ndarray:
     seg = np.asarray(seg_left, float)
     v = np.asarray(v, float)[..., None, :]
     w = np.asarray(w, float)[..., None, :]
-    rays = seg[..., 0:1] * A[0] + seg[..., 1:2] * A[1] + A[2]  # directions in the rig frame
-    d = rays / np.sqrt(np.sum(rays * rays, -1, keepdims=True))
+    rays = seg @ A[:2] + A[2]  # directions in the rig frame
+    d = rays / np.sqrt(np.einsum("...k,...k->...", rays, rays))[..., None]
     # closest point on the 3D line (P0 = v × w, direction v) to the ray C + s d
     P0 = cross(v, w)
     e = C - P0
-    g = np.sum(v * d, -1)
-    den = 1.0 - g * g
+    g = np.einsum("...k,...k->...", d, v)
     with np.errstate(divide="ignore", invalid="ignore"):
-        a = (np.sum(v * e, -1) - g * np.sum(d * e, -1)) / den
+        a = (np.einsum("...k,...k->...", e, v) - g * np.einsum("...k,...k->...", d, e)) / (1.0 - g * g)
     return P0 + a[..., None] * v
