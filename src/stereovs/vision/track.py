@@ -315,7 +315,7 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     # sign s: +1 when the intensity decreases along +minor at the edge
     s = -np.sign(n_minor * polarity)
     auto = polarity == 0
-    if np.any(auto):
+    if auto.any():
         # unknown polarity: majority sign of the strongest steps near the prediction
         da = dP[:, auto]
         jj = np.argmax(np.abs(da), 0)
@@ -332,7 +332,7 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     def at(X, idx):  # X[idx, line, sample] per sample, by flat indexing
         return X.reshape(-1)[idx * R + ar]
 
-    jd = np.argmax(D, 0)
+    jd = np.argmax(D.reshape(len(D), R), 0).reshape(M, N)  # 2D: faster than over a 3D axis 0
     Dmax = at(D, jd)
     jc = jd + j0
     # estimator window [aw, bw]: with jc ∈ [h − S − 1, h + S], 1 ≤ aw ≤ bw ≤ K − 2 (h covers it)
