@@ -125,19 +125,22 @@ def measure(
         f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
         fits.append(f)
     fl, fr = fits
-    return observation_from_fits(fl, fr, model_rig, target, oriented, stop, vis.in_image), vis
+    return observation_from_lines(fl.line, fr.line, model_rig, target, oriented, stop, vis.in_image, fl, fr), vis
 
 
-def observation_from_fits(fl, fr, model_rig: StereoRig, target: Target | None, oriented: bool, stop, usable) -> Observation:
-    """The controller's :class:`Observation` from measured image-line fits of both cameras.
+def observation_from_lines(
+    l_left, l_right, model_rig: StereoRig, target: Target | None, oriented: bool, stop, usable,
+    fits_left: ImageLineFit | None = None, fits_right: ImageLineFit | None = None,
+) -> Observation:
+    """The controller's :class:`Observation` from measured image lines ``(B, n, 3)`` of both cameras.
 
     Reconstructs with the controller's rig model, aligns signs with the target (sign rule
     ``v·v* > 0`` and ``(a, b)·(a*, b*) > 0``) unless the lines are oriented, and masks runs
     or lines that are not ``usable`` (``(B,)`` or ``(B, n)``) — NaN, never stale values.
     """
-    rec = model_rig.reconstruct(fl.line, fr.line, min_conditioning=stop.min_conditioning)
+    rec = model_rig.reconstruct(l_left, l_right, min_conditioning=stop.min_conditioning)
     v, w = rec.v, rec.w
-    ll, lr = fl.line, fr.line
+    ll, lr = l_left, l_right
     if target is not None and not oriented:
         s = _align(v, target.v)[..., None]
         v, w = v * s, w * s
@@ -152,6 +155,6 @@ def observation_from_fits(fl, fr, model_rig: StereoRig, target: Target | None, o
         conditioning=rec.conditioning,
         l_left=ll,
         l_right=lr,
-        fits_left=fl,
-        fits_right=fr,
+        fits_left=fits_left,
+        fits_right=fits_right,
     )

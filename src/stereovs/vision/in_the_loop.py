@@ -93,11 +93,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereovs.control.base import Observation
 from stereovs.errors import ConfigError, GeometryError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
-from stereovs.sim.measure import rig_frame_segments, visibility
+from stereovs.sim.measure import observation_from_lines, rig_frame_segments, visibility
 from stereovs.vision import render as rnd
 from stereovs.vision.detect import DETECTORS
 from stereovs.vision.pipeline import StereoLineTracker
@@ -697,26 +696,8 @@ class ImageMeasurer:
                     arr[c, b] = out[1][c][k]
         self._record_errors(T, seg, L, iteration)
         fl, fr = (ImageLineFit(**{k: F[k][c] for k in F}) for c in range(2))
-        rec = self.model_rig.reconstruct(L[0], L[1], min_conditioning=sc.stop.min_conditioning)
-        v, w = rec.v, rec.w
-        ll, lr = L[0], L[1]
-        target = self.target
-        if target is not None and not sc.oriented_lines:
-            s = _align(v, target.v)[..., None]
-            v, w = v * s, w * s
-            ll = ll * _align(ll[..., :2], target.l_left[..., :2])[..., None]
-            lr = lr * _align(lr[..., :2], target.l_right[..., :2])[..., None]
-        valid = rec.valid & vis.in_image[:, None] & ~lost[:, None]
-        obs = Observation(
-            v=np.where(valid[..., None], v, np.nan),
-            w=np.where(valid[..., None], w, np.nan),
-            valid=valid,
-            conditioning=rec.conditioning,
-            l_left=ll,
-            l_right=lr,
-            fits_left=fl,
-            fits_right=fr,
-        )
+        usable = vis.in_image & ~lost
+        obs = observation_from_lines(L[0], L[1], self.model_rig, self.target, sc.oriented_lines, sc.stop, usable, fl, fr)
         return obs, dataclasses.replace(vis, tracking_lost=lost)
 
     def _record_errors(self, T, seg, L, iteration):
@@ -765,10 +746,6 @@ class ImageMeasurer:
 # helpers
 # --------------------------------------------------------------------------------------------
 _FIT_SHAPES = {"line": (3,), "centroid": (2,), "direction": (2,), "spread": (), "count": (), "residual_rms": ()}
-
-
-def _align(x, ref):
-    return np.where(np.sum(x * ref, axis=-1) < 0, -1.0, 1.0)
 
 
 def _fits(q) -> dict:
