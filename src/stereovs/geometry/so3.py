@@ -9,7 +9,6 @@ Arrays have shape ``(..., 3)`` for vectors and ``(..., 3, 3)`` for matrices.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from stereovs.geometry._check import as_array
 
@@ -81,6 +80,8 @@ def log(R) -> np.ndarray:
     out = a * k[..., None]
     near = th > _NEAR_PI
     if np.any(near):
+        from scipy.spatial.transform import Rotation  # imported on demand: 0.3 s of start-up
+
         out[near] = Rotation.from_matrix(R[near].reshape(-1, 3, 3)).as_rotvec()
     return out
 
