@@ -134,3 +134,20 @@ def test_fast_umeyama_equals_svd_solution_including_degenerate_cases():
     R = umeyama_rotation(C)
     np.testing.assert_allclose(R, R_ref, atol=1e-9)
     assert so3.is_rotation(R).all()
+
+
+def test_pose_rotation_is_umeyamas_for_inconsistent_lines():
+    """With noisy (inconsistent) lines the estimate is still the least-squares rotation of
+    §3.1.1, i.e. the SVD solution on C = Σ v_ref v_curᵀ — not a rotation merely close to it."""
+    rng = np.random.default_rng(11)
+    v_ref, w_ref = lines.from_points(SEG_DES[:, 0], SEG_DES[:, 1])
+    R = so3.exp(rng.normal(size=(200, 3)) * 0.3)
+    v_cur = np.einsum("bji,nj->bni", R, v_ref) + rng.normal(size=(200, 3, 3)) * 0.05
+    v_cur /= np.linalg.norm(v_cur, axis=-1, keepdims=True)
+    w_cur = np.cross(rng.normal(size=(200, 3, 3)), v_cur)
+    est = pose.estimate(v_ref, w_ref, v_cur, w_cur)
+    C = np.einsum("ni,bnj->bij", v_ref, v_cur)
+    U, _, Vt = np.linalg.svd(C)
+    D = np.ones((200, 3))
+    D[:, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    np.testing.assert_allclose(est.R, (U * D[:, None, :]) @ Vt, atol=1e-9)

@@ -75,27 +75,21 @@ def _adjugate_t(X):
     return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
 
 
-def umeyama_rotation(C, M=None, iterations: int = 10) -> np.ndarray:
+def umeyama_rotation(C, iterations: int = 12) -> np.ndarray:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
 
     Fast path: the orthogonal polar factor of C (equal to Umeyama's ``U S Vᵀ`` when
-    ``det C > 0``) by the determinant-scaled Newton iteration ``X ← ½ (γX + (γX)⁻ᵀ)``. For
-    ``C = Σ w v_ref v_curᵀ`` and ``M = Σ w v_cur v_curᵀ`` given, it starts from ``C M⁻¹`` —
-    exactly the rotation for consistent lines (then ``C = R M``) — and needs few steps; each
-    matrix stops when orthogonal to 1e-12, so a result never depends on the rest of the batch.
+    ``det C > 0``) by the determinant-scaled Newton iteration ``X ← ½ (γX + (γX)⁻ᵀ)`` started
+    from C itself (the iteration converges to the polar factor of its start); each matrix
+    stops when orthogonal to 1e-12, so a result never depends on the rest of the batch.
     Matrices that are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not
     converge go through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
     """
     C = np.asarray(C, float)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
-    Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
-    _, det0 = _adjugate_t(Cn)
+    X = C / np.where(scale > 0, scale, 1.0)[..., None, None]
+    _, det0 = _adjugate_t(X)
     ok = det0 > 1e-3
-    X = Cn
-    if M is not None:
-        cofM, detM = _adjugate_t(np.asarray(M, float))
-        good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
-        X = np.where(good[..., None, None], C @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
     X = np.where(ok[..., None, None], X, np.eye(3))
 
     def orth_err(X):
@@ -149,7 +143,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     a = wv * v_ref
     C = np.swapaxes(a, -1, -2) @ v_cur
     M = np.swapaxes(wv * v_cur, -1, -2) @ v_cur
-    R = umeyama_rotation(C, M)
+    R = umeyama_rotation(C)
     tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
