@@ -95,7 +95,9 @@ def test_state_vector_kinematics_match_finite_differences(seg, rig_name, V, W):
     assert ok and okp and okm
     fd = np.concatenate([sop - som, svp - svm]) / (2 * h)
     pred = svs.interaction(so, sv, g) @ tw
-    np.testing.assert_allclose(fd, pred, rtol=1e-5, atol=1e-6 * np.abs(pred).max() + 1e-12)
+    # central differences also carry a rounding error ~ eps·|s|/h (≈ 1e-10·|s| here)
+    scale = max(1.0, float(np.abs(np.concatenate([so, sv])).max()))
+    np.testing.assert_allclose(fd, pred, rtol=1e-5, atol=1e-6 * np.abs(pred).max() + 1e-9 * scale)
     fds = (svs.half_squared_distance(svp, g) - svs.half_squared_distance(svm, g)) / (2 * h)
     # central differences carry a rounding error ~ eps·|s|/h: the absolute tolerance scales with s
     s0 = abs(float(svs.half_squared_distance(sv, g)))
@@ -113,7 +115,10 @@ def test_partial_decoupling_of_the_state_vectors(seg, X):
         so_t, _, ok_t = _state(THESIS, *_moved(v, w, np.r_[0.3 * X, 0, 0, 0], h), g)
         _, sv_r, ok_r = _state(THESIS, *_moved(v, w, np.r_[0, 0, 0, X], h), g)
         if ok_t:
-            np.testing.assert_allclose(so_t, so, rtol=1e-9, atol=1e-14)
+            # s_Ω is the direction of an unoriented line: its sign may flip when the line's image
+            # crosses the horizontal (the SVS orientation rule), its value may not change
+            sign = 1.0 if np.dot(so_t, so) >= 0 else -1.0
+            np.testing.assert_allclose(sign * so_t, so, rtol=1e-9, atol=1e-14)
         if ok_r:
             np.testing.assert_allclose(svs.half_squared_distance(sv_r, g), svs.half_squared_distance(sv, g), rtol=1e-9)
 
