@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereovs.errors import PoseError
+from stereovs.geometry import so3
 from stereovs.geometry._check import as_array
 from stereovs.geometry._vec import cross as _cross
 from stereovs.geometry._vec import det3 as _det3
@@ -75,37 +76,62 @@ def _adjugate_t(X):
     return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
 
 
-def umeyama_rotation(C, iterations: int = 12) -> np.ndarray:
+def _orthonormalize(X):
+    """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer)."""
+    r0 = X[..., 0, :] / np.linalg.norm(X[..., 0, :], axis=-1, keepdims=True)
+    r1 = X[..., 1, :] - np.sum(X[..., 1, :] * r0, axis=-1, keepdims=True) * r0
+    r1 = r1 / np.linalg.norm(r1, axis=-1, keepdims=True)
+    return np.stack([r0, r1, _cross(r0, r1)], axis=-2)
+
+
+def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
 
-    Fast path: the orthogonal polar factor of C (equal to Umeyama's ``U S Vᵀ`` when
-    ``det C > 0``) by the determinant-scaled Newton iteration ``X ← ½ (γX + (γX)⁻ᵀ)`` started
-    from C itself (the iteration converges to the polar factor of its start); each matrix
-    stops when orthogonal to 1e-12, so a result never depends on the rest of the batch.
-    Matrices that are nearly singular (two lines: C has rank 2), have ``det C ≤ 0`` or do not
-    converge go through the SVD with the reflection correction ``S = diag(1, 1, det U det V)``.
+    Fast path: Newton's method on SO(3). With ``A = Xᵀ C`` and ``X ← X exp([δ]×)``,
+    ``tr(Rᵀ C) ≈ tr A + δ·g − ½ δᵀ H δ`` with ``g = vee(A − Aᵀ)`` and ``H = tr(A) I − sym(A)``,
+    so ``δ = H⁻¹ g`` (quadratic convergence). It starts from ``C M⁻¹`` made orthonormal when
+    ``M = Σ w v_cur v_curᵀ`` is given (exactly the rotation for consistent lines, since then
+    ``C = R M``), else from C. A matrix is accepted when the optimality condition ``Aᵀ = A``
+    holds to 1e-12 with ``A`` positive definite in the sense ``H ≻ 0`` and ``tr A > 0``; the rest
+    (nearly singular C — two lines — reflections, no convergence) go through the SVD with
+    ``S = diag(1, 1, det U det V)``. Each matrix stops on its own: results do not depend on the batch.
     """
     C = np.asarray(C, float)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
-    X = C / np.where(scale > 0, scale, 1.0)[..., None, None]
-    _, det0 = _adjugate_t(X)
-    ok = det0 > 1e-3
-    X = np.where(ok[..., None, None], X, np.eye(3))
-
-    def orth_err(X):
-        return np.max(np.abs(np.swapaxes(X, -1, -2) @ X - np.eye(3)), axis=(-1, -2))
-
-    err = orth_err(X)
+    Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
+    X0 = Cn
+    if M is not None:
+        cofM, detM = _adjugate_t(np.asarray(M, float))
+        good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
+        X0 = np.where(good[..., None, None], Cn @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        X = _orthonormalize(X0)
+        X = np.where(np.all(np.isfinite(X), axis=(-1, -2))[..., None, None], X, np.eye(3))
+
+        def gradient(X):
+            A = np.swapaxes(X, -1, -2) @ Cn
+            g = np.stack([A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]], axis=-1)
+            return A, g
+
+        A, g = gradient(X)
+        gnorm = np.linalg.norm(g, axis=-1)
         for _ in range(iterations):
-            todo = ok & ~(err < 1e-12)  # each matrix stops on its own: results do not depend on the batch
+            todo = ~(gnorm < 1e-12)
             if not np.any(todo):
-                break  # converged (consistent lines: C M⁻¹ is already the rotation)
-            cof, det = _adjugate_t(X)
-            g = np.abs(det) ** (-1.0 / 3.0)
-            X = np.where(todo[..., None, None], 0.5 * (g[..., None, None] * X + cof / (g * det)[..., None, None]), X)
-            err = np.where(todo, orth_err(X), err)
-    ok &= np.isfinite(err) & (err < 1e-12)
+                break
+            H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
+            delta = _solve3(H, g)
+            Xn = X @ so3.exp(delta)
+            X = np.where(todo[..., None, None], Xn, X)
+            A2, g2 = gradient(X)
+            A = np.where(todo[..., None, None], A2, A)
+            g = np.where(todo[..., None], g2, g)
+            gnorm = np.where(todo, np.linalg.norm(g, axis=-1), gnorm)
+        H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
+        # a maximum: stationary, H positive definite (Sylvester's criterion on the 3×3)
+        h1 = H[..., 0, 0]
+        h2 = H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
+        ok = (gnorm < 1e-12) & (h1 > 1e-6) & (h2 > 1e-6) & (_det3(H) > 1e-6) & np.isfinite(gnorm)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
@@ -143,7 +169,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     a = wv * v_ref
     C = np.swapaxes(a, -1, -2) @ v_cur
     M = np.swapaxes(wv * v_cur, -1, -2) @ v_cur
-    R = umeyama_rotation(C)
+    R = umeyama_rotation(C, M)
     tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
