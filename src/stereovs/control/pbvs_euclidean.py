@@ -45,6 +45,9 @@ class PBVSEuclidean(ControlLaw):
         "refine": OptionSpec(bool, False, "refine the pose on image residuals (LM) before the law"),
     }
 
+    def setup(self) -> None:
+        self.needs_fits = self.opts["refine"]
+
     def step(self, obs: Observation, state):
         R, t, valid = pose_from_observation(self, obs, refine=self.opts["refine"])
         eV = np.einsum("...ji,...j->...i", R, t)  # Rᵀ t

@@ -139,6 +139,8 @@ def simulate(
     # batch (and no history is recorded), only the active runs are computed.
     subset = (not record and getattr(plant, "supports_runs", False)
               and "runs" in inspect.signature(measurer.measure).parameters and not hasattr(plant, "observe"))
+    # a law that does not read the line fits lets the measurer skip them
+    fits_kw = {} if law.needs_fits or "fits" not in inspect.signature(measurer.measure).parameters else {"fits": False}
     T_des = sc.T_rig_obj_desired
     status = np.full(B, "max_iterations", dtype=object)
     done = np.zeros(B, bool)
@@ -156,7 +158,7 @@ def simulate(
         a = np.flatnonzero(~done) if subset else slice(None)  # the runs computed this iteration
         Ta, qa = T[a], q[a]
         seg = sc.object.segments_at(qa) if k else sc.object.segments[None]
-        obs, vis = measurer.measure(Ta, seg, it, runs=a) if subset else measurer.measure(T, seg, it)
+        obs, vis = measurer.measure(Ta, seg, it, runs=a, **fits_kw) if subset else measurer.measure(T, seg, it, **fits_kw)
         if hasattr(plant, "observe"):  # robot plants' safety layer watches the measurements
             plant.observe(obs, vis, it * sc.dt)
         out, new_state = law.step(obs, {key: val[a] for key, val in state.items()})

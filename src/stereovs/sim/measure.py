@@ -111,21 +111,29 @@ def measure(
     iteration: int,
     oriented: bool,
     stop,
+    fits: bool = True,
 ) -> tuple[Observation, Visibility]:
-    """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`."""
+    """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`.
+
+    ``fits=False`` (a law that does not read the fits) skips the fit summaries of ideal lines.
+    """
     vis = visibility(true_rig, T_obj_rig, seg_obj, stop, with_conditioning=False)
-    fits = []
+    lines, out_fits = [], []
     for ci, px in enumerate((vis.px_left, vis.px_right)):
         ok = np.isfinite(px).all(axis=(-1, -2))
         pxs = np.where(ok[..., None, None], px, np.array([[0.0, 0.0], [1.0, 1.0]]))
         if noise.pixel > 0:
             f = noisy_fits(pxs, noise.pixel, noise.points_per_line, keys, 2 * iteration + ci)
-        else:
+        elif fits:
             f = exact_fits(pxs)
+        else:
+            lines.append(np.where(ok[..., None], _lines_or_nan(pxs), np.nan))
+            out_fits.append(None)
+            continue
         f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
-        fits.append(f)
-    fl, fr = fits
-    return observation_from_lines(fl.line, fr.line, model_rig, target, oriented, stop, vis.in_image, fl, fr), vis
+        lines.append(f.line)
+        out_fits.append(f)
+    return observation_from_lines(lines[0], lines[1], model_rig, target, oriented, stop, vis.in_image, *out_fits), vis
 
 
 def observation_from_lines(

@@ -42,11 +42,12 @@ class LineMeasurer:
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys
 
-    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None)):
-        """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice)."""
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True):
+        """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice);
+        ``fits=False`` when the law does not read the line fits."""
         sc = self.sc
         return measure(T_obj_rig, seg_obj, sc.rig, self.model_rig, self.target, sc.noise, self.keys[runs], iteration,
-                       sc.oriented_lines, sc.stop)
+                       sc.oriented_lines, sc.stop, fits=fits)
 
 
 def measurer_class(mode: str, source: str = "<scenario>"):
