@@ -30,3 +30,12 @@ def target(v, w):
     """A Target of desired lines ``(n, 3)`` without image lines."""
     z = np.zeros_like(np.asarray(v, float))
     return Target(np.asarray(v, float), np.asarray(w, float), z, z)
+
+
+def assert_converged_at_goal(res, tol: float = 1e-6):
+    """Every run of a BatchResult converged, reached the goal, and is within ``tol`` (deg and m)
+    of the ground-truth desired pose."""
+    assert list(res.status) == ["converged"] * len(res.status), list(res.status)
+    assert res.reached_goal.all()
+    assert np.all(res.final_rotation_error_deg < tol), res.final_rotation_error_deg
+    assert np.all(res.final_translation_error_m < tol), res.final_translation_error_m

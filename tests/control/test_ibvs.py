@@ -14,6 +14,7 @@ from stereovs.features import stacking
 from stereovs.geometry import se3, so3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import engine, scenario
+from tests.helpers import assert_converged_at_goal
 
 LAWS = {"ibvs-chaumette": 0.45, "ibvs-rho-theta": 0.45, "ibvs-stereo": 0.25}
 RIG = StereoRig.thesis()
@@ -36,10 +37,8 @@ SMALL = ([[3, -2, 4], [-5, 1, 0], [0, 0, 8], [2, 6, -3]], [[0.02, -0.01, 0.03], 
 def test_converges_to_the_ground_truth_goal_from_small_displacements(law):
     sc = _sc(law)
     res = engine.simulate(sc, T_rig_obj_initial=_starts(sc, *SMALL), record=False)
-    assert list(res.status) == ["converged"] * 4
-    assert res.reached_goal.all()
-    assert np.all(res.final_rotation_error_deg < 1e-6)
-    assert np.all(res.final_translation_error_m < 1e-6)
+    assert len(res.status) == 4
+    assert_converged_at_goal(res)
 
 
 @pytest.mark.parametrize("law,mode", [("ibvs-chaumette", "desired"), ("ibvs-rho-theta", "mean"), ("ibvs-stereo", "desired"), ("ibvs-stereo", "mean")])

@@ -14,24 +14,16 @@ from stereovs.control.base import Gains, Observation, Target
 from stereovs.control.one_line_2r2t import OneLine2R2T
 from stereovs.control.one_line_3r1t import OneLine3R1T
 from stereovs.errors import ConfigError
-from stereovs.geometry import se3, so3
+from stereovs.geometry import se3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import engine, scenario
+from tests.helpers import rig_displacement as _rig_displacement, starts as _starts
 
 LAM = 0.15
 STARTS_3R1T = ([[0, 0, 35], [0, 0, 35], [-10, -20, -10], [-10, -20, -10]],
                [[-0.03, 0.02, 0.1], [0.03, 0.0, 0.15], [0.0, 0.0, 0.2], [-0.02, -0.03, 0.3]])
 STARTS_2R2T = ([[0, 0, 35], [-10, -20, -10], [-10, -20, -10], [0, 0, 35]],
                [[-0.03, 0.02, 0.1], [0.0, 0.0, 0.2], [-0.02, -0.03, 0.3], [0.02, -0.02, 0.25]])
-
-
-def _starts(sc, rotvecs_deg, offsets):
-    R_des, t_des = se3.split(sc.T_rig_obj_desired)
-    return np.stack([se3.make(so3.from_rotvec_deg(r) @ R_des, t_des + np.asarray(t)) for r, t in zip(rotvecs_deg, offsets)])
-
-
-def _rig_displacement(sc, rotvec_deg, t):
-    return (se3.inverse(se3.make(so3.from_rotvec_deg(rotvec_deg), t)) @ sc.T_rig_obj_desired)[None]
 
 
 def _line(sc, T_rig_obj):

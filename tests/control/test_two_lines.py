@@ -11,7 +11,7 @@ from stereovs.errors import ConfigError
 from stereovs.geometry import so3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import engine, scenario
-from tests.helpers import observation as _obs, rig_displacement as _rig_displacement, starts as _starts, target as _target
+from tests.helpers import assert_converged_at_goal, observation as _obs, rig_displacement as _rig_displacement, starts as _starts, target as _target
 
 OPTIONS = [
     ['law_options.pose_law="plucker"'],
@@ -85,9 +85,8 @@ def test_converges_to_the_ground_truth_goal_from_several_starts(opts):
     T0 = _starts(sc, [[10, -15, 20], [0, 0, 35], [15, 10, -15], [20, 0, 10]],
                  [[0.02, 0.02, 0.3], [0.02, -0.02, 0.25], [0.03, 0.0, 0.15], [-0.03, 0.02, 0.1]])
     res = engine.simulate(sc, T_rig_obj_initial=T0, record=False)
-    assert list(res.status) == ["converged"] * 4
-    assert res.reached_goal.all()
-    assert np.all(res.final_rotation_error_deg < 1e-6) and np.all(res.final_translation_error_m < 1e-6)
+    assert len(res.status) == 4
+    assert_converged_at_goal(res)
 
 
 def test_exponential_decrease(sc):

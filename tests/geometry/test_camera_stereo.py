@@ -6,7 +6,7 @@ from stereovs import Camera, StereoRig, lines
 from stereovs.errors import GeometryError, ReconstructionError
 from stereovs.geometry import image_lines, so3
 from stereovs.geometry.camera import intrinsics
-from tests.geometry.strategies import rotvecs, segments_in_front
+from tests.geometry.strategies import segments_in_front
 
 RIG = StereoRig.thesis()
 

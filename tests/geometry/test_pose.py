@@ -4,7 +4,7 @@ from hypothesis import given
 
 from stereovs import StereoRig, lines, pose
 from stereovs.errors import PoseError
-from stereovs.geometry import image_lines, pose_refine, se3, so3
+from stereovs.geometry import image_lines, pose_refine, so3
 from tests.geometry.strategies import rotvecs, vec3
 
 RIG = StereoRig.thesis()

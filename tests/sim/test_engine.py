@@ -8,7 +8,7 @@ from stereovs.control.base import ControlLaw
 from stereovs.control.pbvs_euclidean import PBVSEuclidean
 from stereovs.geometry import se3, so3
 from stereovs.sim import engine, scenario
-from tests.helpers import rig_displacement as _rig_displacement, starts as _starts
+from tests.helpers import assert_converged_at_goal, rig_displacement as _rig_displacement, starts as _starts
 
 
 @pytest.fixture(scope="module")
@@ -20,10 +20,8 @@ def test_converges_to_the_ground_truth_goal_from_several_starts(sc):
     T0 = _starts(sc, [[10, -15, 20], [-20, 5, 0], [0, 0, 35], [5, 25, -10]],
                  [[0.02, 0.02, 0.3], [-0.03, 0.02, 0.1], [0.0, 0.0, 0.0], [0.02, -0.02, 0.4]])
     res = engine.simulate(sc, T_rig_obj_initial=T0)
-    assert list(res.status) == ["converged"] * 4
-    assert res.reached_goal.all()
-    assert np.all(res.final_rotation_error_deg < 1e-6)
-    assert np.all(res.final_translation_error_m < 1e-6)
+    assert len(res.status) == 4
+    assert_converged_at_goal(res)
 
 
 def test_exponential_decrease_and_straight_line_path(sc):

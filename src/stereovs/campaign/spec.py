@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from stereovs._tables import TableReader
 from stereovs.errors import ConfigError
 
 TOP_KEYS = {
@@ -216,12 +217,8 @@ def load(name_or_path: str | Path | None = None, overrides: list[str] | None = N
     return from_dict(data, source=source, name=str(data.get("name", name)), folder=folder)
 
 
-class _Reader:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, why: str):
-        raise ConfigError(f"{self.source}: {key}: {why}")
+class _Reader(TableReader):
+    """Typed access to a campaign's TOML tables (``fail`` and ``table`` from :class:`TableReader`)."""
 
     def integer(self, table, key, path, default, minimum):
         val = table.get(key, default)
@@ -254,16 +251,6 @@ class _Reader:
             self.fail(path, f"must be one of {', '.join(map(repr, choices))}, got {val!r}")
         return val
 
-    def table(self, data, key, path, allowed=None):
-        tab = data.get(key, {})
-        if not isinstance(tab, dict):
-            self.fail(path, f"must be a table, got {tab!r}")
-        if allowed is not None:
-            unknown = sorted(set(tab) - allowed)
-            if unknown:
-                self.fail(f"{path}.{unknown[0]}", f"unknown key; allowed: {', '.join(sorted(allowed))}")
-        return tab
-
     def mode_or_vector(self, table, key, path, default, modes, *, nonzero=False):
         val = table.get(key, default)
         if isinstance(val, str):
@@ -285,7 +272,7 @@ def _range(rd: _Reader, table, key, path, default, lo, hi=None):
 
 
 def _start(rd: _Reader, data) -> StartSpec:
-    st = rd.table(data, "start", "start", START_KEYS)
+    st = rd.table(data, "start", allowed=START_KEYS)
     d = StartSpec()
     weights = rd.numbers(st, "translation_weights", "start.translation_weights", list(d.translation_weights), 3)
     if min(weights) < 0 or max(weights) <= 0:

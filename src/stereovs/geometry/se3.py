@@ -47,12 +47,6 @@ def compose(*Ts) -> np.ndarray:
     return out
 
 
-def transform_points(T, X) -> np.ndarray:
-    """Apply ``T`` to points ``X (..., 3)``: ``R X + t``."""
-    R, t = split(T)
-    return np.einsum("...ij,...j->...i", R, np.asarray(X, dtype=float)) + t
-
-
 def _left_jacobian_coeffs(th2):
     th = np.sqrt(th2)
     small = th < 1e-4

@@ -144,7 +144,3 @@ class StereoRig:
         F = so3.skew(e_l) @ self.infinite_homography()
         return F / np.linalg.norm(F)
 
-
-def thesis_rig() -> StereoRig:
-    """Shorthand for :meth:`StereoRig.thesis`."""
-    return StereoRig.thesis()

@@ -50,7 +50,6 @@ class PerfectIntegrator:
     """The thesis's simulated robot: integrates the body-frame screw exactly over ``dt``."""
 
     name = "none"
-    record_keys: tuple[str, ...] = ()
     supports_runs = True  # step() can move a subset of the batch (``runs``)
 
     def __init__(self, T_obj_rig):

@@ -36,12 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stereovs._tables import TableReader
 from stereovs.control.base import Gains
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.camera import Camera, intrinsics
 from stereovs.geometry.stereo import StereoRig
-from stereovs.sim.objects import Joint, ObjectModel
+from stereovs.sim.objects import Joint, ObjectModel, rigid
 
 TOP_KEYS = {
     "name", "description", "law", "iterations", "dt", "gain", "gain_translation", "gain_rotation",
@@ -246,14 +247,8 @@ def load(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenar
     return from_dict(data, source=source, name=data.get("name", name))
 
 
-class _Reader:
-    """Typed access to a TOML table with messages naming the file and the key."""
-
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, why: str):
-        raise ConfigError(f"{self.source}: {key}: {why}")
+class _Reader(TableReader):
+    """Typed access to a scenario's TOML tables with messages naming the file and the key."""
 
     def number(self, table, key, path, default=None, *, positive=False, nonneg=False, integer=False):
         if key not in table:
@@ -289,19 +284,9 @@ class _Reader:
             self.fail(path, f"must be finite, got {val!r}")
         return arr
 
-    def table(self, data, key, allowed=None):
-        tab = data.get(key, {})
-        if not isinstance(tab, dict):
-            self.fail(key, f"must be a table [{key}], got {tab!r}")
-        if allowed is not None:
-            unknown = sorted(set(tab) - allowed)
-            if unknown:
-                self.fail(f"{key}.{unknown[0]}", f"unknown key; allowed in [{key}]: {', '.join(sorted(allowed))}")
-        return tab
-
 
 def _pose(rd: _Reader, data, key) -> np.ndarray:
-    tab = rd.table(data, key, SECTION_KEYS[key])
+    tab = rd.table(data, key, allowed=SECTION_KEYS[key])
     if not tab:
         rd.fail(key, "the table is required (translation and rotation of the object in the rig frame)")
     t = rd.vector(tab, "translation", f"{key}.translation", 3)
@@ -312,7 +297,7 @@ def _pose(rd: _Reader, data, key) -> np.ndarray:
 
 
 def _rig(rd: _Reader, data) -> StereoRig:
-    tab = rd.table(data, "rig", SECTION_KEYS["rig"])
+    tab = rd.table(data, "rig", allowed=SECTION_KEYS["rig"])
     preset = tab.get("preset", "thesis")
     if preset != "thesis":
         rd.fail("rig.preset", f"unknown preset {preset!r}; available: 'thesis'")
@@ -331,7 +316,7 @@ def _rig(rd: _Reader, data) -> StereoRig:
 
 
 def _object(rd: _Reader, data) -> ObjectModel:
-    obj = rd.table(data, "object", SECTION_KEYS["object"])
+    obj = rd.table(data, "object", allowed=SECTION_KEYS["object"])
     if "lines" not in obj:
         rd.fail("object.lines", "is required: a list of segments [[x, y, z], [x, y, z]] in metres")
     try:
@@ -346,9 +331,9 @@ def _object(rd: _Reader, data) -> ObjectModel:
     if np.any(lengths < 1e-6):
         i = int(np.argmin(lengths))
         rd.fail(f"object.lines[{i}]", f"segment of zero length: {seg[i].tolist()}")
-    art = rd.table(data, "articulated", SECTION_KEYS["articulated"])
+    art = rd.table(data, "articulated", allowed=SECTION_KEYS["articulated"])
     if not art:
-        return ObjectModel(seg, np.zeros(len(seg), dtype=int))
+        return rigid(seg)
     joints_raw = art.get("joints", [])
     if not isinstance(joints_raw, list) or not joints_raw:
         rd.fail("articulated.joints", "must be a non-empty list of tables {point = [x,y,z], axis = [x,y,z]}")
@@ -406,7 +391,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     obj = _object(rd, data)
     T0 = _pose(rd, data, "initial")
     T1 = _pose(rd, data, "desired")
-    nz = rd.table(data, "noise", SECTION_KEYS["noise"])
+    nz = rd.table(data, "noise", allowed=SECTION_KEYS["noise"])
     noise = NoiseSpec(
         pixel=float(rd.number(nz, "pixel", "noise.pixel", 0.0, nonneg=True)),
         points_per_line=int(rd.number(nz, "points_per_line", "noise.points_per_line", 100, positive=True, integer=True)),
@@ -414,7 +399,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     if noise.points_per_line < 2:
         rd.fail("noise.points_per_line", f"must be ≥ 2, got {noise.points_per_line}")
     rig = _rig(rd, data)
-    ce = rd.table(data, "calibration_error", SECTION_KEYS["calibration_error"])
+    ce = rd.table(data, "calibration_error", allowed=SECTION_KEYS["calibration_error"])
     pp = ce.get("principal_point_px", [[0, 0], [0, 0]])
     try:
         pp_arr = np.asarray(pp, float)
@@ -428,11 +413,11 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
         focal_px=tuple(rd.vector(ce, "focal_px", "calibration_error.focal_px", 2, [0, 0])),
         principal_point_px=tuple(map(tuple, pp_arr)),
     )
-    art = rd.table(data, "articulated", SECTION_KEYS["articulated"])
+    art = rd.table(data, "articulated", allowed=SECTION_KEYS["articulated"])
     k = obj.n_joints
     q0 = np.deg2rad(rd.vector(art, "initial_deg", "articulated.initial_deg", k, np.zeros(k))) if k else np.zeros(0)
     q1 = np.deg2rad(rd.vector(art, "desired_deg", "articulated.desired_deg", k, np.zeros(k))) if k else np.zeros(0)
-    st = rd.table(data, "stop", SECTION_KEYS["stop"])
+    st = rd.table(data, "stop", allowed=SECTION_KEYS["stop"])
     d = StopSpec()
     stop = StopSpec(
         task_tolerance=rd.number(st, "task_tolerance", "stop.task_tolerance", d.task_tolerance, nonneg=True),
@@ -447,7 +432,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
         min_depth_m=rd.number(st, "min_depth_m", "stop.min_depth_m", d.min_depth_m, nonneg=True),
         noise_floor_ratio=rd.number(st, "noise_floor_ratio", "stop.noise_floor_ratio", d.noise_floor_ratio, nonneg=True),
     )
-    sat = rd.table(data, "saturation", SECTION_KEYS["saturation"])
+    sat = rd.table(data, "saturation", allowed=SECTION_KEYS["saturation"])
     saturation = Saturation(
         max_linear_m=rd.number(sat, "max_linear_m", "saturation.max_linear_m", None, positive=True) if "max_linear_m" in sat else None,
         max_angular_deg=rd.number(sat, "max_angular_deg", "saturation.max_angular_deg", None, positive=True) if "max_angular_deg" in sat else None,
@@ -457,7 +442,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
         law_cls.validate_options(law_options)
     except ConfigError as exc:
         rd.fail("law_options", str(exc))
-    meta = rd.table(data, "meta", SECTION_KEYS["meta"])
+    meta = rd.table(data, "meta", allowed=SECTION_KEYS["meta"])
     robot = rd.table(data, "robot")
     measurement = rd.table(data, "measurement")
     sc = Scenario(
