@@ -149,11 +149,15 @@ class Camera:
         The normal part ``n`` is the moment of the line about the optical centre
         (``n ∝ (P − C) × v``), with the orientation of ``l``.
         """
+        n, d = self.plane_parts(l)
+        return np.concatenate([n, d[..., None]], axis=-1)
+
+    def plane_parts(self, l) -> tuple[np.ndarray, np.ndarray]:
+        """The normal ``n = Rᵀ Kᵀ l`` ``(..., 3)`` and offset ``d = tᵀ Kᵀ l`` ``(...)`` of
+        :meth:`interpretation_plane`, without stacking them."""
         l = np.asarray(l, dtype=float)
         Ktl = l @ self.K  # (Kᵀ l)ᵀ = lᵀ K
-        n = Ktl @ self.R
-        d = Ktl @ self.t
-        return np.concatenate([n, d[..., None]], axis=-1)
+        return Ktl @ self.R, Ktl @ self.t
 
     def normalized_lines(self, l) -> np.ndarray:
         """Image lines in normalised coordinates, ``Kᵀ l`` scaled to ``a² + b² = 1``."""

@@ -28,6 +28,8 @@ from stereovs.geometry import so3
 from stereovs.geometry._check import as_array
 from stereovs.geometry._vec import cross as _cross
 from stereovs.geometry._vec import det3 as _det3
+from stereovs.geometry._vec import dot as _dot
+from stereovs.geometry._vec import norm as _norm
 from stereovs.geometry._vec import solve3 as _solve3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
@@ -73,14 +75,14 @@ def _adjugate_t(X):
     """Cofactor matrix of ``(..., 3, 3)`` matrices (rows: cross products of rows), and det."""
     r0, r1, r2 = X[..., 0, :], X[..., 1, :], X[..., 2, :]
     cof = np.stack([_cross(r1, r2), _cross(r2, r0), _cross(r0, r1)], axis=-2)
-    return cof, np.sum(r0 * cof[..., 0, :], axis=-1)
+    return cof, _dot(r0, cof[..., 0, :])
 
 
 def _orthonormalize(X):
     """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer)."""
-    r0 = X[..., 0, :] / np.linalg.norm(X[..., 0, :], axis=-1, keepdims=True)
-    r1 = X[..., 1, :] - np.sum(X[..., 1, :] * r0, axis=-1, keepdims=True) * r0
-    r1 = r1 / np.linalg.norm(r1, axis=-1, keepdims=True)
+    r0 = X[..., 0, :] / _norm(X[..., 0, :])[..., None]
+    r1 = X[..., 1, :] - _dot(X[..., 1, :], r0)[..., None] * r0
+    r1 = r1 / _norm(r1)[..., None]
     return np.stack([r0, r1, _cross(r0, r1)], axis=-2)
 
 
@@ -114,7 +116,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             return A, g
 
         A, g = gradient(X)
-        gnorm = np.linalg.norm(g, axis=-1)
+        gnorm = _norm(g)
         for _ in range(iterations):
             todo = ~(gnorm < 1e-12)
             if not np.any(todo):
@@ -126,7 +128,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             A2, g2 = gradient(X)
             A = np.where(todo[..., None, None], A2, A)
             g = np.where(todo[..., None], g2, g)
-            gnorm = np.where(todo, np.linalg.norm(g, axis=-1), gnorm)
+            gnorm = np.where(todo, _norm(g), gnorm)
         H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
         # a maximum: stationary, H positive definite (Sylvester's criterion on the 3×3)
         h1 = H[..., 0, 0]
@@ -154,7 +156,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     """
     v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
     if sign_rule:
-        s = np.where(np.sum(v_ref * v_cur, axis=-1) < 0, -1.0, 1.0)[..., None]
+        s = np.where(_dot(v_ref, v_cur) < 0, -1.0, 1.0)[..., None]
         v_cur = v_cur * s
         w_cur = w_cur * s
     if weights is None:
@@ -188,7 +190,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
         Rw = np.where(valid[..., None, None], Rw, w_cur)
         rv = v_ref - Rv
         rw = w_ref - Rw - _cross(t[..., None, :], Rv)
-        res = np.sqrt(np.mean(np.sum(rv * rv + rw * rw, axis=-1), axis=-1) / 2.0)
+        res = np.sqrt(np.mean(_dot(rv, rv) + _dot(rw, rw), axis=-1) / 2.0)
     else:
         res = np.full(valid.shape, np.nan)
     return PoseEstimate(R, t, valid, spread, res)

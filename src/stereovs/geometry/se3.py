@@ -12,6 +12,7 @@ import numpy as np
 
 from stereovs.geometry import so3
 from stereovs.geometry._check import as_array
+from stereovs.geometry._vec import dot, norm
 
 
 def make(R, t) -> np.ndarray:
@@ -65,7 +66,7 @@ def exp(twist) -> np.ndarray:
     """
     tw = as_array("twist", twist, (6,))
     V, W = tw[..., :3], tw[..., 3:]
-    th2 = np.sum(W * W, axis=-1)
+    th2 = dot(W, W)
     b, c = _left_jacobian_coeffs(th2)
     K = so3.skew(W)
     J = np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
@@ -76,7 +77,7 @@ def log(T) -> np.ndarray:
     """Inverse of :func:`exp`: the twist ``(V, Ω)`` with ``exp(log(T)) == T`` (θ < π)."""
     R, t = split(T)
     W = so3.log(R)
-    th2 = np.sum(W * W, axis=-1)
+    th2 = dot(W, W)
     b, c = _left_jacobian_coeffs(th2)
     K = so3.skew(W)
     J = np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
@@ -102,4 +103,4 @@ def pose_errors(T_a, T_b) -> tuple[np.ndarray, np.ndarray]:
     """Rotation error (radians) and translation error (metres) between two poses."""
     Ra, ta = split(T_a)
     Rb, tb = split(T_b)
-    return so3.angle_between(Ra, Rb), np.linalg.norm(ta - tb, axis=-1)
+    return so3.angle_between(Ra, Rb), norm(ta - tb)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.geometry._check import as_array
+from stereovs.geometry._vec import dot, norm
 
 
 def skew(w) -> np.ndarray:
@@ -41,7 +42,7 @@ def exp(rotvec) -> np.ndarray:
     Uses Taylor expansions below θ = 1e-4 so that it is accurate at and near zero.
     """
     r = np.asarray(rotvec, dtype=float)
-    th2 = np.sum(r * r, axis=-1)
+    th2 = dot(r, r)
     th = np.sqrt(th2)
     small = th < 1e-4
     ths = np.where(small, 1.0, th)
@@ -72,7 +73,7 @@ def log(R) -> np.ndarray:
     """
     R = as_array("R", R, (3, 3))
     a, c = _sin_cos(R)
-    s2 = np.linalg.norm(a, axis=-1)  # 2 sin θ
+    s2 = norm(a)  # 2 sin θ
     th = np.arctan2(0.5 * s2, c)
     # θ / (2 sin θ), with its Taylor series 1/2 + θ²/12 near zero
     small = th < 1e-4
@@ -89,7 +90,7 @@ def log(R) -> np.ndarray:
 def angle(R) -> np.ndarray:
     """Rotation angle θ ∈ [0, π] (radians) of ``(..., 3, 3)`` matrices (atan2 form, accurate near 0 and π)."""
     a, c = _sin_cos(np.asarray(R, dtype=float))
-    return np.arctan2(0.5 * np.linalg.norm(a, axis=-1), c)
+    return np.arctan2(0.5 * norm(a), c)
 
 
 def angle_between(R_a, R_b) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from stereovs.errors import ReconstructionError
 from stereovs.geometry import so3
 from stereovs.geometry._check import check_mode
-from stereovs.geometry._vec import cross, norm
+from stereovs.geometry._vec import cross, dot, norm
 from stereovs.geometry.camera import Camera, intrinsics
 
 #: Default minimum sine of the angle between the two interpretation planes.
@@ -84,19 +84,17 @@ class StereoRig:
         that ``|v| = 1``. The sign is chosen so that the line re-projects onto ``l_left``
         with its orientation: oriented image lines give oriented 3D lines.
         """
-        pl = self.left.interpretation_plane(l_left)
-        pr = self.right.interpretation_plane(l_right)
-        nl, dl = pl[..., :3], pl[..., 3:]
-        nr, dr = pr[..., :3], pr[..., 3:]
+        nl, dl = self.left.plane_parts(l_left)
+        nr, dr = self.right.plane_parts(l_right)
         v = cross(nl, nr)
-        w = dl * nr - dr * nl
+        w = dl[..., None] * nr - dr[..., None] * nl
         s = norm(v)
         with np.errstate(invalid="ignore", divide="ignore"):
             cond = s / (norm(nl) * norm(nr))
             valid = np.isfinite(cond) & (cond > min_conditioning)
             # orientation: moment about the left centre must agree with n_l
             c = self.left.center
-            sign = np.sign(np.sum(nl * (w - cross(c, v)), axis=-1))
+            sign = np.sign(dot(nl, w - cross(c, v)))
             k = np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
         cond = np.where(np.isfinite(cond), cond, 0.0)
         return LineReconstruction(v * k[..., None], w * k[..., None], cond, valid)

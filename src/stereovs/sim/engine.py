@@ -28,6 +28,7 @@ import numpy as np
 from stereovs.control import registry
 from stereovs.control.base import Target
 from stereovs.geometry import plucker, se3, so3
+from stereovs.geometry._vec import norm as _norm
 from stereovs.sim import noise as rnd
 from stereovs.sim.measurement import make_measurer
 from stereovs.sim.plant import make_plant
@@ -84,18 +85,18 @@ def _gt_errors(T_des, T_obj_rig):
     R_des, t_des = T_des[:3, :3], T_des[:3, 3]
     R = np.sum(R_des[None, :, :, None] * T_obj_rig[:, None, :3, :3], axis=2)
     t = np.sum(R_des[None] * T_obj_rig[:, None, :3, 3], axis=2) + t_des
-    return np.degrees(so3.angle(R)), np.linalg.norm(t, axis=1)
+    return np.degrees(so3.angle(R)), _norm(t)
 
 
 def saturate(twist, sat) -> np.ndarray:
     """Scale each screw as a whole so that ``|V| ≤ max_linear`` and ``|Ω| ≤ max_angular``."""
     scale = np.ones(twist.shape[0])
     if sat.max_linear_m is not None:
-        nv = np.linalg.norm(twist[:, :3], axis=1)
+        nv = _norm(twist[:, :3])
         scale = np.minimum(scale, np.where(nv > sat.max_linear_m, sat.max_linear_m / np.maximum(nv, 1e-300), 1.0))
     if sat.max_angular_deg is not None:
         lim = np.deg2rad(sat.max_angular_deg)
-        nw = np.linalg.norm(twist[:, 3:], axis=1)
+        nw = _norm(twist[:, 3:])
         scale = np.minimum(scale, np.where(nw > lim, lim / np.maximum(nw, 1e-300), 1.0))
     return twist * scale[:, None]
 
@@ -142,7 +143,10 @@ def simulate(
     # a law that does not read the line fits lets the measurer skip them
     fits_kw = {} if law.needs_fits or "fits" not in inspect.signature(measurer.measure).parameters else {"fits": False}
     T_des = sc.T_rig_obj_desired
-    status = np.full(B, "max_iterations", dtype=object)
+    # outcomes as small integers while looping (index into `names`; 0 = still running)
+    names = ["", "feature_lost", "singular", "diverged", "converged", "local_minimum", "max_iterations"]
+    LOST, SING, DIV, CONV, LOCAL, MAXIT = range(1, 7)
+    status = np.full(B, MAXIT, dtype=np.int8)
     done = np.zeros(B, bool)
     iters = np.zeros(B, int)
     path = np.zeros(B)
@@ -152,7 +156,7 @@ def simulate(
     final = {"rot0": np.zeros(B), "tr0": np.zeros(B)}
     hist: dict[str, list] = {key: [] for key in ("T_obj_rig", "twist", "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m", "joints", "joint_rates")}
     plant_hist: dict[str, list] = {key: [np.asarray(val).copy()] for key, val in plant.initial_record().items()}
-    plant_outcome = np.full(B, "", dtype=object)
+    plant_code = np.zeros(B, dtype=np.int8)
     last_task = np.full(B, np.nan)
     for it in range(sc.iterations + 1):
         a = np.flatnonzero(~done) if subset else slice(None)  # the runs computed this iteration
@@ -177,7 +181,7 @@ def simulate(
         # --- stop rule (only runs still active) ---
         lost = ~vis.in_image if vis.tracking_lost is None else (~vis.in_image | vis.tracking_lost)
         sing = (~obs.valid.all(axis=1) | out.singular) & ~lost
-        pose_bad = ~np.all(np.isfinite(Ta), axis=(1, 2)) | (np.linalg.norm(Ta[:, :3, 3], axis=1) > 1e3)
+        pose_bad = ~np.all(np.isfinite(Ta), axis=(1, 2)) | (_norm(Ta[:, :3, 3]) > 1e3)
         e0a = e0[a]
         div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0a, 1e-12)) | pose_bad
         conv = tn < stop.task_tolerance
@@ -192,13 +196,10 @@ def simulate(
             at_floor = m_new <= settle_ratio * e0a
             if noisy:  # noise-dominated task: its mean within noise_floor_ratio × its spread
                 at_floor |= m_new <= stop.noise_floor_ratio * np.std(new_w, axis=0)
-        code = plant_outcome[a].copy()
-        for mask, name in (
-            (lost, "feature_lost"), (sing, "singular"), (div, "diverged"), (conv, "converged"),
-            (settled & at_floor, "converged"), (settled, "local_minimum"),
-        ):
-            code = np.where((code == "") & mask, name, code)
-        newly = active & (code != "")
+        code = plant_code[a]
+        for mask, c in ((lost, LOST), (sing, SING), (div, DIV), (conv, CONV), (settled & at_floor, CONV), (settled, LOCAL)):
+            code = np.where((code == 0) & mask, c, code)
+        newly = active & (code != 0)
         status[a] = np.where(newly, code, status[a])
         last_task[a] = np.where(active, tn, last_task[a])
         if record:
@@ -227,11 +228,19 @@ def simulate(
             hist["joint_rates"].append(jr.copy())
         ps = plant.step(twist, sc.dt, run, runs=a) if subset else plant.step(twist, sc.dt, run)
         T_new = ps.T_obj_rig
-        plant_outcome[a] = np.where(run, ps.outcome, "")
+        if ps.outcome is None:
+            plant_code[a] = 0
+        else:  # a safety stop of the plant, named by the plant
+            po = np.where(run, np.asarray(ps.outcome, dtype=object), "").astype(str)
+            uniq, inv = np.unique(po, return_inverse=True)
+            for name in uniq:
+                if name not in names:
+                    names.append(str(name))
+            plant_code[a] = np.array([names.index(str(x)) for x in uniq], dtype=np.int8)[inv.reshape(-1)]
         if record:
             for key, val in ps.record.items():
                 plant_hist.setdefault(key, []).append(np.asarray(val).copy())
-        path[a] += np.linalg.norm(T_new[:, :3, 3] - Ta[:, :3, 3], axis=1)
+        path[a] += _norm(T_new[:, :3, 3] - Ta[:, :3, 3])
         T[a] = T_new
         # the object's joint motors (a robot plant may model their speed limit)
         q[a] = plant.step_object_joints(qa, jr, sc.dt) if hasattr(plant, "step_object_joints") else qa + jr * sc.dt
@@ -262,7 +271,7 @@ def simulate(
             history[f"robot_{key}"] = np.stack(val)
     return BatchResult(
         law=sc.law,
-        status=status.astype(str).astype(object),
+        status=np.array(names, dtype=object)[status],
         reached_goal=reached,
         iterations=iters,
         final_rotation_error_deg=final["rot"],

@@ -14,6 +14,7 @@ import numpy as np
 
 from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
+from stereovs.geometry._vec import dot
 from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import noise as rnd
@@ -96,8 +97,13 @@ def noisy_fits(px, half_width: float, points_per_line: int, keys, stream: int) -
 
 
 def _align(x, ref):
-    s = np.where(np.sum(x * ref, axis=-1) < 0, -1.0, 1.0)
-    return s
+    """Signs ``±1`` that turn 3D directions ``x`` to agree with ``ref`` (``x·ref ≥ 0``)."""
+    return np.where(dot(x, ref) < 0, -1.0, 1.0)
+
+
+def _align_image(l, ref):
+    """Signs ``±1`` that turn image lines ``l`` so that their normals ``(a, b)`` agree with ``ref``'s."""
+    return np.where(l[..., 0] * ref[..., 0] + l[..., 1] * ref[..., 1] < 0, -1.0, 1.0)
 
 
 def measure(
@@ -152,8 +158,8 @@ def observation_from_lines(
     if target is not None and not oriented:
         s = _align(v, target.v)[..., None]
         v, w = v * s, w * s
-        ll = ll * _align(ll[..., :2], target.l_left[..., :2])[..., None]
-        lr = lr * _align(lr[..., :2], target.l_right[..., :2])[..., None]
+        ll = ll * _align_image(ll, target.l_left)[..., None]
+        lr = lr * _align_image(lr, target.l_right)[..., None]
     usable = np.asarray(usable, bool)
     valid = rec.valid & (usable[:, None] if usable.ndim == 1 else usable)
     return Observation(

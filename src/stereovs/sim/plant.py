@@ -16,7 +16,8 @@ safety outcome that stops that run (e.g. ``joint_limit``). Plants are batch-firs
   - ``initial_record() -> dict``: per-run values to record before the first command
     (e.g. ``{"q": (B, 6)}``), the same keys as ``PlantStep.record``;
   - ``step(twist (B, 6), dt, active (B,)) -> PlantStep``: apply the commands (zero for
-    finished runs) for ``dt``; ``PlantStep.outcome`` names a safety stop ('' = none).
+    finished runs) for ``dt``; ``PlantStep.outcome`` names a safety stop ('' = none, or
+    None for the whole batch when no run stops).
 
   - ``observe(obs, vis, time_s)`` (optional): called after every measurement, for safety
     checks on the measurements (watchdog, feature count, fit quality);
@@ -38,11 +39,12 @@ from stereovs.geometry import se3
 
 @dataclass
 class PlantStep:
-    """Result of one plant step for ``B`` runs: new poses, a per-run outcome ('' = none), extra
-    per-run values to record in the history (arrays with leading dimension B)."""
+    """Result of one plant step for ``B`` runs: new poses, a per-run outcome ('' = none; the
+    whole field None when no run stops), extra per-run values to record in the history (arrays
+    with leading dimension B)."""
 
     T_obj_rig: np.ndarray
-    outcome: np.ndarray
+    outcome: np.ndarray | None
     record: dict = field(default_factory=dict)
 
 
@@ -63,7 +65,7 @@ class PerfectIntegrator:
         """Move the runs ``runs`` (indices or a slice of the batch) by their screws ``twist``."""
         T = self.T[runs] @ se3.exp(twist * dt)
         self.T[runs] = T
-        return PlantStep(T, np.full(T.shape[0], "", dtype=object))
+        return PlantStep(T, None)
 
     def initial_record(self) -> dict:
         return {}
