@@ -15,6 +15,7 @@ import numpy as np
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
 from stereovs.geometry._check import as_array, check_mode
+from stereovs.geometry._vec import rows_times
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
@@ -72,6 +73,7 @@ class Camera:
         object.__setattr__(self, "_B", B)
         object.__setattr__(self, "_KR_T", (K @ R).T.copy())  # X @ _KR_T + _Kt = K (R X + t)
         object.__setattr__(self, "_Kt", K @ t)
+        object.__setattr__(self, "_P", K @ np.hstack([R, t[:, None]]))  # lᵀ P = (Kᵀ l)ᵀ [R | t]
 
     # --- geometry -------------------------------------------------------------------------
     @property
@@ -107,11 +109,12 @@ class Camera:
         Points at or behind the centre (depth ≤ 0) get NaN pixels; check ``depth > 0``.
         """
         X = as_array("X", X, (3,))
-        flat = X.reshape(-1, 3)
-        h = flat @ self._KR_T + self._Kt  # K (R X + t): one product for the whole batch
-        z = h[:, 2]
+        h = rows_times(X.reshape(-1, 3), self._KR_T)  # K R X: one product for the whole batch
+        z = h[:, 2] + self._Kt[2]
         zs = np.where(z > 0, z, np.nan)
-        px = h[:, :2] / zs[:, None]
+        px = np.empty((h.shape[0], 2))
+        np.divide(h[:, 0] + self._Kt[0], zs, out=px[:, 0])
+        np.divide(h[:, 1] + self._Kt[1], zs, out=px[:, 1])
         return px.reshape(X.shape[:-1] + (2,)), z.reshape(X.shape[:-1])
 
     def in_image(self, px, margin: float = 0.0) -> np.ndarray:
@@ -149,15 +152,13 @@ class Camera:
         The normal part ``n`` is the moment of the line about the optical centre
         (``n ∝ (P − C) × v``), with the orientation of ``l``.
         """
-        n, d = self.plane_parts(l)
-        return np.concatenate([n, d[..., None]], axis=-1)
+        return rows_times(l, self._P)
 
     def plane_parts(self, l) -> tuple[np.ndarray, np.ndarray]:
         """The normal ``n = Rᵀ Kᵀ l`` ``(..., 3)`` and offset ``d = tᵀ Kᵀ l`` ``(...)`` of
         :meth:`interpretation_plane`, without stacking them."""
-        l = np.asarray(l, dtype=float)
-        Ktl = l @ self.K  # (Kᵀ l)ᵀ = lᵀ K
-        return Ktl @ self.R, Ktl @ self.t
+        pi = rows_times(l, self._P)
+        return pi[..., :3], pi[..., 3]
 
     def normalized_lines(self, l) -> np.ndarray:
         """Image lines in normalised coordinates, ``Kᵀ l`` scaled to ``a² + b² = 1``."""

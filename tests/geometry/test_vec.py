@@ -1,0 +1,39 @@
+"""The small vector kernels of ``stereovs.geometry._vec`` against numpy's generic forms, and the
+row independence that keeps a run's bits the same alone or inside a batch."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from stereovs.geometry import _vec
+
+finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+@given(arrays(float, (5, 4, 3), elements=finite), arrays(float, (4, 3), elements=finite))
+def test_dot_norm_cross_det_match_numpy(a, b):
+    np.testing.assert_array_equal(_vec.dot(a, b), np.sum(a * b, axis=-1))  # same order, same bits
+    np.testing.assert_allclose(_vec.norm(a), np.linalg.norm(a, axis=-1), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(_vec.cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-9)
+    M = a[:, :3, :]
+    np.testing.assert_allclose(_vec.det3(M), np.linalg.det(M), rtol=1e-9, atol=1e-6)
+
+
+@given(arrays(float, (6, 3), elements=st.floats(-1, 1)), arrays(float, (3, 4), elements=st.floats(-2, 2)))
+def test_rows_times_is_the_matrix_product(X, M):
+    np.testing.assert_allclose(_vec.rows_times(X, M), X @ M, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(_vec.rows_times(X.reshape(2, 3, 3), M), (X @ M).reshape(2, 3, 4), rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (3, 4), (4, 3), (4, 4), (3, 6)])
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_rows_times_a_row_gives_the_same_bits_whatever_the_rows_around_it(shape, seed):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(2000, shape[0])) * 10.0 ** rng.integers(-3, 4)
+    M = rng.normal(size=shape)
+    ref = _vec.rows_times(X, M)
+    for n, off in ((1, 0), (1, 17), (2, 5), (3, 0), (7, 3), (64, 11), (999, 1)):
+        np.testing.assert_array_equal(_vec.rows_times(X[off:off + n], M), ref[off:off + n])
