@@ -98,8 +98,13 @@ def test_state_vector_kinematics_match_finite_differences(seg, rig_name, V, W):
     # central differences also carry a rounding error ~ eps·|s|/h (≈ 1e-10·|s| here)
     scale = max(1.0, float(np.abs(np.concatenate([so, sv])).max()))
     np.testing.assert_allclose(fd, pred, rtol=1e-5, atol=1e-6 * np.abs(pred).max() + 1e-9 * scale)
+    # s = ½‖K_rᵀ s_V‖² is rounded to ~100 ulps through the projection and the state vectors,
+    # so its central difference carries ~1e-14·|s|/h of noise: a wider step (truncation error
+    # h²/6 · |s'''| ≈ 1e-11) keeps that noise (~2e-9·|s|) well below the tolerance
+    h = 1e-5
+    _, svp, _ = _state(rig, *_moved(v, w, tw, h), g)
+    _, svm, _ = _state(rig, *_moved(v, w, tw, -h), g)
     fds = (svs.half_squared_distance(svp, g) - svs.half_squared_distance(svm, g)) / (2 * h)
-    # central differences carry a rounding error ~ eps·|s|/h: the absolute tolerance scales with s
     s0 = abs(float(svs.half_squared_distance(sv, g)))
     np.testing.assert_allclose(fds, svs.distance_interaction(so, sv, g) @ tw[:3], rtol=1e-5, atol=1e-8 * max(1.0, s0))
 

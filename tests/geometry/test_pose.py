@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from hypothesis import given
+from hypothesis import strategies as st
 
 from stereovs import StereoRig, lines, pose
 from stereovs.errors import PoseError
@@ -151,3 +152,31 @@ def test_pose_rotation_is_umeyamas_for_inconsistent_lines():
     D = np.ones((200, 3))
     D[:, 2] = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
     np.testing.assert_allclose(est.R, (U * D[:, None, :]) @ Vt, atol=1e-9)
+
+
+@given(st.integers(2, 6), st.integers(0, 2**32 - 1), st.booleans())
+def test_shared_reference_path_matches_the_per_run_path(n, seed, sign_rule):
+    """One reference ``(n, 3)`` for a batch goes through matrix products with precomputed
+    matrices; the same reference broadcast per run goes through the general sums."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(n, 2, 3)) * 0.2 + [0, 0, 1.0]
+    v_ref, w_ref = lines.from_points(P[:, 0], P[:, 1])
+    B = 20
+    R = so3.exp(rng.normal(size=(B, 3)) * 0.4)
+    t = rng.normal(size=(B, 3)) * 0.2
+    v_cur, w_cur = lines.inverse_transform(R[:, None], t[:, None], v_ref, w_ref)
+    v_cur = v_cur + rng.normal(size=v_cur.shape) * 0.01
+    w_cur = w_cur + rng.normal(size=w_cur.shape) * 0.01
+    wts = rng.uniform(0.0, 2.0, size=(B, n)) * (rng.uniform(size=(B, n)) > 0.2)
+    shared = pose.estimate(v_ref, w_ref, v_cur, w_cur, weights=wts, sign_rule=sign_rule)
+    per_run = pose.estimate(np.broadcast_to(v_ref, v_cur.shape), np.broadcast_to(w_ref, w_cur.shape),
+                            v_cur, w_cur, weights=wts, sign_rule=sign_rule)
+    np.testing.assert_array_equal(shared.valid, per_run.valid)
+    np.testing.assert_allclose(shared.R, per_run.R, atol=1e-12)
+    np.testing.assert_allclose(shared.t, per_run.t, atol=1e-9)
+    np.testing.assert_allclose(shared.residual_rms, per_run.residual_rms, atol=1e-12)
+    # a run alone gives the bits it gets inside the batch
+    for i in (0, 7):
+        one = pose.estimate(v_ref, w_ref, v_cur[i:i + 1], w_cur[i:i + 1], weights=wts[i:i + 1], sign_rule=sign_rule)
+        np.testing.assert_array_equal(one.R[0], shared.R[i])
+        np.testing.assert_array_equal(one.t[0], shared.t[i])

@@ -25,15 +25,17 @@ def test_dot_norm_cross_det_match_numpy(a, b):
 def test_rows_times_is_the_matrix_product(X, M):
     np.testing.assert_allclose(_vec.rows_times(X, M), X @ M, rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(_vec.rows_times(X.reshape(2, 3, 3), M), (X @ M).reshape(2, 3, 4), rtol=1e-14, atol=1e-14)
+    wide = np.tile(X, 5)  # k = 15 > ROWS_TIMES_BLOCK: blocks of the inner dimension
+    np.testing.assert_allclose(_vec.rows_times(wide, np.tile(M, (5, 1))), 5 * (X @ M), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("shape", [(3, 3), (3, 4), (4, 3), (4, 4), (3, 6)])
-@settings(max_examples=20, deadline=None)
+@pytest.mark.parametrize("shape", [(3, 3), (3, 4), (4, 3), (4, 4), (3, 6), (2, 9), (9, 9), (12, 9), (16, 9), (18, 9), (18, 3), (30, 9)])
+@settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_rows_times_a_row_gives_the_same_bits_whatever_the_rows_around_it(shape, seed):
     rng = np.random.default_rng(seed)
-    X = rng.normal(size=(2000, shape[0])) * 10.0 ** rng.integers(-3, 4)
+    X = rng.normal(size=(6000, shape[0])) * 10.0 ** rng.integers(-3, 4)
     M = rng.normal(size=shape)
     ref = _vec.rows_times(X, M)
-    for n, off in ((1, 0), (1, 17), (2, 5), (3, 0), (7, 3), (64, 11), (999, 1)):
+    for n, off in ((1, 0), (1, 17), (2, 5), (3, 0), (5, 1), (7, 3), (64, 11), (999, 1), (5000, 2)):
         np.testing.assert_array_equal(_vec.rows_times(X[off:off + n], M), ref[off:off + n])

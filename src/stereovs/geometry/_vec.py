@@ -47,18 +47,31 @@ def solve3(A, b) -> np.ndarray:
     return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
 
 
+#: widest inner dimension given to one BLAS product by :func:`rows_times`
+ROWS_TIMES_BLOCK = 12
+
+
 def rows_times(X, M) -> np.ndarray:
     """``X @ M`` for points or lines ``X (..., k)`` and one matrix ``M (k, m)``, as a single
     matrix product over all the rows (one BLAS call: ~20× faster than a batched product or a
     broadcast over a short last axis).
 
-    A row's result does not depend on the rows around it (BLAS's gemm kernel computes each
-    output row from that row alone; ``tests/geometry/test_vec.py`` checks this for every batch
-    size), so a run gives the same bits alone or inside a batch. A single row is padded to two:
-    BLAS gives one row to a different kernel (gemv) with different rounding.
+    A row's result must not depend on the rows around it, so that a run gives the same bits
+    alone or inside a batch. BLAS (OpenBLAS 0.3.31 measured) keeps that for an inner dimension
+    up to 15 whatever the number of rows, except that a single row goes to another kernel
+    (gemv) and that from k = 16 the accumulation changes with the number of rows. So a single
+    row is padded to two, and a wider ``k`` is cut into blocks of :data:`ROWS_TIMES_BLOCK`
+    whose products are added in a fixed order. ``tests/geometry/test_vec.py`` checks the
+    row independence on the machine that runs the tests.
     """
     X = np.asarray(X, dtype=float)
-    flat = X.reshape(-1, X.shape[-1])
-    if flat.shape[0] == 1:
-        return (np.concatenate([flat, flat]) @ M)[:1].reshape(X.shape[:-1] + (M.shape[-1],))
-    return (flat @ M).reshape(X.shape[:-1] + (M.shape[-1],))
+    M = np.asarray(M, dtype=float)
+    k = X.shape[-1]
+    flat = X.reshape(-1, k)
+    rows = flat.shape[0]
+    if rows == 1:
+        flat = np.concatenate([flat, flat])
+    out = flat[:, :ROWS_TIMES_BLOCK] @ M[:ROWS_TIMES_BLOCK]
+    for j in range(ROWS_TIMES_BLOCK, k, ROWS_TIMES_BLOCK):
+        out += flat[:, j:j + ROWS_TIMES_BLOCK] @ M[j:j + ROWS_TIMES_BLOCK]
+    return out[:rows].reshape(X.shape[:-1] + (M.shape[-1],))

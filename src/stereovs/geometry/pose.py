@@ -30,6 +30,7 @@ from stereovs.geometry._vec import cross as _cross
 from stereovs.geometry._vec import det3 as _det3
 from stereovs.geometry._vec import dot as _dot
 from stereovs.geometry._vec import norm as _norm
+from stereovs.geometry._vec import rows_times
 from stereovs.geometry._vec import solve3 as _solve3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
@@ -146,6 +147,43 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     return X
 
 
+class _SharedReference:
+    """The sums of :func:`estimate` that are linear in the current lines, as matrix products
+    over the whole batch when every run has the same reference lines ``v_ref, w_ref (n, 3)``
+    (the servo case: the reference is the target). Each sum is a row of the batch times a
+    constant matrix, so one BLAS product (:func:`~stereovs.geometry._vec.rows_times`) computes it
+    for all runs, with the same bits for a run alone or inside a batch:
+
+    * ``C = Σ w v_ref v_curᵀ``: row ``w v_cur`` (3n) times ``G_C[3k + j, 3i + j] = v_ref[k, i]``;
+    * ``A = Σ w (I − v_ref v_refᵀ)``: row ``w`` (n) times ``G_A[k] = vec(I − v_ref[k] v_ref[k]ᵀ)``;
+    * ``b = Σ w v_ref × (w_ref − R w_cur) = Σ w (v_ref × w_ref) − Σ [v_ref]× (w R w_cur)``: rows
+      ``w`` times ``v_ref × w_ref`` and ``w R w_cur`` (3n) times ``G_b[3k + j, i] = [v_ref[k]]×[i, j]``.
+    """
+
+    def __init__(self, v_ref, w_ref):
+        n = v_ref.shape[0]
+        eye = np.eye(3)
+        self.n = n
+        self.G_C = np.einsum("ki,jl->kjil", v_ref, eye).reshape(3 * n, 9)
+        self.G_A = (eye[None] - v_ref[:, :, None] * v_ref[:, None, :]).reshape(n, 9)
+        self.c0 = _cross(v_ref, w_ref)
+        S = np.zeros((n, 3, 3))  # [v]×
+        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v_ref[:, 2], v_ref[:, 1], -v_ref[:, 0]
+        S = S - np.swapaxes(S, -1, -2)
+        self.G_b = np.swapaxes(S, -1, -2).reshape(3 * n, 3)
+
+    def C(self, wv_cur):
+        lead = wv_cur.shape[:-2]
+        return rows_times(wv_cur.reshape(lead + (3 * self.n,)), self.G_C).reshape(lead + (3, 3))
+
+    def A(self, wts):
+        return rows_times(wts, self.G_A).reshape(wts.shape[:-1] + (3, 3))
+
+    def b(self, wts, wRw):
+        lead = wRw.shape[:-2]
+        return rows_times(wts, self.c0) - rows_times(wRw.reshape(lead + (3 * self.n,)), self.G_b)
+
+
 def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, residuals: bool = True) -> PoseEstimate:
     """Batched pose from lines with a validity mask (never raises on degenerate geometry).
 
@@ -167,10 +205,12 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
             raise PoseError("pose from lines: weights must be finite and ≥ 0")
         wts = np.broadcast_to(wts, np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
     wv = wts[..., None]
+    shared = v_ref.ndim == 2 and w_ref.ndim == 2 and v_cur.ndim > 2  # one reference for a batch
+    ref = _SharedReference(v_ref, w_ref) if shared else None
     # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
-    a = wv * v_ref
-    C = np.swapaxes(a, -1, -2) @ v_cur
-    M = np.swapaxes(wv * v_cur, -1, -2) @ v_cur
+    wv_cur = wv * v_cur
+    C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
+    M = np.swapaxes(wv_cur, -1, -2) @ v_cur
     R = umeyama_rotation(C, M)
     tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
@@ -178,9 +218,11 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     valid = spread > MIN_DIRECTION_SPREAD
     # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
-    q = _cross(v_ref, w_ref - Rw)
-    A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.swapaxes(a, -1, -2) @ v_ref
-    b = np.sum(wv * q, axis=-2)
+    if shared:
+        A, b = ref.A(wts), ref.b(wts, wv * Rw)
+    else:
+        A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.swapaxes(wv * v_ref, -1, -2) @ v_ref
+        b = np.sum(wv * _cross(v_ref, w_ref - Rw), axis=-2)
     A_safe = np.where(valid[..., None, None], A, np.eye(3))
     t = _solve3(A_safe, b)
     t = np.where(valid[..., None], t, 0.0)
