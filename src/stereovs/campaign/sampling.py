@@ -132,7 +132,7 @@ def acceptable(sc, T_rig_obj, min_conditioning: float) -> np.ndarray:
     """``(B,)``: every line of ``sc``'s object in front of and inside both true cameras and
     reconstructable at the start poses ``T_rig_obj (B, 4, 4)``."""
     k = sc.object.n_joints
-    seg = sc.object.segments_at(sc.joints_initial[None]) if k else sc.object.segments[None]
+    seg = sc.object.segments_at(sc.joints_initial[None]) if k else sc.object.segments
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         vis = visibility(sc.rig, se3.inverse(T_rig_obj), seg, sc.stop)
     cond = np.where(np.isfinite(vis.conditioning), vis.conditioning, 0.0)

@@ -161,7 +161,7 @@ def simulate(
     for it in range(sc.iterations + 1):
         a = np.flatnonzero(~done) if subset else slice(None)  # the runs computed this iteration
         Ta, qa = T[a], q[a]
-        seg = sc.object.segments_at(qa) if k else sc.object.segments[None]
+        seg = sc.object.segments_at(qa) if k else sc.object.segments  # (B, n, 2, 3) per run, or (n, 2, 3) shared
         obs, vis = measurer.measure(Ta, seg, it, runs=a, **fits_kw) if subset else measurer.measure(T, seg, it, **fits_kw)
         if hasattr(plant, "observe"):  # robot plants' safety layer watches the measurements
             plant.observe(obs, vis, it * sc.dt)

@@ -14,7 +14,7 @@ import numpy as np
 
 from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
-from stereovs.geometry._vec import dot
+from stereovs.geometry._vec import cross, dot, rows_times
 from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import noise as rnd
@@ -36,38 +36,102 @@ class Visibility:
 
 
 def rig_frame_segments(T_obj_rig, seg_obj) -> np.ndarray:
-    """Object segments ``(B|1, n, 2, 3)`` in the rig frame for rig poses ``T_obj_rig (B, 4, 4)``."""
+    """Object segments ``(n, 2, 3)`` or ``(B|1, n, 2, 3)`` in the rig frame for rig poses
+    ``T_obj_rig (B, 4, 4)``: ``(B, n, 2, 3)``."""
     T_rig_obj = se3.inverse(T_obj_rig)
     B = T_rig_obj.shape[0]
     seg_obj = np.asarray(seg_obj, float)
+    if seg_obj.ndim == 3:
+        seg_obj = seg_obj[None]
     n = seg_obj.shape[-3]
     X = seg_obj.reshape(seg_obj.shape[0], 2 * n, 3) @ np.swapaxes(T_rig_obj[:, :3, :3], -1, -2)
     return (X + T_rig_obj[:, None, :3, 3]).reshape(B, n, 2, 3)
 
 
+def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.ndarray]:
+    """Homogeneous image points ``h = K (R X + t)`` ``(B, n, 2, 3)`` of the segment end points in
+    the left and right cameras (pixels ``h[:2] / h[2]``, depth ``h[2]``) for rig poses
+    ``T_obj_rig (B, 4, 4)``.
+
+    For a rigid object (``seg_obj (n, 2, 3)``, the same for every run) ``h`` is linear in the
+    top rows ``[Rᵀ | −Rᵀ t]`` of ``T_rig_obj``: ``h_c[p] = K_c R_c [Rᵀ | −Rᵀ t] X̃_p + K_c t_c``
+    with the homogeneous points ``X̃_p``. So all the points of both cameras are one matrix
+    product of the ``(B, 12)`` pose rows with a ``(12, 2·2n·3)`` matrix
+    ``G[(i, l), (c, p, j)] = (K_c R_c)[j, i] X̃_p[l]``, plus ``K_c t_c`` (one BLAS call; a
+    run's bits do not depend on the batch). Segments per run ``(B|1, n, 2, 3)`` (an articulated
+    object) go point by point through the rig frame. The two paths round differently, so the
+    choice is made by the caller's shapes, never by the batch size: a run gives the same bits
+    alone or inside a batch.
+    """
+    T_obj_rig = np.asarray(T_obj_rig, float)
+    seg_obj = np.asarray(seg_obj, float)
+    B, n = T_obj_rig.shape[0], seg_obj.shape[-3]
+    if seg_obj.ndim == 3:
+        R, t = T_obj_rig[:, :3, :3], T_obj_rig[:, :3, 3]
+        top = np.empty((B, 3, 4))
+        top[:, :, :3] = np.swapaxes(R, -1, -2)
+        top[:, :, 3] = -np.einsum("bji,bj->bi", R, t)
+        Xh = np.concatenate([seg_obj.reshape(2 * n, 3), np.ones((2 * n, 1))], axis=1)
+        P = np.stack([cam._P for cam in rig.cameras])  # (2, 3, 4)
+        G = np.einsum("cji,pl->ilcpj", P[:, :, :3], Xh).reshape(12, 2 * 2 * n * 3)
+        offset = np.broadcast_to(P[:, None, :, 3], (2, 2 * n, 3)).reshape(-1)  # K t of each camera
+        H = rows_times(top.reshape(B, 12), G)
+        H += offset
+        H = H.reshape(B, 2, n, 2, 3)
+        return H[:, 0], H[:, 1]
+    X = rig_frame_segments(T_obj_rig, seg_obj)
+    out = []
+    for cam in rig.cameras:
+        h = rows_times(X, cam._KR_T)
+        h += cam._Kt
+        out.append(h)
+    return out[0], out[1]
+
+
+def _pixels(h, cam, stop):
+    """Pixels ``(B, n, 2, 2)`` (NaN behind the camera), all in front, all inside the image."""
+    z = h[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zs = np.where(z > 0, z, np.nan)
+        x, y = h[..., 0] / zs, h[..., 1] / zs
+    m = stop.image_margin_px
+    inside = (x >= -0.5 + m) & (x <= cam.width - 0.5 - m) & (y >= -0.5 + m) & (y <= cam.height - 0.5 - m)
+    B = h.shape[0]
+    return (np.stack([x, y], axis=-1), (z > stop.min_depth_m).reshape(B, -1).all(axis=1),
+            inside.reshape(B, -1).all(axis=1))
+
+
+def _visibility_from(rig: StereoRig, hs, stop) -> Visibility:
+    (pl, fl, il), (pr, fr, ir) = (_pixels(h, cam, stop) for h, cam in zip(hs, rig.cameras))
+    in_front = fl & fr
+    return Visibility(in_front, il & ir & in_front, None, pl, pr)
+
+
 def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop, with_conditioning: bool = True) -> Visibility:
     """Visibility of the segments in the true cameras (``with_conditioning=False`` skips the
     per-line conditioning, which the loop gets from the reconstruction anyway)."""
-    X = rig_frame_segments(T_obj_rig, seg_obj)
-    in_front = np.ones(X.shape[0], bool)
-    in_image = np.ones(X.shape[0], bool)
-    pxs = []
-    for cam in rig.cameras:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            px, depth = cam.project_points(X)
-        in_front &= np.all(depth > stop.min_depth_m, axis=(1, 2))
-        in_image &= np.all(cam.in_image(px, stop.image_margin_px), axis=(1, 2))
-        pxs.append(px)
-    in_image &= in_front
+    vis = _visibility_from(rig, image_points_h(rig, T_obj_rig, seg_obj), stop)
     if not with_conditioning:
-        return Visibility(in_front, in_image, None, pxs[0], pxs[1])
+        return vis
     with np.errstate(invalid="ignore", divide="ignore"):
-        pl = rig.left.interpretation_plane(_lines_or_nan(pxs[0]))
-        pr = rig.right.interpretation_plane(_lines_or_nan(pxs[1]))
+        pl = rig.left.interpretation_plane(_lines_or_nan(vis.px_left))
+        pr = rig.right.interpretation_plane(_lines_or_nan(vis.px_right))
         c = np.linalg.norm(np.cross(pl[..., :3], pr[..., :3]), axis=-1) / (
             np.linalg.norm(pl[..., :3], axis=-1) * np.linalg.norm(pr[..., :3], axis=-1)
         )
-    return Visibility(in_front, in_image, np.where(np.isfinite(c), c, 0.0), pxs[0], pxs[1])
+    return Visibility(vis.in_front, vis.in_image, np.where(np.isfinite(c), c, 0.0), vis.px_left, vis.px_right)
+
+
+def lines_from_h(h) -> np.ndarray:
+    """Oriented image lines ``(B, n, 3)``, ``a² + b² = 1``, through the end points ``p → q`` of
+    homogeneous image points ``h (B, n, 2, 3)``: ``l ∝ h_p × h_q`` (positive factor for points in
+    front, the orientation of ``p → q``); NaN where a point is not in front of the camera or the
+    two points coincide."""
+    l = cross(h[..., 0, :], h[..., 1, :])
+    ok = (h[..., 0, 2] > 0) & (h[..., 1, 2] > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(ok, 1.0, np.nan) / np.hypot(l[..., 0], l[..., 1])
+    return l * k[..., None]
 
 
 def _lines_or_nan(px) -> np.ndarray:
@@ -123,19 +187,20 @@ def measure(
 
     ``fits=False`` (a law that does not read the fits) skips the fit summaries of ideal lines.
     """
-    vis = visibility(true_rig, T_obj_rig, seg_obj, stop, with_conditioning=False)
+    hs = image_points_h(true_rig, T_obj_rig, seg_obj)
+    vis = _visibility_from(true_rig, hs, stop)
     lines, out_fits = [], []
     for ci, px in enumerate((vis.px_left, vis.px_right)):
+        if noise.pixel == 0 and not fits:  # ideal lines straight from the homogeneous points
+            lines.append(lines_from_h(hs[ci]))
+            out_fits.append(None)
+            continue
         ok = np.isfinite(px).all(axis=(-1, -2))
         pxs = np.where(ok[..., None, None], px, np.array([[0.0, 0.0], [1.0, 1.0]]))
         if noise.pixel > 0:
             f = noisy_fits(pxs, noise.pixel, noise.points_per_line, keys, 2 * iteration + ci)
-        elif fits:
-            f = exact_fits(pxs)
         else:
-            lines.append(np.where(ok[..., None], _lines_or_nan(pxs), np.nan))
-            out_fits.append(None)
-            continue
+            f = exact_fits(pxs)
         f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
         lines.append(f.line)
         out_fits.append(f)
