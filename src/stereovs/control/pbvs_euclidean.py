@@ -18,6 +18,7 @@ import numpy as np
 
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.geometry import pose, pose_refine, so3
+from stereovs.geometry._vec import norm
 
 
 def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=None, refine: bool = False):
@@ -56,7 +57,7 @@ class PBVSEuclidean(ControlLaw):
         W = -self.gains.rotation * eW
         task = np.concatenate([eV, eW], axis=-1)
         out = self.rigid_output(
-            V, W, task, np.linalg.norm(eW, axis=-1), np.linalg.norm(eV, axis=-1), ~valid, self.target.n_joints
+            V, W, task, norm(eW), norm(eV), ~valid, self.target.n_joints
         )
         return out, state
 

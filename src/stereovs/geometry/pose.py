@@ -106,7 +106,8 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     if M is not None:
         cofM, detM = _adjugate_t(np.asarray(M, float))
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
-        X0 = np.where(good[..., None, None], Cn @ (cofM / np.where(good, detM, 1.0)[..., None, None]), Cn)
+        # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
+        X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         X = _orthonormalize(X0)
         X = np.where(np.all(np.isfinite(X), axis=(-1, -2))[..., None, None], X, np.eye(3))

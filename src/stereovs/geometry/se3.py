@@ -12,7 +12,7 @@ import numpy as np
 
 from stereovs.geometry import so3
 from stereovs.geometry._check import as_array
-from stereovs.geometry._vec import dot, norm
+from stereovs.geometry._vec import cross, dot, norm
 
 
 def make(R, t) -> np.ndarray:
@@ -68,9 +68,11 @@ def exp(twist) -> np.ndarray:
     V, W = tw[..., :3], tw[..., 3:]
     th2 = dot(W, W)
     b, c = _left_jacobian_coeffs(th2)
-    K = so3.skew(W)
-    J = np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
-    return make(so3.exp(W), np.einsum("...ij,...j->...i", J, V))
+    # J V = V + b Ω × V + c Ω × (Ω × V), with Ω × (Ω × V) = Ω (Ω·V) − θ² V
+    WxV = cross(W, V)
+    WW_V = W * dot(W, V)[..., None] - th2[..., None] * V
+    t = V + b[..., None] * WxV + c[..., None] * WW_V
+    return make(so3.exp(W), t)
 
 
 def log(T) -> np.ndarray:

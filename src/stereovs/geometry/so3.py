@@ -42,15 +42,34 @@ def exp(rotvec) -> np.ndarray:
     Uses Taylor expansions below θ = 1e-4 so that it is accurate at and near zero.
     """
     r = np.asarray(rotvec, dtype=float)
-    th2 = dot(r, r)
+    a, b = _rodrigues_coeffs(dot(r, r))
+    # I + a [r]× + b [r]×², entry by entry ([r]×² = r rᵀ − θ² I): no 3×3 products
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    bxx, byy, bzz = bx * x, by * y, bz * z
+    R = np.empty(r.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1.0 - (byy + bzz)
+    R[..., 0, 1] = bxy - az
+    R[..., 0, 2] = bxz + ay
+    R[..., 1, 0] = bxy + az
+    R[..., 1, 1] = 1.0 - (bxx + bzz)
+    R[..., 1, 2] = byz - ax
+    R[..., 2, 0] = bxz - ay
+    R[..., 2, 1] = byz + ax
+    R[..., 2, 2] = 1.0 - (bxx + byy)
+    return R
+
+
+def _rodrigues_coeffs(th2):
+    """``sin θ / θ`` and ``(1 − cos θ) / θ²`` of ``θ² = th2``, by Taylor series below θ = 1e-4."""
     th = np.sqrt(th2)
     small = th < 1e-4
     ths = np.where(small, 1.0, th)
     a = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, np.sin(ths) / ths)
     b = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
-    K = skew(r)
-    K2 = K @ K
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * K2
+    return a, b
 
 
 #: above this angle (rad) :func:`log` uses scipy's quaternion route (robust near π)
