@@ -81,3 +81,17 @@ def test_bad_input_is_named():
         se3.exp(np.zeros(5))
     with pytest.raises(GeometryError, match="NaN"):
         so3.log(np.full((3, 3), np.nan))
+
+
+@given(rotvecs(), vec3, vec3, vec3)
+def test_times_exp_is_the_product_with_the_exponential(rv, t, V, W):
+    T = se3.make(so3.exp(rv), t)
+    tw = np.concatenate([V, W])
+    np.testing.assert_allclose(se3.times_exp(T, tw), T @ se3.exp(tw), rtol=1e-12, atol=1e-12 * (1 + np.abs(t).max() + np.abs(V).max()))
+    # and the entry-by-entry SE(3) exponential against scipy's matrix exponential of the twist matrix
+    from scipy.linalg import expm
+
+    X = np.zeros((4, 4))
+    X[:3, :3] = so3.skew(W)
+    X[:3, 3] = V
+    np.testing.assert_allclose(se3.exp(tw), expm(X), rtol=1e-9, atol=1e-9 * (1 + np.abs(V).max()))

@@ -39,3 +39,13 @@ def test_rows_times_a_row_gives_the_same_bits_whatever_the_rows_around_it(shape,
     ref = _vec.rows_times(X, M)
     for n, off in ((1, 0), (1, 17), (2, 5), (3, 0), (5, 1), (7, 3), (64, 11), (999, 1), (5000, 2)):
         np.testing.assert_array_equal(_vec.rows_times(X[off:off + n], M), ref[off:off + n])
+
+
+@given(arrays(float, (6, 3, 3), elements=st.floats(-10, 10)), arrays(float, (6, 3), elements=st.floats(-10, 10)))
+def test_symmetric_adjugate_and_solve_match_numpy(X, b):
+    A = X @ np.swapaxes(X, -1, -2) + np.eye(3)  # symmetric positive definite, det ≥ 1
+    adj, det = _vec.sym_adjugate3(A)
+    np.testing.assert_allclose(det, np.linalg.det(A), rtol=1e-9)
+    np.testing.assert_allclose(adj @ A, det[:, None, None] * np.eye(3), rtol=1e-9, atol=1e-9 * np.abs(det).max())
+    x = _vec.solve_sym3(A, b)
+    np.testing.assert_allclose(np.einsum("bij,bj->bi", A, x), b, rtol=1e-7, atol=1e-7 * (1 + np.abs(b).max()))

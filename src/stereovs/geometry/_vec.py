@@ -37,16 +37,6 @@ def det3(M) -> np.ndarray:
     return dot(M[..., 0, :], cross(M[..., 1, :], M[..., 2, :]))
 
 
-def solve3(A, b) -> np.ndarray:
-    """Solve ``A x = b`` for ``(..., 3, 3)`` matrices by Cramer's rule (A well conditioned)."""
-    c0 = cross(A[..., 1, :], A[..., 2, :])
-    c1 = cross(A[..., 2, :], A[..., 0, :])
-    c2 = cross(A[..., 0, :], A[..., 1, :])
-    det = np.sum(A[..., 0, :] * c0, axis=-1)
-    # inverse = [c0 c1 c2] / det (columns), since A · [c0 c1 c2] = det · I
-    return (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / det[..., None]
-
-
 #: widest inner dimension given to one BLAS product by :func:`rows_times`
 ROWS_TIMES_BLOCK = 12
 
@@ -75,3 +65,32 @@ def rows_times(X, M) -> np.ndarray:
     for j in range(ROWS_TIMES_BLOCK, k, ROWS_TIMES_BLOCK):
         out += flat[:, j:j + ROWS_TIMES_BLOCK] @ M[j:j + ROWS_TIMES_BLOCK]
     return out[:rows].reshape(X.shape[:-1] + (M.shape[-1],))
+
+
+def sym_adjugate3(A) -> tuple[np.ndarray, np.ndarray]:
+    """Adjugate ``(..., 3, 3)`` and determinant ``(...)`` of symmetric 3×3 matrices, from their
+    upper triangle (six cofactors written out: no stacking, no cross products)."""
+    a00, a01, a02 = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    a11, a12, a22 = A[..., 1, 1], A[..., 1, 2], A[..., 2, 2]
+    adj = np.empty(np.shape(A))
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    adj[..., 0, 0] = c00
+    adj[..., 0, 1] = adj[..., 1, 0] = c01
+    adj[..., 0, 2] = adj[..., 2, 0] = c02
+    adj[..., 1, 1] = a00 * a22 - a02 * a02
+    adj[..., 1, 2] = adj[..., 2, 1] = a01 * a02 - a00 * a12
+    adj[..., 2, 2] = a00 * a11 - a01 * a01
+    return adj, a00 * c00 + a01 * c01 + a02 * c02
+
+
+def solve_sym3(A, b) -> np.ndarray:
+    """Solve ``A x = b`` for symmetric ``(..., 3, 3)`` matrices (read from the upper triangle)
+    by Cramer's rule (A well conditioned)."""
+    adj, det = sym_adjugate3(A)
+    x = np.empty(np.broadcast_shapes(np.shape(b), det.shape + (3,)))
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    for i in range(3):
+        np.divide(adj[..., i, 0] * b0 + adj[..., i, 1] * b1 + adj[..., i, 2] * b2, det, out=x[..., i])
+    return x

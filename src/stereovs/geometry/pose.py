@@ -19,6 +19,7 @@ batch dimensions; returns ``R (..., 3, 3)``, ``t (..., 3)``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +32,7 @@ from stereovs.geometry._vec import det3 as _det3
 from stereovs.geometry._vec import dot as _dot
 from stereovs.geometry._vec import norm as _norm
 from stereovs.geometry._vec import rows_times
-from stereovs.geometry._vec import solve3 as _solve3
+from stereovs.geometry._vec import solve_sym3, sym_adjugate3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
@@ -72,13 +73,6 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
     return v_ref, w_ref, v_cur, w_cur
 
 
-def _adjugate_t(X):
-    """Cofactor matrix of ``(..., 3, 3)`` matrices (rows: cross products of rows), and det."""
-    r0, r1, r2 = X[..., 0, :], X[..., 1, :], X[..., 2, :]
-    cof = np.stack([_cross(r1, r2), _cross(r2, r0), _cross(r0, r1)], axis=-2)
-    return cof, _dot(r0, cof[..., 0, :])
-
-
 def _orthonormalize(X):
     """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer)."""
     r0 = X[..., 0, :] / _norm(X[..., 0, :])[..., None]
@@ -104,7 +98,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
     X0 = Cn
     if M is not None:
-        cofM, detM = _adjugate_t(np.asarray(M, float))
+        cofM, detM = sym_adjugate3(np.asarray(M, float))
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
         # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
         X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
@@ -124,7 +118,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             if not np.any(todo):
                 break
             H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
-            delta = _solve3(H, g)
+            delta = solve_sym3(H, g)
             Xn = X @ so3.exp(delta)
             X = np.where(todo[..., None, None], Xn, X)
             A2, g2 = gradient(X)
@@ -185,6 +179,15 @@ class _SharedReference:
         return rows_times(wts, self.c0) - rows_times(wRw.reshape(lead + (3 * self.n,)), self.G_b)
 
 
+@functools.lru_cache(maxsize=32)
+def _shared_reference(v_bytes: bytes, w_bytes: bytes, n: int) -> _SharedReference:
+    """The :class:`_SharedReference` of reference lines given by value (a servo loop asks for
+    the same target at every iteration)."""
+    v = np.frombuffer(v_bytes, dtype=float).reshape(n, 3)
+    w = np.frombuffer(w_bytes, dtype=float).reshape(n, 3)
+    return _SharedReference(v, w)
+
+
 def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, residuals: bool = True) -> PoseEstimate:
     """Batched pose from lines with a validity mask (never raises on degenerate geometry).
 
@@ -207,7 +210,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
         wts = np.broadcast_to(wts, np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
     wv = wts[..., None]
     shared = v_ref.ndim == 2 and w_ref.ndim == 2 and v_cur.ndim > 2  # one reference for a batch
-    ref = _SharedReference(v_ref, w_ref) if shared else None
+    ref = _shared_reference(v_ref.tobytes(), w_ref.tobytes(), v_ref.shape[0]) if shared else None
     # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
     wv_cur = wv * v_cur
     C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
@@ -225,7 +228,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
         A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.swapaxes(wv * v_ref, -1, -2) @ v_ref
         b = np.sum(wv * _cross(v_ref, w_ref - Rw), axis=-2)
     A_safe = np.where(valid[..., None, None], A, np.eye(3))
-    t = _solve3(A_safe, b)
+    t = solve_sym3(A_safe, b)
     t = np.where(valid[..., None], t, 0.0)
     R = np.where(valid[..., None, None], R, np.eye(3))
     if residuals:

@@ -57,13 +57,8 @@ def _left_jacobian_coeffs(th2):
     return b, c
 
 
-def exp(twist) -> np.ndarray:
-    """SE(3) exponential of a twist ``(V, Ω)`` of shape ``(..., 6)`` (metres, radians).
-
-    ``exp(τ)`` is the displacement after moving for unit time at the constant body-frame
-    screw ``τ``; ``R = exp([Ω]×)`` and ``t = J(Ω) V`` with the left Jacobian
-    ``J = I + (1−cos θ)/θ² [Ω]× + (θ−sin θ)/θ³ [Ω]×²``.
-    """
+def exp_rt(twist) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` of :func:`exp` without building the 4×4 matrices."""
     tw = as_array("twist", twist, (6,))
     V, W = tw[..., :3], tw[..., 3:]
     th2 = dot(W, W)
@@ -71,8 +66,32 @@ def exp(twist) -> np.ndarray:
     # J V = V + b Ω × V + c Ω × (Ω × V), with Ω × (Ω × V) = Ω (Ω·V) − θ² V
     WxV = cross(W, V)
     WW_V = W * dot(W, V)[..., None] - th2[..., None] * V
-    t = V + b[..., None] * WxV + c[..., None] * WW_V
-    return make(so3.exp(W), t)
+    return so3.exp(W), V + b[..., None] * WxV + c[..., None] * WW_V
+
+
+def exp(twist) -> np.ndarray:
+    """SE(3) exponential of a twist ``(V, Ω)`` of shape ``(..., 6)`` (metres, radians).
+
+    ``exp(τ)`` is the displacement after moving for unit time at the constant body-frame
+    screw ``τ``; ``R = exp([Ω]×)`` and ``t = J(Ω) V`` with the left Jacobian
+    ``J = I + (1−cos θ)/θ² [Ω]× + (θ−sin θ)/θ³ [Ω]×²``.
+    """
+    return make(*exp_rt(twist))
+
+
+def times_exp(T, twist) -> np.ndarray:
+    """``T · exp(τ)`` for transforms ``T (..., 4, 4)`` and twists ``(..., 6)``: the pose after
+    moving for unit time at the body-frame screw ``τ`` (rotation and translation composed
+    directly, ``R R_τ`` and ``R t_τ + t``)."""
+    T = np.asarray(T, dtype=float)
+    R_e, t_e = exp_rt(twist)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    out = np.empty(np.broadcast_shapes(T.shape[:-2], R_e.shape[:-2]) + (4, 4))
+    out[..., :3, :3] = R @ R_e
+    out[..., :3, 3] = np.einsum("...ij,...j->...i", R, t_e) + t
+    out[..., 3, :3] = 0.0
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def log(T) -> np.ndarray:

@@ -63,7 +63,7 @@ class PerfectIntegrator:
 
     def step(self, twist, dt: float, active, runs=slice(None)) -> PlantStep:
         """Move the runs ``runs`` (indices or a slice of the batch) by their screws ``twist``."""
-        T = self.T[runs] @ se3.exp(twist * dt)
+        T = se3.times_exp(self.T[runs], twist * dt)
         self.T[runs] = T
         return PlantStep(T, None)
 
