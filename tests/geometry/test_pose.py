@@ -180,3 +180,15 @@ def test_shared_reference_path_matches_the_per_run_path(n, seed, sign_rule):
         one = pose.estimate(v_ref, w_ref, v_cur[i:i + 1], w_cur[i:i + 1], weights=wts[i:i + 1], sign_rule=sign_rule)
         np.testing.assert_array_equal(one.R[0], shared.R[i])
         np.testing.assert_array_equal(one.t[0], shared.t[i])
+
+
+def test_hessian_check_agrees_with_the_eigenvalues():
+    from stereovs.geometry.pose import _hessian_positive
+
+    A = np.random.default_rng(4).normal(size=(4000, 3, 3))
+    H = np.trace(A, axis1=-2, axis2=-1)[:, None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
+    lam = np.linalg.eigvalsh(H).min(axis=-1)
+    got = _hessian_positive(A)
+    clear = np.abs(lam) > 1e-3
+    assert clear.sum() > 3000 and 0 < got.sum() < got.size
+    np.testing.assert_array_equal(got[clear], lam[clear] > 0)

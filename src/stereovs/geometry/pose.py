@@ -74,11 +74,29 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
 
 
 def _orthonormalize(X):
-    """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer)."""
-    r0 = X[..., 0, :] / _norm(X[..., 0, :])[..., None]
-    r1 = X[..., 1, :] - _dot(X[..., 1, :], r0)[..., None] * r0
-    r1 = r1 / _norm(r1)[..., None]
-    return np.stack([r0, r1, _cross(r0, r1)], axis=-2)
+    """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer), and
+    whether it is finite (rows of zero length or not finite give False)."""
+    out = np.empty(X.shape)
+    r0, r1 = out[..., 0, :], out[..., 1, :]
+    n0 = _norm(X[..., 0, :])
+    np.divide(X[..., 0, :], n0[..., None], out=r0)
+    np.subtract(X[..., 1, :], _dot(X[..., 1, :], r0)[..., None] * r0, out=r1)
+    n1 = _norm(r1)
+    r1 /= n1[..., None]
+    out[..., 2, :] = _cross(r0, r1)
+    return out, np.isfinite(n0 * n1) & (n0 > 0) & (n1 > 0)
+
+
+def _hessian_positive(A) -> np.ndarray:
+    """``H = tr(A) I − sym(A) ≻ 0`` by Sylvester's criterion (leading minors > 1e-6), written out."""
+    tr = A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2]
+    h00, h11, h22 = tr - A[..., 0, 0], tr - A[..., 1, 1], tr - A[..., 2, 2]
+    h01 = -0.5 * (A[..., 0, 1] + A[..., 1, 0])
+    h02 = -0.5 * (A[..., 0, 2] + A[..., 2, 0])
+    h12 = -0.5 * (A[..., 1, 2] + A[..., 2, 1])
+    m2 = h00 * h11 - h01 * h01
+    det = h00 * (h11 * h22 - h12 * h12) - h01 * (h01 * h22 - h12 * h02) + h02 * (h01 * h12 - h11 * h02)
+    return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
 
 
 def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
@@ -103,8 +121,9 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
         # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
         X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        X = _orthonormalize(X0)
-        X = np.where(np.all(np.isfinite(X), axis=(-1, -2))[..., None, None], X, np.eye(3))
+        X, finite = _orthonormalize(X0)
+        if not np.all(finite):
+            X[~finite] = np.eye(3)
 
         def gradient(X):
             A = np.swapaxes(X, -1, -2) @ Cn
@@ -125,11 +144,8 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             A = np.where(todo[..., None, None], A2, A)
             g = np.where(todo[..., None], g2, g)
             gnorm = np.where(todo, _norm(g), gnorm)
-        H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
-        # a maximum: stationary, H positive definite (Sylvester's criterion on the 3×3)
-        h1 = H[..., 0, 0]
-        h2 = H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0]
-        ok = (gnorm < 1e-12) & (h1 > 1e-6) & (h2 > 1e-6) & (_det3(H) > 1e-6) & np.isfinite(gnorm)
+        # a maximum: stationary, H positive definite
+        ok = (gnorm < 1e-12) & _hessian_positive(A)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
