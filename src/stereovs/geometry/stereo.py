@@ -87,7 +87,9 @@ class StereoRig:
         nl, dl = self.left.plane_parts(l_left)
         nr, dr = self.right.plane_parts(l_right)
         v = cross(nl, nr)
-        w = dl[..., None] * nr - dr[..., None] * nl
+        w = np.empty(v.shape)
+        for i in range(3):  # d_l n_r − d_r n_l, component by component (no broadcast over a 3-long axis)
+            np.subtract(dl * nr[..., i], dr * nl[..., i], out=w[..., i])
         s = norm(v)
         with np.errstate(invalid="ignore", divide="ignore"):
             cond = s / (norm(nl) * norm(nr))
@@ -97,7 +99,10 @@ class StereoRig:
             sign = np.sign(dot(nl, w - cross(c, v)))
             k = np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
         cond = np.where(np.isfinite(cond), cond, 0.0)
-        return LineReconstruction(v * k[..., None], w * k[..., None], cond, valid)
+        k3 = k[..., None]
+        v *= k3
+        w *= k3
+        return LineReconstruction(v, w, cond, valid)
 
     def reconstruct_lines(
         self, l_left, l_right, on_singular: str = "raise", min_conditioning: float = MIN_CONDITIONING

@@ -91,14 +91,16 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
 def _pixels(h, cam, stop):
     """Pixels ``(B, n, 2, 2)`` (NaN behind the camera), all in front, all inside the image."""
     z = h[..., 2]
+    px = np.empty(h.shape[:-1] + (2,))
+    x, y = px[..., 0], px[..., 1]
     with np.errstate(invalid="ignore", divide="ignore"):
         zs = np.where(z > 0, z, np.nan)
-        x, y = h[..., 0] / zs, h[..., 1] / zs
+        np.divide(h[..., 0], zs, out=x)
+        np.divide(h[..., 1], zs, out=y)
     m = stop.image_margin_px
     inside = (x >= -0.5 + m) & (x <= cam.width - 0.5 - m) & (y >= -0.5 + m) & (y <= cam.height - 0.5 - m)
     B = h.shape[0]
-    return (np.stack([x, y], axis=-1), (z > stop.min_depth_m).reshape(B, -1).all(axis=1),
-            inside.reshape(B, -1).all(axis=1))
+    return px, (z > stop.min_depth_m).reshape(B, -1).all(axis=1), inside.reshape(B, -1).all(axis=1)
 
 
 def _visibility_from(rig: StereoRig, hs, stop) -> Visibility:
