@@ -73,7 +73,9 @@ class Camera:
         object.__setattr__(self, "_B", B)
         object.__setattr__(self, "_KR_T", (K @ R).T.copy())  # X @ _KR_T + _Kt = K (R X + t)
         object.__setattr__(self, "_Kt", K @ t)
-        object.__setattr__(self, "_P", K @ np.hstack([R, t[:, None]]))  # lᵀ P = (Kᵀ l)ᵀ [R | t]
+        P = K @ np.hstack([R, t[:, None]])  # lᵀ P = (Kᵀ l)ᵀ [R | t]
+        P.setflags(write=False)
+        object.__setattr__(self, "_P", P)
 
     # --- geometry -------------------------------------------------------------------------
     @property
@@ -83,8 +85,8 @@ class Camera:
 
     @property
     def P(self) -> np.ndarray:
-        """3×4 projection matrix ``K [R | t]``."""
-        return self.K @ np.hstack([self.R, self.t[:, None]])
+        """3×4 projection matrix ``K [R | t]`` (read-only)."""
+        return self._P
 
     @property
     def T_cam_rig(self) -> np.ndarray:

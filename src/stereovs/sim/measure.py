@@ -72,7 +72,7 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
         top[:, :, :3] = np.swapaxes(R, -1, -2)
         top[:, :, 3] = -np.einsum("bji,bj->bi", R, t)
         Xh = np.concatenate([seg_obj.reshape(2 * n, 3), np.ones((2 * n, 1))], axis=1)
-        P = np.stack([cam._P for cam in rig.cameras])  # (2, 3, 4)
+        P = np.stack([cam.P for cam in rig.cameras])  # (2, 3, 4)
         G = np.einsum("cji,pl->ilcpj", P[:, :, :3], Xh).reshape(12, 2 * 2 * n * 3)
         offset = np.broadcast_to(P[:, None, :, 3], (2, 2 * n, 3)).reshape(-1)  # K t of each camera
         H = rows_times(top.reshape(B, 12), G)
@@ -82,8 +82,8 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
     X = rig_frame_segments(T_obj_rig, seg_obj)
     out = []
     for cam in rig.cameras:
-        h = rows_times(X, cam._KR_T)
-        h += cam._Kt
+        h = rows_times(X, cam.P[:, :3].T)  # K R X + K t
+        h += cam.P[:, 3]
         out.append(h)
     return out[0], out[1]
 
