@@ -22,7 +22,8 @@ none. ``per_law`` says which scenario and how many lines. Then, timing only the 
 
 ``campaign_run_steps_per_s`` is the end-to-end throughput of the campaign runner
 (:func:`stereovs.campaign.runner.run_campaign`, local engine, one worker process per core,
-pool start-up included; ``--quick``: a few runs in this process, a smoke test only) on ``campaign_runs`` runs of ``pbvs-euclidean``;
+pool start-up included, best of two whole campaigns, both reported; ``--quick``: a few runs
+in this process, a smoke test only) on ``campaign_runs`` runs of ``pbvs-euclidean``;
 ``naive_run_steps_per_s`` the naive loop of the same law; ``campaign_speedup_vs_naive`` their
 ratio. ``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is
 asserted anywhere.
@@ -122,20 +123,27 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
     }
 
 
-def measure_runner(runs: int, chunk_runs: int, workers: int | None = None) -> dict:
-    """End-to-end run-steps per second of the campaign runner on ``pbvs-euclidean``."""
+def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1) -> dict:
+    """End-to-end run-steps per second of the campaign runner on ``pbvs-euclidean``: the best
+    of ``repeats`` whole campaigns (each in a new folder, pool start-up included), like the
+    best-of-``repeats`` figures of the batched and naive loops; every repeat is reported."""
     camp = spec.from_dict({"laws": [REFERENCE_LAW], "scenario": REFERENCE_SCENARIO, "start": START, "runs": runs,
                            "chunk_runs": chunk_runs, **NOISE_FREE}, source="<bench campaign>", name="bench")
     opts = runner.RunOptions(workers=workers, progress=False)
-    with tempfile.TemporaryDirectory(prefix="stereovs-bench-") as tmp:
-        t = time.perf_counter()
-        res = runner.run_campaign(camp, tmp, opts, write_report=False)
-        wall = time.perf_counter() - t
-    if res.failed_chunks:
-        raise RuntimeError(f"campaign runner: {len(res.failed_chunks)} chunk(s) failed: {res.failed_chunks[0]['error']}")
+    walls, steps, res = [], 0, None
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="stereovs-bench-") as tmp:
+            t = time.perf_counter()
+            res = runner.run_campaign(camp, tmp, opts, write_report=False)
+            walls.append(time.perf_counter() - t)
+        if res.failed_chunks:
+            raise RuntimeError(f"campaign runner: {len(res.failed_chunks)} chunk(s) failed: {res.failed_chunks[0]['error']}")
+        steps = res.run_steps_computed  # the same runs every time
+    wall = min(walls)
     return {"runs": runs, "chunk_runs": chunk_runs, "workers": opts.n_workers, "engine": res.engine.get("mode"),
-            "run_steps": res.run_steps_computed, "wall_s": wall,
-            "run_steps_per_s": res.run_steps_computed / wall if wall > 0 else float("nan")}
+            "run_steps": steps, "wall_s": wall, "repeats": repeats,
+            "run_steps_per_s": steps / wall if wall > 0 else float("nan"),
+            "run_steps_per_s_each": [steps / w if w > 0 else float("nan") for w in walls]}
 
 
 def run(quick: bool = False, laws: list[str] | None = None) -> dict:
@@ -147,7 +155,7 @@ def run(quick: bool = False, laws: list[str] | None = None) -> dict:
             per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
-    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(12000, 1000)
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(12000, 1000, repeats=2)
     ref = per_law.get(REFERENCE_LAW, {})
     naive = ref.get("naive_run_steps_per_s", float("nan"))
     out = {
