@@ -108,18 +108,24 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     ``M = Σ w v_cur v_curᵀ`` is given (exactly the rotation for consistent lines, since then
     ``C = R M``), else from C. A matrix is accepted when the optimality condition ``Aᵀ = A``
     holds to 1e-12 with ``A`` positive definite in the sense ``H ≻ 0`` and ``tr A > 0``; the rest
-    (nearly singular C — two lines — reflections, no convergence) go through the SVD with
-    ``S = diag(1, 1, det U det V)``. Each matrix stops on its own: results do not depend on the batch.
+    (nearly singular C, reflections, no convergence) go through the SVD with
+    ``S = diag(1, 1, det U det V)``. When ``M`` is given but (nearly) singular — two lines, or
+    all directions in one plane — ``C M⁻¹`` does not exist and the matrix goes straight to the
+    SVD (Newton from C alone converges slowly there: 8 iterations on the pose lines of the
+    thesis's articulated object). Each matrix stops on its own: results do not depend on the
+    batch.
     """
     C = np.asarray(C, float)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
     Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
     X0 = Cn
+    newton = np.ones(C.shape[:-2], bool)  # the matrices given to Newton's method
     if M is not None:
         cofM, detM = sym_adjugate3(np.asarray(M, float))
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
         # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
         X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
+        newton = good
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         X, finite = _orthonormalize(X0)
         if not np.all(finite):
@@ -133,7 +139,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
         A, g = gradient(X)
         gnorm = _norm(g)
         for _ in range(iterations):
-            todo = ~(gnorm < 1e-12)
+            todo = ~(gnorm < 1e-12) & newton
             if not np.any(todo):
                 break
             H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
@@ -145,7 +151,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             g = np.where(todo[..., None], g2, g)
             gnorm = np.where(todo, _norm(g), gnorm)
         # a maximum: stationary, H positive definite
-        ok = (gnorm < 1e-12) & _hessian_positive(A)
+        ok = newton & (gnorm < 1e-12) & _hessian_positive(A)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
