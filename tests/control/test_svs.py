@@ -468,3 +468,15 @@ def test_laws_are_registered_and_scenarios_documented():
         assert sc.law == law and sc.meta["figure"] == fig
         assert all(sc.meta.get(k) for k in ("title", "thesis_outcome", "description"))
         assert (sc.noise.pixel == 1.0) == name.endswith("_noise")
+
+
+def test_least_squares_matches_lstsq_and_zeroes_singular_runs():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(9, 6, 3))
+    b = rng.normal(size=(9, 6))
+    singular = np.array([0, 1, 0, 0, 1, 1, 0, 0, 0], bool)
+    x = svs.least_squares(A, b, singular)
+    for i in range(9):
+        want = np.zeros(3) if singular[i] else np.linalg.lstsq(A[i], b[i], rcond=None)[0]
+        np.testing.assert_allclose(x[i], want, atol=1e-12)
+    np.testing.assert_array_equal(svs.least_squares(A, b, np.ones(9, bool)), 0.0)

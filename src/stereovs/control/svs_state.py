@@ -206,11 +206,14 @@ def rank_ratio(A) -> np.ndarray:
 
 
 def least_squares(A, b, singular) -> np.ndarray:
-    """``A⁺ b`` for ``A (B, p, 3)``, ``b (B, p)``; zero where ``singular (B,)``."""
-    A = np.where(singular[:, None, None], 0.0, np.nan_to_num(A))
-    b = np.where(singular[:, None], 0.0, np.nan_to_num(b))
-    U, S, Vt = np.linalg.svd(A, full_matrices=False)
+    """``A⁺ b`` for ``A (B, p, 3)``, ``b (B, p)``; zero where ``singular (B,)`` (only the other
+    runs are decomposed: a sequential law asks for the command of one phase per run)."""
+    x = np.zeros(np.shape(A)[:1] + (3,))
+    use = ~np.asarray(singular, bool)
+    if not use.any():
+        return x
+    U, S, Vt = np.linalg.svd(np.nan_to_num(A[use]), full_matrices=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         Sinv = np.where(S > 0, 1.0 / S, 0.0)
-    x = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, b))
-    return np.where(singular[:, None], 0.0, x)
+    x[use] = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, np.nan_to_num(b[use])))
+    return x
