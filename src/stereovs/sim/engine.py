@@ -159,7 +159,8 @@ def simulate(
     plant_code = np.zeros(B, dtype=np.int8)
     last_task = np.full(B, np.nan)
     for it in range(sc.iterations + 1):
-        a = np.flatnonzero(~done) if subset else slice(None)  # the runs computed this iteration
+        # the runs computed this iteration (a slice, i.e. views, while none has finished)
+        a = np.flatnonzero(~done) if subset and done.any() else slice(None)
         Ta, qa = T[a], q[a]
         seg = sc.object.segments_at(qa) if k else sc.object.segments  # (B, n, 2, 3) per run, or (n, 2, 3) shared
         obs, vis = measurer.measure(Ta, seg, it, runs=a, **fits_kw) if subset else measurer.measure(T, seg, it, **fits_kw)

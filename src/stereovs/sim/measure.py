@@ -220,18 +220,18 @@ def observation_from_lines(
     or lines that are not ``usable`` (``(B,)`` or ``(B, n)``) — NaN, never stale values.
     """
     rec = model_rig.reconstruct(l_left, l_right, min_conditioning=stop.min_conditioning)
-    v, w = rec.v, rec.w
     ll, lr = l_left, l_right
-    if target is not None and not oriented:
-        s = _align(v, target.v)[..., None]
-        v, w = v * s, w * s
-        ll = ll * _align_image(ll, target.l_left)[..., None]
-        lr = lr * _align_image(lr, target.l_right)[..., None]
     usable = np.asarray(usable, bool)
     valid = rec.valid & (usable[:, None] if usable.ndim == 1 else usable)
+    k = np.where(valid, 1.0, np.nan)  # sign of each line (sign rule), NaN where not valid
+    if target is not None and not oriented:
+        k *= _align(rec.v, target.v)
+        ll = ll * _align_image(ll, target.l_left)[..., None]
+        lr = lr * _align_image(lr, target.l_right)[..., None]
+    k3 = k[..., None]
     return Observation(
-        v=np.where(valid[..., None], v, np.nan),
-        w=np.where(valid[..., None], w, np.nan),
+        v=rec.v * k3,
+        w=rec.w * k3,
         valid=valid,
         conditioning=rec.conditioning,
         l_left=ll,
