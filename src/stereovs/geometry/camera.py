@@ -39,6 +39,18 @@ def _validate_camera(name: str, K: np.ndarray, R: np.ndarray, t: np.ndarray, wid
         raise GeometryError(f"camera {name}: image size must be positive, got {width}×{height}")
 
 
+def pixels_from_homogeneous(h) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``h[:2] / h[2]`` ``(..., 2)`` (NaN where the depth ``h[2] ≤ 0``) and depths ``(...)``
+    of homogeneous image points ``(..., 3)``."""
+    z = h[..., 2]
+    px = np.empty(h.shape[:-1] + (2,))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zs = np.where(z > 0, z, np.nan)
+        np.divide(h[..., 0], zs, out=px[..., 0])
+        np.divide(h[..., 1], zs, out=px[..., 1])
+    return px, z
+
+
 @dataclass(frozen=True, eq=False)
 class Camera:
     """A calibrated pinhole camera in the rig frame.
@@ -110,14 +122,15 @@ class Camera:
 
         Points at or behind the centre (depth ≤ 0) get NaN pixels; check ``depth > 0``.
         """
+        return pixels_from_homogeneous(self.homogeneous_points(X))
+
+    def homogeneous_points(self, X) -> np.ndarray:
+        """Homogeneous image points ``h = K (R X + t)`` ``(..., 3)`` of rig-frame points: pixels
+        ``h[:2] / h[2]``, depth ``h[2]`` (one matrix product for the whole batch)."""
         X = as_array("X", X, (3,))
-        h = rows_times(X.reshape(-1, 3), self._KR_T)  # K R X: one product for the whole batch
-        z = h[:, 2] + self._Kt[2]
-        zs = np.where(z > 0, z, np.nan)
-        px = np.empty((h.shape[0], 2))
-        np.divide(h[:, 0] + self._Kt[0], zs, out=px[:, 0])
-        np.divide(h[:, 1] + self._Kt[1], zs, out=px[:, 1])
-        return px.reshape(X.shape[:-1] + (2,)), z.reshape(X.shape[:-1])
+        h = rows_times(X, self._KR_T)
+        h += self._Kt
+        return h
 
     def in_image(self, px, margin: float = 0.0) -> np.ndarray:
         """True where pixels lie inside the image (with ``margin`` pixels kept free)."""
@@ -158,8 +171,8 @@ class Camera:
 
     def plane_parts(self, l) -> tuple[np.ndarray, np.ndarray]:
         """The normal ``n = Rᵀ Kᵀ l`` ``(..., 3)`` and offset ``d = tᵀ Kᵀ l`` ``(...)`` of
-        :meth:`interpretation_plane`, without stacking them."""
-        pi = rows_times(l, self._P)
+        :meth:`interpretation_plane` (views of it)."""
+        pi = self.interpretation_plane(l)
         return pi[..., :3], pi[..., 3]
 
     def normalized_lines(self, l) -> np.ndarray:

@@ -184,10 +184,7 @@ class _SharedReference:
         self.G_C = np.einsum("ki,jl->kjil", v_ref, eye).reshape(3 * n, 9)
         self.G_A = (eye[None] - v_ref[:, :, None] * v_ref[:, None, :]).reshape(n, 9)
         self.c0 = _cross(v_ref, w_ref)
-        S = np.zeros((n, 3, 3))  # [v]×
-        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v_ref[:, 2], v_ref[:, 1], -v_ref[:, 0]
-        S = S - np.swapaxes(S, -1, -2)
-        self.G_b = np.swapaxes(S, -1, -2).reshape(3 * n, 3)
+        self.G_b = np.swapaxes(so3.skew(v_ref), -1, -2).reshape(3 * n, 3)
 
     def C(self, wv_cur):
         lead = wv_cur.shape[:-2]

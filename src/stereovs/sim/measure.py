@@ -16,6 +16,7 @@ from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
 from stereovs.geometry._vec import cross, dot, rows_times
 from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
+from stereovs.geometry.camera import pixels_from_homogeneous
 from stereovs.geometry.stereo import StereoRig
 from stereovs.sim import noise as rnd
 
@@ -80,26 +81,14 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
         H = H.reshape(B, 2, n, 2, 3)
         return H[:, 0], H[:, 1]
     X = rig_frame_segments(T_obj_rig, seg_obj)
-    out = []
-    for cam in rig.cameras:
-        h = rows_times(X, cam.P[:, :3].T)  # K R X + K t
-        h += cam.P[:, 3]
-        out.append(h)
-    return out[0], out[1]
+    return rig.left.homogeneous_points(X), rig.right.homogeneous_points(X)
 
 
 def _pixels(h, cam, stop):
     """Pixels ``(B, n, 2, 2)`` (NaN behind the camera), all in front, all inside the image."""
-    z = h[..., 2]
-    px = np.empty(h.shape[:-1] + (2,))
-    x, y = px[..., 0], px[..., 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        zs = np.where(z > 0, z, np.nan)
-        np.divide(h[..., 0], zs, out=x)
-        np.divide(h[..., 1], zs, out=y)
-    m = stop.image_margin_px
-    inside = (x >= -0.5 + m) & (x <= cam.width - 0.5 - m) & (y >= -0.5 + m) & (y <= cam.height - 0.5 - m)
+    px, z = pixels_from_homogeneous(h)
     B = h.shape[0]
+    inside = cam.in_image(px, stop.image_margin_px)
     return px, (z > stop.min_depth_m).reshape(B, -1).all(axis=1), inside.reshape(B, -1).all(axis=1)
 
 
