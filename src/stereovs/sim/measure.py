@@ -8,6 +8,7 @@ the target (the sign rule ``v·v* > 0`` of §3.1.2, unless lines are oriented).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,16 +73,27 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
         top = np.empty((B, 3, 4))
         top[:, :, :3] = np.swapaxes(R, -1, -2)
         top[:, :, 3] = -np.einsum("bji,bj->bi", R, t)
-        Xh = np.concatenate([seg_obj.reshape(2 * n, 3), np.ones((2 * n, 1))], axis=1)
-        P = np.stack([cam.P for cam in rig.cameras])  # (2, 3, 4)
-        G = np.einsum("cji,pl->ilcpj", P[:, :, :3], Xh).reshape(12, 2 * 2 * n * 3)
-        offset = np.broadcast_to(P[:, None, :, 3], (2, 2 * n, 3)).reshape(-1)  # K t of each camera
+        G, offset = _rigid_projection(rig.left.P.tobytes(), rig.right.P.tobytes(), seg_obj.tobytes(), n)
         H = rows_times(top.reshape(B, 12), G)
         H += offset
         H = H.reshape(B, 2, n, 2, 3)
         return H[:, 0], H[:, 1]
     X = rig_frame_segments(T_obj_rig, seg_obj)
     return rig.left.homogeneous_points(X), rig.right.homogeneous_points(X)
+
+
+@functools.lru_cache(maxsize=64)
+def _rigid_projection(P_left: bytes, P_right: bytes, seg: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``G (12, 2·2n·3)`` and the offsets ``K_c t_c`` of :func:`image_points_h` for the cameras'
+    ``P = K [R | t]`` and the segments ``(n, 2, 3)``, given by value (the loop asks for the same
+    rig and object at every iteration)."""
+    P = np.stack([np.frombuffer(P_left).reshape(3, 4), np.frombuffer(P_right).reshape(3, 4)])
+    Xh = np.concatenate([np.frombuffer(seg).reshape(2 * n, 3), np.ones((2 * n, 1))], axis=1)
+    G = np.einsum("cji,pl->ilcpj", P[:, :, :3], Xh).reshape(12, 2 * 2 * n * 3)
+    offset = np.broadcast_to(P[:, None, :, 3], (2, 2 * n, 3)).reshape(-1)  # K t of each camera
+    G.setflags(write=False)
+    offset.setflags(write=False)
+    return G, offset
 
 
 def _pixels(h, cam, stop):
