@@ -17,6 +17,16 @@ class TableReader:
     def fail(self, key: str, why: str):
         raise ConfigError(f"{self.source}: {key}: {why}")
 
+    def top(self, data, what: str, allowed) -> dict:
+        """The whole file's table: a dict (``what`` names the file's kind in the message) with
+        no key outside ``allowed``."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{self.source}: a {what} must be a TOML table")
+        unknown = sorted(set(data) - set(allowed))
+        if unknown:
+            self.fail(unknown[0], f"unknown key; allowed: {', '.join(sorted(allowed))}")
+        return data
+
     def table(self, data: dict, key: str, path: str | None = None, allowed=None) -> dict:
         """The sub-table ``data[key]`` (``{}`` if absent), named ``path`` (default ``key``) in
         messages; with ``allowed``, any other key is rejected."""

@@ -424,11 +424,7 @@ def _case(rd: _Reader, law: str, base_ref, data: dict, per: dict, adapt: bool, s
 def from_dict(data: dict, source: str = "<memory>", name: str = "campaign", folder: Path | None = None) -> CampaignSpec:
     """Validate a raw campaign table."""
     rd = _Reader(source)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: a campaign must be a TOML table")
-    unknown = sorted(set(data) - TOP_KEYS)
-    if unknown:
-        rd.fail(unknown[0], f"unknown key; allowed: {', '.join(sorted(TOP_KEYS))}")
+    rd.top(data, "campaign", TOP_KEYS)
     for key in ("name", "title", "description"):
         if key in data and not isinstance(data[key], str):
             rd.fail(key, f"must be a string, got {data[key]!r}")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.control.ibvs_common import IBVSLaw, finite_lines
+from stereovs.control.ibvs_common import PerCameraIBVSLaw
 from stereovs.features import line_plucker, stacking
 
 
@@ -31,32 +31,14 @@ def _oriented_interaction(v, w, s, cam) -> np.ndarray:
     return stacking.to_rig_frame(L, cam)
 
 
-class IBVSChaumette(IBVSLaw):
+class IBVSChaumette(PerCameraIBVSLaw):
     name = "ibvs-chaumette"
     summary = "stereo IBVS on the normalised image lines L = w/Δ (Chaumette's Plücker matrix): τ = −λ L̂⁺ e"
     thesis_ref = "§4.1.1 eq. 4.1, §4.2.1 (Fig. 4.2–4.3)"
     k = 3
 
-    def desired_features(self):
-        return np.stack(
-            [line_plucker.from_image_lines(l, cam) for l, cam in zip((self.target.l_left, self.target.l_right), self.rig.cameras)],
-            axis=-2,
-        )
-
-    def desired_interaction(self):
-        return np.stack(
-            [_oriented_interaction(self.target.v, self.target.w, self.s_star[:, i], cam) for i, cam in enumerate(self.rig.cameras)],
-            axis=-3,
-        )
-
-    def current_features(self, obs):
-        return np.stack(
-            [line_plucker.from_image_lines(l, cam) for l, cam in zip((obs.l_left, obs.l_right), self.rig.cameras)], axis=-2
-        )
-
-    def current_interaction(self, obs, s):
-        v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return np.stack([_oriented_interaction(v, w, s[:, :, i], cam) for i, cam in enumerate(self.rig.cameras)], axis=-3)
+    camera_features = staticmethod(line_plucker.from_image_lines)
+    camera_interaction = staticmethod(_oriented_interaction)
 
 
 LAW = IBVSChaumette

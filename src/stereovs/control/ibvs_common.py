@@ -135,3 +135,38 @@ class IBVSLaw(ControlLaw):
             V, W, task, np.linalg.norm(x[:, 3:], axis=1), np.linalg.norm(x[:, :3], axis=1), singular, self.target.n_joints
         )
         return out, state
+
+
+class PerCameraIBVSLaw(IBVSLaw):
+    """An IBVS law whose feature is computed in each camera alone from that camera's image
+    lines (``ibvs-chaumette``, ``ibvs-rho-theta``): subclasses give the feature of a camera's
+    lines and its matrix; the stacking over the two cameras is done here."""
+
+    @staticmethod
+    @abstractmethod
+    def camera_features(l_px: np.ndarray, cam) -> np.ndarray:
+        """Features ``(..., n, k)`` of the image lines ``l_px (..., n, 3)`` (pixels) of camera ``cam``."""
+
+    @staticmethod
+    @abstractmethod
+    def camera_interaction(v, w, s, cam) -> np.ndarray:
+        """Matrices ``(..., n, k, 6)`` (rig screw) of features ``s`` of ``cam`` at rig-frame lines ``(v, w)``."""
+
+    def _features(self, l_left, l_right):
+        return np.stack([self.camera_features(l, cam) for l, cam in zip((l_left, l_right), self.rig.cameras)], axis=-2)
+
+    def _interaction(self, v, w, s):
+        return np.stack([self.camera_interaction(v, w, s[..., i, :], cam) for i, cam in enumerate(self.rig.cameras)], axis=-3)
+
+    def desired_features(self):
+        return self._features(self.target.l_left, self.target.l_right)
+
+    def desired_interaction(self):
+        return self._interaction(self.target.v, self.target.w, self.s_star)
+
+    def current_features(self, obs):
+        return self._features(obs.l_left, obs.l_right)
+
+    def current_interaction(self, obs, s):
+        v, w = finite_lines(obs.v, obs.w, obs.valid)
+        return self._interaction(v, w, s)

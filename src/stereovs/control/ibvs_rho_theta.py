@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.control.ibvs_common import IBVSLaw, finite_lines
+from stereovs.control.ibvs_common import PerCameraIBVSLaw
 from stereovs.features import line_rho_theta, stacking
 
 
@@ -31,32 +31,14 @@ def _interaction(v, w, s, cam) -> np.ndarray:
     return stacking.to_rig_frame(L, cam)
 
 
-class IBVSRhoTheta(IBVSLaw):
+class IBVSRhoTheta(PerCameraIBVSLaw):
     name = "ibvs-rho-theta"
     summary = "stereo IBVS on (ρ, θ) of the normalised image lines (ViSP's line matrix): τ = −λ L̂⁺ e"
     thesis_ref = "§4.1.1 eq. 4.2, §4.2"
     k = 2
 
-    def desired_features(self):
-        return np.stack(
-            [line_rho_theta.from_image_lines(l, cam) for l, cam in zip((self.target.l_left, self.target.l_right), self.rig.cameras)],
-            axis=-2,
-        )
-
-    def desired_interaction(self):
-        return np.stack(
-            [_interaction(self.target.v, self.target.w, self.s_star[:, i], cam) for i, cam in enumerate(self.rig.cameras)],
-            axis=-3,
-        )
-
-    def current_features(self, obs):
-        return np.stack(
-            [line_rho_theta.from_image_lines(l, cam) for l, cam in zip((obs.l_left, obs.l_right), self.rig.cameras)], axis=-2
-        )
-
-    def current_interaction(self, obs, s):
-        v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return np.stack([_interaction(v, w, s[:, :, i], cam) for i, cam in enumerate(self.rig.cameras)], axis=-3)
+    camera_features = staticmethod(line_rho_theta.from_image_lines)
+    camera_interaction = staticmethod(_interaction)
 
     def feature_error(self, s, s_star):
         return line_rho_theta.error(s, s_star)

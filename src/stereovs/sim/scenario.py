@@ -359,11 +359,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     from stereovs.control import registry
 
     rd = _Reader(source)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: a scenario must be a TOML table")
-    unknown = sorted(set(data) - TOP_KEYS)
-    if unknown:
-        rd.fail(unknown[0], f"unknown key; allowed: {', '.join(sorted(TOP_KEYS))}")
+    rd.top(data, "scenario", TOP_KEYS)
     if "law" not in data:
         rd.fail("law", f"is required; one of {', '.join(registry.names())}")
     law = data["law"]
