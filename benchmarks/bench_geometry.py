@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from stereovs import StereoRig, lines
+from stereovs import StereoRig
+from stereovs.geometry import plucker as lines
 
 
 def _random_lines(n: int, seed: int = 0):

@@ -1,6 +1,6 @@
 """stereovs — stereo visual servoing from straight lines (after F. Alkhalil, 2012).
 
-Public entry points: :mod:`stereovs.lines`, :mod:`stereovs.pose`, :class:`StereoRig`,
+Public entry points: :mod:`stereovs.geometry` (Plücker lines, pose from lines), :class:`StereoRig`,
 :class:`Camera`; control laws in :mod:`stereovs.control`, the simulator in
 :mod:`stereovs.sim`, the command line in :mod:`stereovs.cli`.
 """

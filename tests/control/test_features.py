@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.errors import GeometryError
 from stereovs.features import line_plucker, line_rho_theta, line_stereo, stacking
 from stereovs.features import line_rho_theta_interaction, plane_through_line

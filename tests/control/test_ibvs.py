@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.control import registry
 from stereovs.control.base import Gains, Observation, Target
 from stereovs.control.ibvs_common import IBVSLaw

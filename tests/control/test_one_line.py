@@ -8,7 +8,7 @@ the ground-truth line, and the 6-DOF rig pose stays free along the 2 unobservabl
 import numpy as np
 import pytest
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.control import registry
 from stereovs.control.base import Gains, Observation, Target
 from stereovs.control.one_line_2r2t import OneLine2R2T

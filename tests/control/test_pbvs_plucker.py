@@ -5,7 +5,7 @@ two limits found by simulation (spurious equilibria with n = 3, stalls with n > 
 import numpy as np
 import pytest
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.control import registry
 from stereovs.control.base import Gains
 from stereovs.control.pbvs_plucker import PBVSPlucker

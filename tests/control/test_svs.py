@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.control import registry
-from stereovs.control import svs_state as svs
+from stereovs.features import svs_state as svs
 from stereovs.control.base import Gains, Observation, Target
 from stereovs.control.svs_decoupled import SVSDecoupled
 from stereovs.control.svs_sequential import SVSSequential

@@ -4,7 +4,7 @@ decoupling, noise and the singular (parallel) case."""
 import numpy as np
 import pytest
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.control import registry
 from stereovs.control.pbvs_two_lines import PBVSTwoLines, virtual_line
 from stereovs.errors import ConfigError

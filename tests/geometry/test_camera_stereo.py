@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from hypothesis import given
 
-from stereovs import Camera, StereoRig, lines
+from stereovs import Camera, StereoRig
+from stereovs.geometry import plucker as lines
 from stereovs.errors import GeometryError, ReconstructionError
 from stereovs.geometry import image_lines, so3
 from stereovs.geometry.camera import intrinsics

@@ -3,7 +3,7 @@
 import numpy as np
 from hypothesis import given
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.geometry import kinematics, se3
 from tests.geometry.strategies import vec3
 

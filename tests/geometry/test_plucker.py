@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 
-from stereovs import lines
+from stereovs.geometry import plucker as lines
 from stereovs.errors import GeometryError
 from stereovs.geometry import se3, so3
 from tests.geometry.strategies import rotvecs, vec3

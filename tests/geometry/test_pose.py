@@ -3,7 +3,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stereovs import StereoRig, lines, pose
+from stereovs import StereoRig
+from stereovs.geometry import plucker as lines, pose
 from stereovs.errors import PoseError
 from stereovs.geometry import image_lines, pose_refine, so3
 from tests.geometry.strategies import rotvecs, vec3

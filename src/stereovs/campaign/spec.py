@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from stereovs._tables import TableReader
+from stereovs.tables import TableReader
 from stereovs.errors import ConfigError
 
 TOP_KEYS = {

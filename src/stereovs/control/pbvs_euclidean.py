@@ -18,7 +18,7 @@ import numpy as np
 
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.geometry import pose, pose_refine, so3
-from stereovs.geometry._vec import norm
+from stereovs.geometry.vec import norm
 
 
 def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=None, refine: bool = False):

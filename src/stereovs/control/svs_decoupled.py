@@ -6,7 +6,7 @@ Both laws run at once from the first iteration::
     V = −λ_V H⁺ e                e   = (s_i − s*_i),    s_i = ½ ‖K_rᵀ s_Vi‖²,  H = [−u_iᵀ]  (4.17–4.19)
 
 with ``u_i = v_i × w_i`` and ``(v_i, w_i)`` from the state vectors by eq. 4.9–4.10
-(``stereovs.control.svs_state``). ``s_i = ½ d_i²`` (m²), ``d_i`` the distance of line i from
+(``stereovs.features.svs_state``). ``s_i = ½ d_i²`` (m²), ``d_i`` the distance of line i from
 the rig origin; its rate ``ṡ_i = −u_i·V`` does not involve Ω at all, and ``ṡ_Ωi`` does not
 involve V: the two laws are decoupled in continuous time. With exactly three lines ``H`` is
 square and ``ė = −λ_V e`` (the thesis's strict Lyapunov argument); with more lines ``H⁺`` is the
@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.control import svs_state as svs
+from stereovs.features import svs_state as svs
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.svs_sequential import (
     desired_state,

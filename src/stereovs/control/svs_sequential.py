@@ -1,6 +1,6 @@
 """``svs-sequential``: stereo-space servoing, rotation first, then translation (thesis §4.4, eq. 4.13–4.16).
 
-State vectors (``stereovs.control.svs_state``, eq. 4.5–4.8) from the *measured image lines*
+State vectors (``stereovs.features.svs_state``, eq. 4.5–4.8) from the *measured image lines*
 ``Observation.l_left / l_right`` and the controller's rig model; desired ones from
 ``Target.l_left / l_right``. For the n object lines::
 
@@ -64,7 +64,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from stereovs.control import svs_state as svs
+from stereovs.features import svs_state as svs
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
 from stereovs.geometry import so3

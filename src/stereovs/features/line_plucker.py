@@ -37,7 +37,7 @@ import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
-from stereovs.geometry._check import check_mode
+from stereovs.geometry.validate import check_mode
 
 EPS = 1e-12
 

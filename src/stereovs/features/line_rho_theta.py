@@ -47,7 +47,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.errors import GeometryError
-from stereovs.geometry._check import check_mode
+from stereovs.geometry.validate import check_mode
 
 CONVENTIONS = ("oriented", "positive_rho")
 

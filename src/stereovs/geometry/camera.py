@@ -14,8 +14,8 @@ import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
-from stereovs.geometry._check import as_array, check_mode
-from stereovs.geometry._vec import rows_times
+from stereovs.geometry.validate import as_array, check_mode
+from stereovs.geometry.vec import rows_times
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:

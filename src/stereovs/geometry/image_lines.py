@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereovs.errors import GeometryError
-from stereovs.geometry._check import as_array
+from stereovs.geometry.validate import as_array
 
 
 @dataclass(frozen=True)

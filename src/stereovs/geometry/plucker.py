@@ -11,7 +11,7 @@ import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
-from stereovs.geometry._check import as_array
+from stereovs.geometry.validate import as_array
 
 #: Relative tolerance under which a length, a cross product or a sine counts as zero.
 EPS = 1e-12

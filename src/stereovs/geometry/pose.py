@@ -26,13 +26,13 @@ import numpy as np
 
 from stereovs.errors import PoseError
 from stereovs.geometry import so3
-from stereovs.geometry._check import as_array
-from stereovs.geometry._vec import cross as _cross
-from stereovs.geometry._vec import det3 as _det3
-from stereovs.geometry._vec import dot as _dot
-from stereovs.geometry._vec import norm as _norm
-from stereovs.geometry._vec import rows_times
-from stereovs.geometry._vec import solve_sym3, sym_adjugate3
+from stereovs.geometry.validate import as_array
+from stereovs.geometry.vec import cross as _cross
+from stereovs.geometry.vec import det3 as _det3
+from stereovs.geometry.vec import dot as _dot
+from stereovs.geometry.vec import norm as _norm
+from stereovs.geometry.vec import rows_times
+from stereovs.geometry.vec import solve_sym3, sym_adjugate3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
@@ -168,7 +168,7 @@ class _SharedReference:
     """The sums of :func:`estimate` that are linear in the current lines, as matrix products
     over the whole batch when every run has the same reference lines ``v_ref, w_ref (n, 3)``
     (the servo case: the reference is the target). Each sum is a row of the batch times a
-    constant matrix, so one BLAS product (:func:`~stereovs.geometry._vec.rows_times`) computes it
+    constant matrix, so one BLAS product (:func:`~stereovs.geometry.vec.rows_times`) computes it
     for all runs, with the same bits for a run alone or inside a batch:
 
     * ``C = Σ w v_ref v_curᵀ``: row ``w v_cur`` (3n) times ``G_C[3k + j, 3i + j] = v_ref[k, i]``;

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.geometry import so3
-from stereovs.geometry._check import as_array
-from stereovs.geometry._vec import cross, dot, norm
+from stereovs.geometry.validate import as_array
+from stereovs.geometry.vec import cross, dot, norm
 
 
 def make(R, t) -> np.ndarray:

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.geometry._check import as_array
-from stereovs.geometry._vec import dot, norm
+from stereovs.geometry.validate import as_array
+from stereovs.geometry.vec import dot, norm
 
 
 def skew(w) -> np.ndarray:

@@ -14,8 +14,8 @@ import numpy as np
 
 from stereovs.errors import ReconstructionError
 from stereovs.geometry import so3
-from stereovs.geometry._check import check_mode
-from stereovs.geometry._vec import cross, dot, norm
+from stereovs.geometry.validate import check_mode
+from stereovs.geometry.vec import cross, dot, norm
 from stereovs.geometry.camera import Camera, intrinsics
 
 #: Default minimum sine of the angle between the two interpretation planes.

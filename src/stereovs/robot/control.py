@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereovs.errors import ConfigError, StereovsError
-from stereovs.geometry._check import as_array
+from stereovs.geometry.validate import as_array
 from stereovs.robot.dh import DHRobot, as_joint_array
 
 

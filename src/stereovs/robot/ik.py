@@ -30,7 +30,7 @@ import numpy as np
 
 from stereovs.errors import StereovsError
 from stereovs.geometry import se3
-from stereovs.geometry._check import as_array
+from stereovs.geometry.validate import as_array
 from stereovs.robot.dh import DHRobot, as_joint_array
 
 

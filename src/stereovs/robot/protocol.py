@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from stereovs.errors import StereovsError
-from stereovs.geometry._check import as_array
+from stereovs.geometry.validate import as_array
 from stereovs.robot.control import RateControlConfig, StepRecord, joint_step, rate_step
 from stereovs.robot.dh import DHRobot, as_joint_array
 

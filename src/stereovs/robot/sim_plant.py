@@ -552,9 +552,9 @@ class ViperPlant:
         }
         if not figures:
             return
-        from stereovs.sim.figures import _mpl
+        from stereovs.sim.figures import pyplot_agg
 
-        plt = _mpl()
+        plt = pyplot_agg()
         it = np.arange(q.shape[0])
         t = it * scenario.dt
         fig, axes = plt.subplots(3, 1, figsize=(10, 10), sharex=True)

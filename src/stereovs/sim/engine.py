@@ -28,7 +28,7 @@ import numpy as np
 from stereovs.control import registry
 from stereovs.control.base import Target
 from stereovs.geometry import plucker, se3, so3
-from stereovs.geometry._vec import norm as _norm
+from stereovs.geometry.vec import norm as _norm
 from stereovs.sim import noise as rnd
 from stereovs.sim.measurement import make_measurer
 from stereovs.sim.plant import make_plant

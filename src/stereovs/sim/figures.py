@@ -16,7 +16,7 @@ import numpy as np
 from stereovs.geometry import so3
 
 
-def _mpl():
+def pyplot_agg():
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -26,7 +26,7 @@ def _mpl():
 
 
 def plot_run(out: Path, sc, result, run: int = 0) -> list[Path]:
-    plt = _mpl()
+    plt = pyplot_agg()
     h = result.history
     T = h["T_obj_rig"][:, run]
     Tdc = sc.T_rig_obj_desired @ T  # T_des_cur

@@ -15,7 +15,7 @@ import numpy as np
 
 from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
-from stereovs.geometry._vec import cross, dot, rows_times
+from stereovs.geometry.vec import cross, dot, rows_times
 from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
 from stereovs.geometry.camera import pixels_from_homogeneous
 from stereovs.geometry.stereo import StereoRig

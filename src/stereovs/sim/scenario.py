@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stereovs._tables import TableReader
+from stereovs.tables import TableReader
 from stereovs.control.base import Gains
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3

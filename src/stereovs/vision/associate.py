@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from stereovs.geometry._vec import cross
+from stereovs.geometry.vec import cross
 from stereovs.vision import fit
 
 __all__ = ["match_segments", "match_stereo", "segment_overlap", "epipolar_overlap", "assign", "endpoints_3d"]

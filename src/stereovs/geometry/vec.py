@@ -39,6 +39,8 @@ def det3(M) -> np.ndarray:
 
 #: widest inner dimension given to one BLAS product by :func:`rows_times`
 ROWS_TIMES_BLOCK = 12
+#: rows are padded to a multiple of this (and at least this many) before the BLAS product
+ROWS_TIMES_ROW_MULTIPLE = 8
 
 
 def rows_times(X, M) -> np.ndarray:
@@ -47,20 +49,24 @@ def rows_times(X, M) -> np.ndarray:
     broadcast over a short last axis).
 
     A row's result must not depend on the rows around it, so that a run gives the same bits
-    alone or inside a batch. BLAS (OpenBLAS 0.3.31 measured) keeps that for an inner dimension
-    up to 15 whatever the number of rows, except that a single row goes to another kernel
-    (gemv) and that from k = 16 the accumulation changes with the number of rows. So a single
-    row is padded to two, and a wider ``k`` is cut into blocks of :data:`ROWS_TIMES_BLOCK`
-    whose products are added in a fixed order. ``tests/geometry/test_vec.py`` checks the
-    row independence on the machine that runs the tests.
+    alone or inside a batch. OpenBLAS (0.3.31 measured) does not promise that: its micro-kernels
+    work on blocks of rows and hand the rows left over to other kernels whose accumulation
+    differs — a single row on an Intel (Haswell) core, every odd row count from an inner
+    dimension of 9 on an AMD EPYC (Zen) core — and from k = 16 the accumulation changes with
+    the number of rows. So the rows are padded with zeros to a multiple of
+    :data:`ROWS_TIMES_ROW_MULTIPLE` (at least that many), and a wider ``k`` is cut into blocks
+    of :data:`ROWS_TIMES_BLOCK` whose products are added in a fixed order.
+    ``tests/geometry/test_vec.py`` checks the row independence on the machine that runs the
+    tests.
     """
     X = np.asarray(X, dtype=float)
     M = np.asarray(M, dtype=float)
     k = X.shape[-1]
     flat = X.reshape(-1, k)
     rows = flat.shape[0]
-    if rows == 1:
-        flat = np.concatenate([flat, flat])
+    pad = max(ROWS_TIMES_ROW_MULTIPLE - rows, (-rows) % ROWS_TIMES_ROW_MULTIPLE)
+    if pad:
+        flat = np.concatenate([flat, np.zeros((pad, k))])
     out = flat[:, :ROWS_TIMES_BLOCK] @ M[:ROWS_TIMES_BLOCK]
     for j in range(ROWS_TIMES_BLOCK, k, ROWS_TIMES_BLOCK):
         out += flat[:, j:j + ROWS_TIMES_BLOCK] @ M[j:j + ROWS_TIMES_BLOCK]
