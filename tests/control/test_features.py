@@ -286,7 +286,7 @@ def test_stacked_matrices_in_the_rig_frame_match_finite_differences(seg, tw, rig
     fd = _fd(lambda v, w: _stacked(kind, rig, v, w), v, w, tw, err=err)
     L = _stacked_matrix(kind, rig, v, w)
     assert L.shape == (3 * 2 * (2 if kind == "rho_theta" else 3), 6)
-    np.testing.assert_allclose(L @ tw, stacking.stack_task(fd[None])[0], atol=2e-6)
+    np.testing.assert_allclose(L @ tw, stacking.stack_task(fd[None])[0], rtol=1e-6, atol=2e-6)  # the FD truncation error grows with the value (lines near a camera centre)
 
 
 def test_stacking_without_the_twist_transformation_is_wrong():
