@@ -1,0 +1,437 @@
+"""Stereo line matching on real images: LSD segments, LBD descriptors, epipolar gates, 3D lines.
+
+:func:`detect_stereo_lines` is the one code path of ``stereovs detect``, of the tracker's
+start-up (:meth:`stereovs.vision.pipeline.StereoLineTracker.initialise`) and of the stream
+engines' re-detection. Steps, all batched over segments or candidate pairs:
+
+1. **Segments.** LSD (:func:`stereovs.vision.detect.detect`, raw images) in both images,
+   oriented with the brighter side on the positive side of ``l ∝ p0 × p1`` (polarity +1);
+   segments shorter than ``min_length_px`` (a fraction of the image diagonal by default)
+   are dropped. End points are undistorted (ideal pixels) for all the geometry.
+2. **Descriptors.** LBD binary descriptors (``cv2.line_descriptor.BinaryDescriptor``,
+   OpenCV contrib; 256 bits) of every segment, computed on the raw images from
+   ``KeyLine`` objects built from the LSD segments.
+3. **Candidate pairs** (left ``i``, right ``j``): epipolar overlap ≥ ``min_overlap``
+   (:func:`stereovs.vision.associate.epipolar_overlap`), oriented angle ≤ ``max_angle_deg``
+   (orientation carries the polarity, so a dark-to-bright edge never matches a
+   bright-to-dark one), Hamming distance ≤ ``max_hamming``, and the **disparity
+   consistency** along the common part: both ends of the epipolar overlap reconstruct in
+   front of both cameras within ``depth_range_m``.
+4. **Assignment.** Left–right check and one-to-one assignment: a pair is kept when each
+   segment is the other's best candidate (smallest Hamming distance, ties broken by the
+   geometric cost), which is the "mutual best" rule of line-based SLAM front ends.
+5. **Sub-pixel refinement** (``refine=True``): both segments of every pair are re-measured
+   by the batched gradient edge fit of :func:`stereovs.vision.track.track_lines`
+   (area estimator along the minor axis, Tukey refit); pairs lost there keep their
+   LSD lines.
+6. **Reconstruction** (:meth:`StereoRig.reconstruct`, thesis eq. 2.3–2.4) of the common
+   part: the left segment is clipped to the epipolar band of the right one, its end rays
+   meet the 3D line. **Conditioning gate** derived from the pixel noise: a line is kept
+   when its predicted relative depth standard deviation (σ = ``pixel_noise_px`` on both
+   image lines) is ≤ ``max_rel_depth_std``. A line near the baseline direction is
+   rejected by it (a line 0.05° from the epipolar lines has a 1/sin(0.05°) ≈ 1100
+   amplification of the pixel noise in disparity).
+
+Depth standard deviation per line (``depth_std_m``): first-order propagation of the pixel
+noise through the reconstruction, by perturbing the offset of each image line by σ px
+(finite difference of the end-point depths; the two images' contributions in quadrature,
+largest of the two end points). σ is the fit's own end-point uncertainty
+``2·rms/√n`` (floored at ``pixel_noise_px``/4) for refined lines, ``pixel_noise_px`` otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+
+import cv2
+import numpy as np
+
+from stereovs.errors import ConfigError, GeometryError
+from stereovs.geometry.stereo import StereoRig
+from stereovs.vision import associate, detect as det, fit
+from stereovs.vision.calibration import LensModel, StereoCalibration
+from stereovs.vision.track import TrackConfig, track_lines
+
+__all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "lbd_descriptors", "hamming_pairs",
+           "depth_std", "rig_and_lenses"]
+
+#: Default minimum segment length as a fraction of the image diagonal (≈ 18 px at 741×500).
+MIN_LENGTH_FRACTION = 0.02
+
+
+@dataclass(frozen=True)
+class StereoMatchSettings:
+    """Every knob of :func:`detect_stereo_lines` (pixels unless stated).
+
+    ``min_length_px``: shortest LSD segment kept (default :data:`MIN_LENGTH_FRACTION` of the
+    image diagonal, at least 10 px); ``lsd_scale``: LSD's internal resampling;
+    ``min_overlap``: epipolar overlap (fraction of the shorter extent); ``max_angle_deg``:
+    oriented angle between the two segments; ``max_hamming``: LBD distance (bits of 256);
+    ``depth_range_m``: accepted depths (m) in both cameras; ``pixel_noise_px``: nominal
+    standard deviation of an image line's offset; ``max_rel_depth_std``: conditioning gate
+    (relative depth standard deviation predicted from the pixel noise); ``refine``: sub-pixel
+    re-measurement; ``search_radius_px``, ``min_contrast``: its edge search and loss threshold;
+    ``max_lines``: keep the longest pairs (None: all).
+    """
+
+    min_length_px: float = 18.0
+    lsd_scale: float = det.LSD_SCALE
+    min_overlap: float = 0.5
+    max_angle_deg: float = 10.0
+    max_hamming: float = 90.0
+    depth_range_m: tuple[float, float] = (0.05, 100.0)
+    pixel_noise_px: float = 0.5
+    max_rel_depth_std: float = 0.05
+    refine: bool = True
+    search_radius_px: float = 2.0
+    min_contrast: float = 6.0
+    max_lines: int | None = None
+
+    def __post_init__(self):
+        pos = ("min_length_px", "lsd_scale", "max_angle_deg", "pixel_noise_px", "max_rel_depth_std", "search_radius_px")
+        for k in pos:
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ConfigError(f"StereoMatchSettings: {k} must be a finite number > 0, got {v!r}")
+        for k in ("min_overlap", "max_hamming", "min_contrast"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ConfigError(f"StereoMatchSettings: {k} must be a finite number ≥ 0, got {v!r}")
+        if self.min_overlap > 1:
+            raise ConfigError(f"StereoMatchSettings: min_overlap must be in [0, 1], got {self.min_overlap}")
+        lo, hi = (float(x) for x in self.depth_range_m)
+        if not (0 < lo < hi):
+            raise ConfigError(f"StereoMatchSettings: depth_range_m must be (near, far) with 0 < near < far, got {self.depth_range_m}")
+        if self.max_lines is not None and not (isinstance(self.max_lines, (int, np.integer)) and self.max_lines > 0):
+            raise ConfigError(f"StereoMatchSettings: max_lines must be a positive integer or None, got {self.max_lines!r}")
+
+    @classmethod
+    def for_image(cls, width, height, **overrides) -> "StereoMatchSettings":
+        """Defaults for a ``width × height`` image: ``min_length_px`` = 2 % of the diagonal (≥ 10 px)."""
+        if not (int(width) > 0 and int(height) > 0):
+            raise ConfigError(f"StereoMatchSettings.for_image: image size must be positive, got {width}×{height}")
+        unknown = set(overrides) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ConfigError(f"StereoMatchSettings.for_image: unknown setting(s) {sorted(unknown)}")
+        diag = float(np.hypot(width, height))
+        base = dict(min_length_px=max(10.0, MIN_LENGTH_FRACTION * diag))
+        base.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**base)
+
+
+@dataclass(frozen=True)
+class StereoLineSet:
+    """``n`` matched stereo lines (all arrays of length ``n``; rig frame, metres; ideal pixels).
+
+    ``seg_left``, ``seg_right`` ``(n, 2, 2)``: segment end points (undistorted, OpenCV pixel
+    centres; the left one clipped to the epipolar band of the right one); ``l_left``,
+    ``l_right`` ``(n, 3)`` oriented image lines (``a²+b²=1``, brighter side positive);
+    ``v``, ``w`` ``(n, 3)`` Plücker lines; ``endpoints (n, 2, 3)`` 3D segment end points;
+    ``conditioning (n,)`` (sine of the angle between the interpretation planes);
+    ``depth_std_m (n,)``; ``polarity_left``, ``polarity_right`` ``(n,)`` (+1: brighter on
+    the positive side of the line); ``descriptors_left`` ``(n, 32)`` uint8 LBD or None;
+    ``hamming (n,)`` LBD distances; ``refined (n,)`` True where the sub-pixel fit succeeded;
+    ``counts``: how many segments / candidates / matches / rejections each stage produced
+    (for diagnostics: why a pair gave no line).
+    """
+
+    seg_left: np.ndarray
+    seg_right: np.ndarray
+    l_left: np.ndarray
+    l_right: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    endpoints: np.ndarray
+    conditioning: np.ndarray
+    depth_std_m: np.ndarray
+    polarity_left: np.ndarray
+    polarity_right: np.ndarray
+    descriptors_left: np.ndarray | None
+    hamming: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    refined: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    counts: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.seg_left)
+
+    def select(self, idx) -> "StereoLineSet":
+        """Sub-set ``idx`` (mask or indices) of the lines."""
+        vals = {}
+        for f in fields(self):
+            a = getattr(self, f.name)
+            vals[f.name] = a if (a is None or f.name == "counts") else a[idx]
+        return StereoLineSet(**vals)
+
+    def hint(self) -> str:
+        """Why the set is empty (or ``""``): the first stage that produced nothing."""
+        if len(self):
+            return ""
+        c = self.counts
+        if not c.get("segments_left") or not c.get("segments_right"):
+            side = "left" if not c.get("segments_left") else "right"
+            return (f"no line segment of at least {c.get('min_length_px', 0):.0f} px in the {side} image "
+                    "(flat or very dark image? try a smaller --min-length)")
+        if not c.get("candidates"):
+            return ("no left/right segment pair passed the epipolar overlap, angle and descriptor gates "
+                    "(images swapped, unrectified calibration or wrong calibration?)")
+        if not c.get("matched"):
+            return "no candidate pair reconstructs at a depth within the accepted range in front of both cameras"
+        return (f"all {c.get('matched')} matched pair(s) rejected by their reconstruction conditioning "
+                f"(predicted relative depth error > {c.get('max_rel_depth_std', 0):.0%}: lines near the baseline direction)")
+
+
+def rig_and_lenses(calibration) -> tuple[StereoRig, tuple[LensModel, LensModel]]:
+    """``(rig, (left lens, right lens))`` of a :class:`StereoCalibration` or a bare :class:`StereoRig`."""
+    if isinstance(calibration, StereoCalibration):
+        return calibration.rig, calibration.lenses
+    if isinstance(calibration, StereoRig):
+        z = np.zeros(5)
+        return calibration, (LensModel(calibration.left.K, z), LensModel(calibration.right.K, z))
+    raise GeometryError(f"calibration must be a StereoCalibration or a StereoRig, got {type(calibration).__name__}")
+
+
+# --------------------------------------------------------------------------------------------
+# descriptors
+# --------------------------------------------------------------------------------------------
+_BD = None
+
+
+def _descriptor():
+    global _BD
+    if _BD is None:
+        _BD = cv2.line_descriptor.BinaryDescriptor.createBinaryDescriptor()
+    return _BD
+
+
+def lbd_descriptors(gray, segments) -> np.ndarray:
+    """LBD descriptors ``(N, 32)`` uint8 of segments ``(N, 2, 2)`` (pixels of ``gray``).
+
+    ``KeyLine`` objects are built from the segments (octave 0); OpenCV returns them in the
+    given order (checked by ``class_id``).
+    """
+    S = np.asarray(segments, np.float32).reshape(-1, 2, 2)
+    if len(S) == 0:
+        return np.zeros((0, 32), np.uint8)
+    kls = []
+    KeyLine = cv2.line_descriptor.KeyLine
+    length = np.linalg.norm(S[:, 1] - S[:, 0], axis=-1)
+    ang = np.arctan2(S[:, 1, 1] - S[:, 0, 1], S[:, 1, 0] - S[:, 0, 0])
+    mid = S.mean(1)
+    for i in range(len(S)):
+        k = KeyLine()
+        (x0, y0), (x1, y1) = S[i].tolist()
+        k.startPointX, k.startPointY, k.endPointX, k.endPointY = x0, y0, x1, y1
+        k.sPointInOctaveX, k.sPointInOctaveY, k.ePointInOctaveX, k.ePointInOctaveY = x0, y0, x1, y1
+        k.lineLength = float(length[i])
+        k.numOfPixels = int(length[i])
+        k.angle = float(ang[i])
+        k.octave = 0
+        k.class_id = i
+        k.pt = (float(mid[i, 0]), float(mid[i, 1]))
+        k.size = float(abs(x1 - x0) * abs(y1 - y0))
+        k.response = float(length[i] / max(gray.shape))
+        kls.append(k)
+    out_kl, desc = _descriptor().compute(np.ascontiguousarray(gray), kls)
+    ids = np.array([k.class_id for k in out_kl], int)
+    D = np.zeros((len(S), 32), np.uint8)
+    if desc is not None and len(ids):
+        D[ids] = desc
+    return D
+
+
+_POPCOUNT = np.array([bin(k).count("1") for k in range(256)], np.uint8)
+
+
+def hamming_pairs(dl, dr, i, j) -> np.ndarray:
+    """Hamming distances ``(C,)`` between descriptors ``dl[i]`` and ``dr[j]`` (byte popcount table)."""
+    i = np.asarray(i, int)
+    j = np.asarray(j, int)
+    if len(i) == 0:
+        return np.zeros(0)
+    x = np.bitwise_xor(np.asarray(dl, np.uint8)[i], np.asarray(dr, np.uint8)[j])
+    return _POPCOUNT[x].sum(-1, dtype=np.int32).astype(float)
+
+
+# --------------------------------------------------------------------------------------------
+# geometry helpers
+# --------------------------------------------------------------------------------------------
+def _clip_to_epipolar(F, seg_left, seg_right) -> np.ndarray:
+    """The part of each left segment inside the epipolar band of its right segment, ``(n, 2, 2)``."""
+    SL = np.asarray(seg_left, float)
+    SR = np.asarray(seg_right, float)
+    h = np.concatenate([SR, np.ones(SR.shape[:-1] + (1,))], -1)
+    ep = h @ F.T  # epipolar lines in the left image of the right end points: F x_r
+    p0 = SL[..., 0, :]
+    d = SL[..., 1, :] - p0
+    num = np.einsum("...kc,...c->...k", ep[..., :2], p0) + ep[..., 2]
+    den = np.einsum("...kc,...c->...k", ep[..., :2], d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -num / den
+    lo = np.clip(np.nanmin(t, -1), 0.0, 1.0)
+    hi = np.clip(np.nanmax(t, -1), 0.0, 1.0)
+    bad = ~np.isfinite(t).all(-1)
+    lo = np.where(bad, 0.0, lo)
+    hi = np.where(bad, 1.0, hi)
+    return np.stack([p0 + lo[..., None] * d, p0 + hi[..., None] * d], axis=-2)
+
+
+def depth_std(rig: StereoRig, l_left, l_right, seg_left, sigma_left, sigma_right) -> tuple[np.ndarray, np.ndarray]:
+    """``(depth_std_m, depth_m)`` ``(n,)``: first-order depth standard deviation of each 3D line.
+
+    Each image line's offset is moved by its σ (px) and the line reconstructed again; the
+    depth change of the two 3D end points (left end rays ∩ 3D line) is the sensitivity. The
+    two images' contributions add in quadrature; the larger of the two end points is
+    returned, with the mean end-point depth (left camera).
+    """
+    ll = np.asarray(l_left, float)
+    lr = np.asarray(l_right, float)
+    A = associate.ray_matrix(rig.left)
+    C = rig.left.center
+
+    def ends_depth(a, b):
+        rec = rig.reconstruct(a, b, 0.0)
+        X = associate._endpoints_3d(A, C, rec.v, rec.w, seg_left)
+        return rig.left.to_camera(X)[..., 2]
+
+    z0 = ends_depth(ll, lr)
+    dz = np.zeros_like(z0)
+    for k, s in ((0, sigma_left), (1, sigma_right)):
+        s = np.broadcast_to(np.asarray(s, float), ll.shape[:1])
+        e = np.zeros_like(ll)
+        e[:, 2] = 1e-3
+        z1 = ends_depth(ll + e, lr) if k == 0 else ends_depth(ll, lr + e)
+        dz = dz + ((z1 - z0) / 1e-3 * s[:, None]) ** 2
+    std = np.sqrt(dz).max(-1)
+    return np.where(np.isfinite(std), std, np.inf), z0.mean(-1)
+
+
+# --------------------------------------------------------------------------------------------
+# the matcher
+# --------------------------------------------------------------------------------------------
+def _segments(gray, lens: LensModel, s: StereoMatchSettings):
+    d = det.detect(gray, "lsd", min_length=s.min_length_px, refine=False, lsd_scale=s.lsd_scale)
+    raw = d.endpoints
+    ideal = lens.undistort(raw) if not lens.is_identity else raw
+    return raw, ideal
+
+
+def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
+    """Candidate pairs ``(i, j, hamming, geometric cost)`` passing every gate."""
+    ov = associate.epipolar_overlap(F, SL, SR)
+    ul = SL[:, 1] - SL[:, 0]
+    ur = SR[:, 1] - SR[:, 0]
+    ul = ul / np.linalg.norm(ul, axis=-1, keepdims=True)
+    ur = ur / np.linalg.norm(ur, axis=-1, keepdims=True)
+    cos = ul @ ur.T
+    gate = (ov >= s.min_overlap) & (cos >= np.cos(np.radians(s.max_angle_deg)))
+    i, j = np.nonzero(gate)
+    if len(i) == 0:
+        return i, j, np.zeros(0), np.zeros(0)
+    ham = hamming_pairs(DL, DR, i, j)
+    keep = ham <= s.max_hamming
+    i, j, ham = i[keep], j[keep], ham[keep]
+    # disparity consistency: both ends of the common part in front of both cameras, in range
+    ll = fit.line_through(SL[i, 0], SL[i, 1])
+    lr = fit.line_through(SR[j, 0], SR[j, 1])
+    rec = rig.reconstruct(ll, lr, 0.0)
+    common = _clip_to_epipolar(F, SL[i], SR[j])
+    X = associate.endpoints_3d(rig, rec.v, rec.w, common)
+    ok = rec.valid
+    for cam in rig.cameras:
+        z = cam.to_camera(X)[..., 2]
+        ok &= np.all((z >= s.depth_range_m[0]) & (z <= s.depth_range_m[1]), axis=-1)
+    ang = np.degrees(np.arccos(np.clip(cos[i, j], -1, 1)))
+    geo = (1.0 - ov[i, j]) + ang / s.max_angle_deg
+    return i[ok], j[ok], ham[ok], geo[ok]
+
+
+def mutual_best(i, j, cost, nL, nR) -> np.ndarray:
+    """Mask of the pairs ``(i, j)`` that are each other's smallest ``cost`` (ties: first)."""
+    if len(i) == 0:
+        return np.zeros(0, bool)
+    order = np.lexsort((cost,))
+    best_l = np.full(nL, -1)
+    best_r = np.full(nR, -1)
+    # first occurrence in cost order = best
+    oi = order[::-1]
+    best_l[i[oi]] = oi
+    best_r[j[oi]] = oi
+    k = np.arange(len(i))
+    return (best_l[i] == k) & (best_r[j] == k)
+
+
+def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None = None) -> StereoLineSet:
+    """Detect, match, refine and reconstruct the straight lines of a stereo pair (see the module doc).
+
+    ``calib``: :class:`StereoCalibration` (or :class:`StereoRig`); ``left``, ``right``: raw
+    images (uint8/uint16, grey or BGR) of the calibration's size; ``settings``: default
+    :meth:`StereoMatchSettings.for_image` of the image size.
+    """
+    rig, lenses = rig_and_lenses(calib)
+    gl, gr = det.to_gray(left), det.to_gray(right)
+    W, H = rig.left.width, rig.left.height
+    for name, g in (("left", gl), ("right", gr)):
+        if g.shape != (H, W):
+            raise GeometryError(f"detect_stereo_lines: the {name} image is {g.shape[1]}×{g.shape[0]} but the calibration is for {W}×{H}")
+    s = settings or StereoMatchSettings.for_image(W, H)
+    rawL, SL = _segments(gl, lenses[0], s)
+    rawR, SR = _segments(gr, lenses[1], s)
+    counts = dict(segments_left=len(SL), segments_right=len(SR), min_length_px=s.min_length_px,
+                  max_rel_depth_std=s.max_rel_depth_std)
+    DL, DR = lbd_descriptors(gl, rawL), lbd_descriptors(gr, rawR)
+    F = rig.fundamental_matrix()
+    if len(SL) and len(SR):
+        i, j, ham, geo = _candidates(rig, F, SL, SR, DL, DR, s)
+    else:
+        i = j = np.zeros(0, int)
+        ham = geo = np.zeros(0)
+    counts["candidates"] = len(i)
+    keep = mutual_best(i, j, ham + 1e-3 * geo, len(SL), len(SR))
+    i, j, ham = i[keep], j[keep], ham[keep]
+    counts["matched"] = len(i)
+    segL, segR = SL[i], SR[j]
+    n = len(i)
+    sig_l = np.full(n, s.pixel_noise_px)
+    sig_r = np.full(n, s.pixel_noise_px)
+    refined = np.zeros(n, bool)
+    if s.refine and n:
+        segL, segR, sig_l, sig_r, refined = _refine(gl, gr, lenses, rawL[i], rawR[j], segL, segR, s)
+    ll = fit.line_through(segL[:, 0], segL[:, 1]).reshape(-1, 3)
+    lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
+    common = _clip_to_epipolar(F, segL, segR)
+    std, z = depth_std(rig, ll, lr, common, sig_l, sig_r)
+    gate_std, _ = depth_std(rig, ll, lr, common, s.pixel_noise_px, s.pixel_noise_px)
+    rec = rig.reconstruct(ll, lr, 0.0)
+    ok = rec.valid & np.isfinite(z) & (gate_std <= s.max_rel_depth_std * np.abs(z))
+    counts["ill_conditioned"] = int(np.count_nonzero(~ok))
+    X = associate.endpoints_3d(rig, rec.v, rec.w, common)
+    order = np.flatnonzero(ok)
+    order = order[np.argsort(-np.linalg.norm(common[order, 1] - common[order, 0], axis=-1), kind="stable")]
+    if s.max_lines:
+        order = order[: s.max_lines]
+    out = StereoLineSet(
+        seg_left=common, seg_right=segR, l_left=ll, l_right=lr, v=rec.v, w=rec.w, endpoints=X,
+        conditioning=rec.conditioning, depth_std_m=std, polarity_left=np.ones(n), polarity_right=np.ones(n),
+        descriptors_left=DL[i], hamming=ham, refined=refined, counts=counts,
+    )
+    return out.select(order)
+
+
+def _refine(gl, gr, lenses, rawL, rawR, segL, segR, s: StereoMatchSettings):
+    """Sub-pixel re-measurement of both segments of each pair (one batched tracker call)."""
+    n = len(segL)
+    cfg = TrackConfig(search_radius=s.search_radius_px, min_contrast=s.min_contrast, min_length=0.5 * s.min_length_px,
+                      min_inliers=max(5, int(0.25 * s.min_length_px)), extend=0.0)
+    und = [None if l.is_identity else l.undistort for l in lenses]
+    distorted = any(u is not None for u in und)
+    m = track_lines([gl, gr], np.concatenate([rawL, rawR]), np.ones(2 * n), np.repeat([0, 1], n), cfg,
+                    undistort=und if distorted else None, fit_segments=np.concatenate([segL, segR]))
+    lost = m.lost[:n] | m.lost[n:]
+    good = ~lost
+    sig = 2.0 * np.maximum(m.rms, 0.25 * s.pixel_noise_px) / np.sqrt(np.maximum(m.n_inliers, 1))
+    sig = np.maximum(sig, 0.05)
+    newL = np.where(good[:, None, None], m.segments[:n], segL)
+    newR = np.where(good[:, None, None], m.segments[n:], segR)
+    sl = np.where(good, sig[:n], s.pixel_noise_px)
+    sr = np.where(good, sig[n:], s.pixel_noise_px)
+    return newL, newR, sl, sr, good
