@@ -46,7 +46,9 @@ def test_integer_types_and_bounds():
     assert rd.integer({"n": 5}, "n") == 5
     assert rd.integer({"n": 1e3}, "n") == 1000 and isinstance(rd.integer({"n": 1e3}, "n"), int)
     refused(rd.integer, {"n": 2.5}, "n", match=r"must be an integer \(got 2.5\)")
-    refused(rd.integer, {"n": False}, "n", match="must be an integer")
+    refused(rd.integer, {"n": False}, "n", match=r"must be a number \(an integer\) \(got False\)")
+    refused(rd.integer, {"n": "5"}, "n", match=r"must be a number \(an integer\)")
+    refused(rd.integer, {"n": 0}, "n", min=0, min_open=True, match=r"must be > 0 \(got 0\)")
     refused(rd.integer, {"n": math.inf}, "n", match="must be an integer")
     refused(rd.integer, {"n": 10 ** 12}, "n", max=10 ** 6, match=r"must be ≤ 1e\+06 \(got 1000000000000\)")
     refused(rd.integer, {"n": 0}, "n", min=1, match=r"must be ≥ 1 \(got 0\)")

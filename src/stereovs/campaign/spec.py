@@ -37,7 +37,6 @@ import copy
 import fnmatch
 import hashlib
 import json
-import tomllib
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -46,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from stereovs.tables import TableReader
+from stereovs.tables import TableReader, read_toml
 from stereovs.errors import ConfigError
 
 TOP_KEYS = {
@@ -190,21 +189,17 @@ def read_raw(name_or_path: str | Path | None) -> tuple[dict, str, str, Path | No
     s = str(name_or_path)
     path = Path(s)
     if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
+        if not path.exists():
             raise ConfigError(f"{s}: campaign file not found")
-        text, source, name, folder = path.read_text(encoding="utf-8"), str(path), path.stem, path.parent
+        source, name, folder, res = str(path), path.stem, path.parent, path
     else:
         res = builtin_dir() / f"{s}.toml"
         if not res.is_file():
             raise ConfigError(
                 f"{s!r} is neither a file nor a built-in campaign; built-ins: {', '.join(builtin_names()) or 'none'}"
             )
-        text, source, name, folder = res.read_text(encoding="utf-8"), f"<builtin campaign {s}>", s, None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    return data, source, name, folder
+        source, name, folder = f"<builtin campaign {s}>", s, None
+    return read_toml(res, source), source, name, folder
 
 
 def load(name_or_path: str | Path | None = None, overrides: list[str] | None = None) -> CampaignSpec:
@@ -217,78 +212,48 @@ def load(name_or_path: str | Path | None = None, overrides: list[str] | None = N
     return from_dict(data, source=source, name=str(data.get("name", name)), folder=folder)
 
 
-class _Reader(TableReader):
-    """Typed access to a campaign's TOML tables (``fail`` and ``table`` from :class:`TableReader`)."""
+#: upper bounds of the values that size memory or time (a clear error, not a memory error)
+MAX_RUNS = 1_000_000
+MAX_CHUNK_RUNS = 100_000
+MAX_BINS = 1_000
+MAX_ATTEMPTS = 1_000_000
 
-    def integer(self, table, key, path, default, minimum):
-        val = table.get(key, default)
-        if isinstance(val, bool) or not isinstance(val, int):
-            self.fail(path, f"must be an integer, got {val!r}")
-        if val < minimum:
-            self.fail(path, f"must be ≥ {minimum}, got {val!r}")
-        return int(val)
 
-    def number(self, table, key, path, default, *, lo=None, hi=None, lo_open=False, hi_open=False):
-        val = table.get(key, default)
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-            self.fail(path, f"must be a finite number, got {val!r}")
-        if lo is not None and (val <= lo if lo_open else val < lo):
-            self.fail(path, f"must be {'>' if lo_open else '≥'} {lo}, got {val!r}")
-        if hi is not None and (val >= hi if hi_open else val > hi):
-            self.fail(path, f"must be {'<' if hi_open else '≤'} {hi}, got {val!r}")
-        return float(val)
-
-    def numbers(self, table, key, path, default, n):
-        val = table.get(key, default)
-        if (not isinstance(val, (list, tuple)) or len(val) != n
-                or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x) for x in val)):
-            self.fail(path, f"must be a list of {n} finite numbers, got {val!r}")
-        return tuple(float(x) for x in val)
-
-    def choice(self, table, key, path, default, choices):
-        val = table.get(key, default)
-        if val not in choices:
-            self.fail(path, f"must be one of {', '.join(map(repr, choices))}, got {val!r}")
+def _mode_or_vector(rd: TableReader, table, key, path, default, modes, *, nonzero=False):
+    val = table.get(key, default)
+    if isinstance(val, str):
+        if val not in modes:
+            rd.fail(path, f"must be one of {', '.join(map(repr, modes))} or a list [x, y, z]", val)
         return val
-
-    def mode_or_vector(self, table, key, path, default, modes, *, nonzero=False):
-        val = table.get(key, default)
-        if isinstance(val, str):
-            if val not in modes:
-                self.fail(path, f"must be one of {', '.join(map(repr, modes))} or a list [x, y, z], got {val!r}")
-            return val
-        vec = self.numbers(table, key, path, default, 3)
-        if nonzero and np.linalg.norm(vec) < 1e-12:
-            self.fail(path, f"must be a non-zero vector, got {val!r}")
-        return vec
+    return rd.vector(table, key, path, default, n=3, nonzero=nonzero, min=-1e3, max=1e3)
 
 
-def _range(rd: _Reader, table, key, path, default, lo, hi=None):
-    a, b = rd.numbers(table, key, path, default, 2)
+def _range(rd: TableReader, table, key, path, default, lo, hi=None):
+    a, b = rd.vector(table, key, path, default, n=2)
     if not (lo <= a <= b) or (hi is not None and b >= hi):
         top = f" and below {hi}" if hi is not None else ""
-        rd.fail(path, f"must be [min, max] with {lo} ≤ min ≤ max{top}, got {[a, b]}")
+        rd.fail(path, f"must be [min, max] with {lo} ≤ min ≤ max{top}", [a, b])
     return (a, b)
 
 
-def _start(rd: _Reader, data) -> StartSpec:
+def _start(rd: TableReader, data) -> StartSpec:
     st = rd.table(data, "start", allowed=START_KEYS)
     d = StartSpec()
-    weights = rd.numbers(st, "translation_weights", "start.translation_weights", list(d.translation_weights), 3)
+    weights = rd.vector(st, "translation_weights", "start.translation_weights", list(d.translation_weights), n=3, max=1e6)
     if min(weights) < 0 or max(weights) <= 0:
-        rd.fail("start.translation_weights", f"must be three numbers ≥ 0, not all zero, got {list(weights)}")
+        rd.fail("start.translation_weights", "must be three numbers ≥ 0, not all zero", list(weights))
     return StartSpec(
         rotation_deg=_range(rd, st, "rotation_deg", "start.rotation_deg", list(d.rotation_deg), 0.0, 180.0),
         angle_distribution=rd.choice(st, "angle_distribution", "start.angle_distribution", d.angle_distribution, ANGLE_DISTRIBUTIONS),
-        axis=rd.mode_or_vector(st, "axis", "start.axis", d.axis, AXIS_MODES, nonzero=True),
-        rotation_center=rd.mode_or_vector(st, "rotation_center", "start.rotation_center", d.rotation_center, CENTER_MODES),
-        translation_m=_range(rd, st, "translation_m", "start.translation_m", list(d.translation_m), 0.0),
+        axis=_mode_or_vector(rd, st, "axis", "start.axis", d.axis, AXIS_MODES, nonzero=True),
+        rotation_center=_mode_or_vector(rd, st, "rotation_center", "start.rotation_center", d.rotation_center, CENTER_MODES),
+        translation_m=_range(rd, st, "translation_m", "start.translation_m", list(d.translation_m), 0.0, 1e3),
         translation_distribution=rd.choice(st, "translation_distribution", "start.translation_distribution",
                                            d.translation_distribution, TRANSLATION_DISTRIBUTIONS),
         translation_weights=weights,
-        min_conditioning=rd.number(st, "min_conditioning", "start.min_conditioning", d.min_conditioning, lo=0.0, hi=1.0,
-                                   lo_open=True, hi_open=True),
-        max_attempts=rd.integer(st, "max_attempts", "start.max_attempts", d.max_attempts, 1),
+        min_conditioning=rd.number(st, "min_conditioning", "start.min_conditioning", d.min_conditioning, min=0.0, max=1.0,
+                                   min_open=True, max_open=True),
+        max_attempts=rd.integer(st, "max_attempts", "start.max_attempts", d.max_attempts, min=1, max=MAX_ATTEMPTS),
     )
 
 
@@ -302,7 +267,7 @@ def _deep_merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def _scenario_raw(rd: _Reader, ref, path: str, folder: Path | None) -> tuple[dict, str]:
+def _scenario_raw(rd: TableReader, ref, path: str, folder: Path | None) -> tuple[dict, str]:
     """Raw table of a base scenario (built-in name, or path relative to the campaign file)."""
     from stereovs.sim import scenario
 
@@ -312,7 +277,7 @@ def _scenario_raw(rd: _Reader, ref, path: str, folder: Path | None) -> tuple[dic
     candidates = ([folder / p] if folder is not None and not p.is_absolute() else []) + [p]
     for c in candidates:
         if c.is_file():
-            text, src = c.read_text(encoding="utf-8"), str(c)
+            src = str(c)
             break
     else:
         if p.suffix == ".toml":
@@ -320,14 +285,14 @@ def _scenario_raw(rd: _Reader, ref, path: str, folder: Path | None) -> tuple[dic
         res = scenario.builtin_dir() / f"{ref}.toml"
         if not res.is_file():
             rd.fail(path, f"{ref!r} is neither a file nor a built-in scenario; built-ins: {', '.join(scenario.builtin_names())}")
-        text, src = res.read_text(encoding="utf-8"), f"<builtin {ref}>"
+        c, src = res, f"<builtin {ref}>"
     try:
-        return tomllib.loads(text), src
-    except tomllib.TOMLDecodeError as exc:
-        rd.fail(path, f"scenario {src} is not valid TOML: {exc}")
+        return read_toml(c, src), src
+    except ConfigError as exc:
+        rd.fail(path, f"scenario {exc}")
 
 
-def _resolve_laws(rd: _Reader, value) -> tuple[list[str], set[str]]:
+def _resolve_laws(rd: TableReader, value) -> tuple[list[str], set[str]]:
     """Expanded law names (registry order) and the subset named explicitly (not by a pattern)."""
     from stereovs.control import registry
 
@@ -366,7 +331,7 @@ def _rotation_center(raw: dict, start: StartSpec) -> tuple[float, float, float]:
     return tuple(float(x) for x in c)
 
 
-def _case(rd: _Reader, law: str, base_ref, data: dict, per: dict, adapt: bool, seed: int, name: str,
+def _case(rd: TableReader, law: str, base_ref, data: dict, per: dict, adapt: bool, seed: int, name: str,
           start: StartSpec, folder: Path | None) -> tuple[LawCase | None, str]:
     """Build and validate the case of one law; ``(None, reason)`` when the law cannot run here."""
     from stereovs.control import registry
@@ -423,21 +388,18 @@ def _case(rd: _Reader, law: str, base_ref, data: dict, per: dict, adapt: bool, s
 
 def from_dict(data: dict, source: str = "<memory>", name: str = "campaign", folder: Path | None = None) -> CampaignSpec:
     """Validate a raw campaign table."""
-    rd = _Reader(source)
+    rd = TableReader(source)
     rd.top(data, "campaign", TOP_KEYS)
     for key in ("name", "title", "description"):
-        if key in data and not isinstance(data[key], str):
-            rd.fail(key, f"must be a string, got {data[key]!r}")
-    name = str(data.get("name", name))
+        rd.string(data, key, default="")
+    name = rd.string(data, "name", default=str(name), max_length=200)
     if not name or any(ch in name for ch in "/\\"):
-        rd.fail("name", f"must be a non-empty name without slashes, got {name!r}")
-    runs = rd.integer(data, "runs", "runs", 100, 1)
-    seed = rd.integer(data, "seed", "seed", 0, 0)
-    chunk_runs = rd.integer(data, "chunk_runs", "chunk_runs", 1000, 1)
-    bins = rd.integer(data, "bins", "bins", 6, 1)
-    adapt = data.get("adapt_lines", True)
-    if not isinstance(adapt, bool):
-        rd.fail("adapt_lines", f"must be true or false, got {adapt!r}")
+        rd.fail("name", "must be a non-empty name without slashes", name)
+    runs = rd.integer(data, "runs", default=100, min=1, max=MAX_RUNS)
+    seed = rd.integer(data, "seed", default=0, min=0, max=2 ** 63 - 1)
+    chunk_runs = rd.integer(data, "chunk_runs", default=1000, min=1, max=MAX_CHUNK_RUNS)
+    bins = rd.integer(data, "bins", default=6, min=1, max=MAX_BINS)
+    adapt = rd.boolean(data, "adapt_lines", default=True)
     start = _start(rd, data)
     laws, explicit = _resolve_laws(rd, data.get("laws", ["pbvs-euclidean"]))
     per_all = rd.table(data, "per_law", "per_law")
@@ -472,9 +434,10 @@ def with_values(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
     """A copy with ``runs``, ``chunk_runs`` or ``bins`` changed (validated)."""
     from dataclasses import replace
 
+    rd = TableReader(spec.source)
+    top = {"runs": MAX_RUNS, "chunk_runs": MAX_CHUNK_RUNS, "bins": MAX_BINS}
     for key, val in changes.items():
-        if key not in ("runs", "chunk_runs", "bins"):
-            raise ConfigError(f"{spec.source}: {key}: cannot be changed after loading")
-        if isinstance(val, bool) or not isinstance(val, int) or val < 1:
-            raise ConfigError(f"{spec.source}: {key}: must be an integer ≥ 1, got {val!r}")
+        if key not in top:
+            rd.fail(key, "cannot be changed after loading")
+        changes[key] = rd.integer(changes, key, min=1, max=top[key])
     return replace(spec, **changes)

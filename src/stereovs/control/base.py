@@ -18,6 +18,7 @@ current rig frame (m per unit time, rad per unit time; the unit of time is the i
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Mapping
@@ -122,12 +123,46 @@ class LawOutput:
 
 @dataclass(frozen=True)
 class OptionSpec:
-    """A law option: its type, default value, allowed values (or None) and documentation."""
+    """A law option: its type, default value, documentation and allowed values — ``choices``
+    for strings, ``[min, max]`` for numbers (open ends with ``min_open``/``max_open``).
+
+    Numbers are always finite; without explicit bounds a number option is a tolerance or a
+    count: ``0 ≤ value ≤ 1e6`` (:data:`OPTION_NUMBER_MAX`).
+    """
 
     type: type
     default: Any
     doc: str
     choices: tuple | None = None
+    min: float | None = 0.0
+    max: float | None = None
+    min_open: bool = False
+    max_open: bool = False
+
+
+#: upper bound of a number option without its own ``max``
+OPTION_NUMBER_MAX = 1e6
+
+
+def _option_problem(spec: OptionSpec, val) -> str | None:
+    """Why ``val`` is not a valid value of the option (None when it is)."""
+    if not isinstance(val, spec.type) or (spec.type is not bool and isinstance(val, bool)):
+        return f"must be {spec.type.__name__}"
+    if spec.choices is not None and val not in spec.choices:
+        return f"must be one of {spec.choices}"
+    if spec.type in (int, float):
+        try:
+            finite = math.isfinite(val)
+        except OverflowError:
+            finite = False
+        if not finite:
+            return "must be a finite number"
+        hi = OPTION_NUMBER_MAX if spec.max is None else spec.max
+        if spec.min is not None and (val <= spec.min if spec.min_open else val < spec.min):
+            return f"must be {'>' if spec.min_open else '≥'} {spec.min:g}"
+        if val >= hi if spec.max_open else val > hi:
+            return f"must be {'<' if spec.max_open else '≤'} {hi:g}"
+    return None
 
 
 class ControlLaw(ABC):
@@ -179,12 +214,10 @@ class ControlLaw(ABC):
             val = given.get(key, spec.default)
             if spec.type is float and isinstance(val, int) and not isinstance(val, bool):
                 val = float(val)
-            if not isinstance(val, spec.type) or (spec.type is not bool and isinstance(val, bool)):
-                raise ConfigError(
-                    f"law {cls.name!r}: option {key!r} must be {spec.type.__name__}, got {val!r}"
-                )
-            if spec.choices is not None and val not in spec.choices:
-                raise ConfigError(f"law {cls.name!r}: option {key!r} must be one of {spec.choices}, got {val!r}")
+            why = _option_problem(spec, val)
+            if why is not None:
+                shown = repr(val) if len(repr(val)) <= 80 else repr(val)[:75] + " …"
+                raise ConfigError(f"law {cls.name!r}: option {key!r} {why}, got {shown}")
             out[key] = val
         return out
 

@@ -29,14 +29,13 @@ Every error names the file, the key and the reason (:class:`~stereovs.errors.Con
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from stereovs.tables import TableReader
+from stereovs.tables import TableReader, parse_toml, read_toml
 from stereovs.control.base import Gains
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
@@ -202,8 +201,8 @@ def builtin_names() -> list[str]:
 
 def _parse_value(text: str):
     try:
-        return tomllib.loads(f"x = {text}")["x"]
-    except tomllib.TOMLDecodeError:
+        return parse_toml(f"x = {text}", "--set")["x"]
+    except ConfigError:
         return text
 
 
@@ -214,6 +213,8 @@ def apply_overrides(data: dict, overrides: list[str] | None, source: str) -> dic
             raise ConfigError(f"{source}: --set {item!r}: expected key=value")
         key, text = item.split("=", 1)
         parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError(f"{source}: --set {key.strip()!r}: empty key part")
         node = data
         for p in parts[:-1]:
             node = node.setdefault(p, {})
@@ -228,85 +229,55 @@ def load(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenar
     s = str(name_or_path)
     path = Path(s)
     if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
+        if not path.exists():
             raise ConfigError(f"{s}: scenario file not found")
-        text = path.read_text(encoding="utf-8")
         source, name = str(path), path.stem
+        data = read_toml(path, source)
     else:
         res = builtin_dir() / f"{s}.toml"
         if not res.is_file():
             raise ConfigError(
                 f"{s!r} is neither a file nor a built-in scenario; built-ins: {', '.join(builtin_names())}"
             )
-        text, source, name = res.read_text(encoding="utf-8"), f"<builtin {s}>", s
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+        source, name = f"<builtin {s}>", s
+        data = read_toml(res, source)
     data = apply_overrides(data, overrides, source)
     return from_dict(data, source=source, name=data.get("name", name))
 
 
-class _Reader(TableReader):
-    """Typed access to a scenario's TOML tables with messages naming the file and the key."""
-
-    def number(self, table, key, path, default=None, *, positive=False, nonneg=False, integer=False):
-        if key not in table:
-            if default is None:
-                self.fail(path, "is required")
-            return default
-        val = table[key]
-        if isinstance(val, bool) or not isinstance(val, (int, float)):
-            self.fail(path, f"must be a number, got {val!r}")
-        if integer and not isinstance(val, int):
-            self.fail(path, f"must be an integer, got {val!r}")
-        if not np.isfinite(val):
-            self.fail(path, f"must be finite, got {val!r}")
-        if positive and not val > 0:
-            self.fail(path, f"must be > 0, got {val!r}")
-        if nonneg and not val >= 0:
-            self.fail(path, f"must be ≥ 0, got {val!r}")
-        return val
-
-    def vector(self, table, key, path, n, default=None):
-        if key not in table:
-            if default is None:
-                self.fail(path, "is required")
-            return np.asarray(default, float)
-        val = table[key]
-        try:
-            arr = np.asarray(val, dtype=float)
-        except (TypeError, ValueError):
-            self.fail(path, f"must be a list of {n} numbers, got {val!r}")
-        if arr.shape != (n,) or any(isinstance(x, bool) for x in np.ravel(val)):
-            self.fail(path, f"must be a list of {n} numbers, got {val!r}")
-        if not np.all(np.isfinite(arr)):
-            self.fail(path, f"must be finite, got {val!r}")
-        return arr
+#: upper bounds of the values that size memory or time (a clear error instead of a memory error)
+MAX_ITERATIONS = 1_000_000
+MAX_POINTS_PER_LINE = 10_000
+MAX_SETTLE_WINDOW = 100_000
+MAX_LINES = 1_000
+MAX_IMAGE_SIDE_PX = 20_000
+#: upper bounds of the time step and the gains: a step dt·λ above 1e6 has no meaning
+MAX_DT = 1e3
+MAX_GAIN = 1e3
 
 
-def _pose(rd: _Reader, data, key) -> np.ndarray:
+def _pose(rd: TableReader, data, key) -> np.ndarray:
     tab = rd.table(data, key, allowed=SECTION_KEYS[key])
     if not tab:
         rd.fail(key, "the table is required (translation and rotation of the object in the rig frame)")
-    t = rd.vector(tab, "translation", f"{key}.translation", 3)
-    r = rd.vector(tab, "rotation", f"{key}.rotation", 3, default=[0, 0, 0])
+    t = np.asarray(rd.vector(tab, "translation", f"{key}.translation", n=3, min=-1e3, max=1e3))
+    r = np.asarray(rd.vector(tab, "rotation", f"{key}.rotation", [0, 0, 0], n=3))
     if np.linalg.norm(r) >= 180.0:
         rd.fail(f"{key}.rotation", f"the rotation angle must be below 180°, got {np.linalg.norm(r):.1f}°")
     return se3.make(so3.from_rotvec_deg(r), t)
 
 
-def _rig(rd: _Reader, data) -> StereoRig:
+def _rig(rd: TableReader, data) -> StereoRig:
     tab = rd.table(data, "rig", allowed=SECTION_KEYS["rig"])
     preset = tab.get("preset", "thesis")
     if preset != "thesis":
-        rd.fail("rig.preset", f"unknown preset {preset!r}; available: 'thesis'")
-    f = rd.number(tab, "focal_px", "rig.focal_px", 1200.0, positive=True)
-    cx, cy = rd.vector(tab, "principal_point_px", "rig.principal_point_px", 2, [300.0, 200.0])
-    wh = rd.vector(tab, "image_size", "rig.image_size", 2, [600, 400])
-    if np.any(wh <= 0) or np.any(wh != np.round(wh)):
-        rd.fail("rig.image_size", f"must be two positive integers [width, height], got {wh.tolist()}")
-    b = rd.number(tab, "baseline_m", "rig.baseline_m", 0.2, positive=True)
+        rd.fail("rig.preset", "unknown preset; available: 'thesis'", preset)
+    f = rd.number(tab, "focal_px", "rig.focal_px", 1200.0, min=0.0, min_open=True, max=1e6)
+    cx, cy = rd.vector(tab, "principal_point_px", "rig.principal_point_px", [300.0, 200.0], n=2, min=-1e6, max=1e6)
+    wh = np.asarray(rd.vector(tab, "image_size", "rig.image_size", [600, 400], n=2))
+    if np.any(wh <= 0) or np.any(wh != np.round(wh)) or np.any(wh > MAX_IMAGE_SIDE_PX):
+        rd.fail("rig.image_size", f"must be two integers [width, height] in 1..{MAX_IMAGE_SIDE_PX}", tab["image_size"])
+    b = rd.number(tab, "baseline_m", "rig.baseline_m", 0.2, min=0.0, min_open=True, max=100.0)
     K = intrinsics(f, f, cx, cy)
     W, H = int(wh[0]), int(wh[1])
     return StereoRig(
@@ -315,18 +286,14 @@ def _rig(rd: _Reader, data) -> StereoRig:
     )
 
 
-def _object(rd: _Reader, data) -> ObjectModel:
+def _object(rd: TableReader, data) -> ObjectModel:
     obj = rd.table(data, "object", allowed=SECTION_KEYS["object"])
     if "lines" not in obj:
         rd.fail("object.lines", "is required: a list of segments [[x, y, z], [x, y, z]] in metres")
-    try:
-        seg = np.asarray(obj["lines"], dtype=float)
-    except (TypeError, ValueError):
-        rd.fail("object.lines", "must be a list of segments [[x, y, z], [x, y, z]] of numbers")
-    if seg.ndim != 3 or seg.shape[1:] != (2, 3) or seg.shape[0] == 0:
-        rd.fail("object.lines", f"must be a list of segments [[x, y, z], [x, y, z]], got shape {seg.shape}")
-    if not np.all(np.isfinite(seg)):
-        rd.fail("object.lines", "contains non-finite coordinates")
+    seg = rd.array(obj, "lines", "object.lines", shape=(None, 2, 3), max_size=6 * MAX_LINES,
+                   what="must be a list of segments [[x, y, z], [x, y, z]] of finite numbers (metres)")
+    if np.any(np.abs(seg) > 1e3):
+        rd.fail("object.lines", "coordinates must be within ±1000 m", obj["lines"])
     lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1)
     if np.any(lengths < 1e-6):
         i = int(np.argmin(lengths))
@@ -341,13 +308,18 @@ def _object(rd: _Reader, data) -> ObjectModel:
     for i, j in enumerate(joints_raw):
         if not isinstance(j, dict) or set(j) - {"point", "axis"}:
             rd.fail(f"articulated.joints[{i}]", "must be a table with keys point and axis")
-        joints.append(
-            Joint(rd.vector(j, "point", f"articulated.joints[{i}].point", 3), rd.vector(j, "axis", f"articulated.joints[{i}].axis", 3))
-        )
+        joints.append(Joint(
+            np.asarray(rd.vector(j, "point", f"articulated.joints[{i}].point", n=3, min=-1e3, max=1e3)),
+            np.asarray(rd.vector(j, "axis", f"articulated.joints[{i}].axis", n=3, nonzero=True)),
+        ))
     if "link_of_line" not in art:
         rd.fail("articulated.link_of_line", "is required: the link index (0..joints) of each line")
+    links = art["link_of_line"]
+    if (not isinstance(links, list) or len(links) != len(seg)
+            or any(isinstance(x, bool) or not isinstance(x, int) or not 0 <= x <= len(joints) for x in links)):
+        rd.fail("articulated.link_of_line", f"must be one link index in 0..{len(joints)} per line ({len(seg)} lines)", links)
     try:
-        model = ObjectModel(seg, np.asarray(art["link_of_line"]), tuple(joints))
+        model = ObjectModel(seg, np.asarray(links), tuple(joints))
         model.check_joint_axes()
     except ConfigError as exc:
         raise ConfigError(f"{rd.source}: {exc}") from None
@@ -358,80 +330,72 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     """Validate a raw TOML table into a :class:`Scenario`."""
     from stereovs.control import registry
 
-    rd = _Reader(source)
+    rd = TableReader(source)
     rd.top(data, "scenario", TOP_KEYS)
     if "law" not in data:
         rd.fail("law", f"is required; one of {', '.join(registry.names())}")
-    law = data["law"]
-    if not isinstance(law, str):
-        rd.fail("law", f"must be a string, got {law!r}")
+    law = rd.string(data, "law")
     try:
         law_cls = registry.get(law)
     except ConfigError as exc:
         rd.fail("law", str(exc))
-    iterations = rd.number(data, "iterations", "iterations", 300, positive=True, integer=True)
-    dt = rd.number(data, "dt", "dt", 1.0, positive=True)
-    g = rd.number(data, "gain", "gain", 0.15, positive=True)
+    iterations = rd.integer(data, "iterations", default=300, min=0, min_open=True, max=MAX_ITERATIONS)
+    dt = rd.number(data, "dt", default=1.0, min=0.0, min_open=True, max=MAX_DT)
+    positive = dict(min=0.0, min_open=True, max=MAX_GAIN)
+    g = rd.number(data, "gain", default=0.15, **positive)
     gains = Gains(
-        translation=rd.number(data, "gain_translation", "gain_translation", g, positive=True),
-        rotation=rd.number(data, "gain_rotation", "gain_rotation", g, positive=True),
-        joint=rd.number(data, "gain_joint", "gain_joint", g, positive=True),
+        translation=rd.number(data, "gain_translation", default=g, **positive),
+        rotation=rd.number(data, "gain_rotation", default=g, **positive),
+        joint=rd.number(data, "gain_joint", default=g, **positive),
     )
-    seed = rd.number(data, "seed", "seed", 0, nonneg=True, integer=True)
-    oriented = data.get("oriented_lines", False)
-    if not isinstance(oriented, bool):
-        rd.fail("oriented_lines", f"must be true or false, got {oriented!r}")
+    seed = rd.integer(data, "seed", default=0, min=0, max=2 ** 63 - 1)
+    oriented = rd.boolean(data, "oriented_lines", default=False)
     desired_features = data.get("desired_features", "model")
     if desired_features not in ("model", "taught"):
-        rd.fail("desired_features", f"must be 'model' or 'taught', got {desired_features!r}")
+        rd.fail("desired_features", "must be 'model' or 'taught'", desired_features)
     obj = _object(rd, data)
     T0 = _pose(rd, data, "initial")
     T1 = _pose(rd, data, "desired")
     nz = rd.table(data, "noise", allowed=SECTION_KEYS["noise"])
     noise = NoiseSpec(
-        pixel=float(rd.number(nz, "pixel", "noise.pixel", 0.0, nonneg=True)),
-        points_per_line=int(rd.number(nz, "points_per_line", "noise.points_per_line", 100, positive=True, integer=True)),
+        pixel=rd.number(nz, "pixel", "noise.pixel", 0.0, min=0.0, max=1e3),
+        points_per_line=rd.integer(nz, "points_per_line", "noise.points_per_line", 100, min=2, max=MAX_POINTS_PER_LINE),
     )
-    if noise.points_per_line < 2:
-        rd.fail("noise.points_per_line", f"must be ≥ 2, got {noise.points_per_line}")
     rig = _rig(rd, data)
     ce = rd.table(data, "calibration_error", allowed=SECTION_KEYS["calibration_error"])
-    pp = ce.get("principal_point_px", [[0, 0], [0, 0]])
-    try:
-        pp_arr = np.asarray(pp, float)
-    except (TypeError, ValueError):
-        pp_arr = np.zeros(0)
-    if pp_arr.shape != (2, 2) or not np.all(np.isfinite(pp_arr)):
-        rd.fail("calibration_error.principal_point_px", f"must be [[dx, dy], [dx, dy]] (left, right), got {pp!r}")
+    pp_arr = rd.array(ce, "principal_point_px", "calibration_error.principal_point_px", [[0, 0], [0, 0]], shape=(2, 2),
+                      what="must be [[dx, dy], [dx, dy]] (left, right)")
     calib = CalibrationError(
-        rotation_deg=tuple(rd.vector(ce, "rotation_deg", "calibration_error.rotation_deg", 3, [0, 0, 0])),
-        translation_mm=tuple(rd.vector(ce, "translation_mm", "calibration_error.translation_mm", 3, [0, 0, 0])),
-        focal_px=tuple(rd.vector(ce, "focal_px", "calibration_error.focal_px", 2, [0, 0])),
-        principal_point_px=tuple(map(tuple, pp_arr)),
+        rotation_deg=rd.vector(ce, "rotation_deg", "calibration_error.rotation_deg", [0, 0, 0], n=3, min=-180.0, max=180.0),
+        translation_mm=rd.vector(ce, "translation_mm", "calibration_error.translation_mm", [0, 0, 0], n=3, min=-1e6, max=1e6),
+        focal_px=rd.vector(ce, "focal_px", "calibration_error.focal_px", [0, 0], n=2, min=-1e6, max=1e6),
+        principal_point_px=tuple(map(tuple, pp_arr.tolist())),
     )
     art = rd.table(data, "articulated", allowed=SECTION_KEYS["articulated"])
     k = obj.n_joints
-    q0 = np.deg2rad(rd.vector(art, "initial_deg", "articulated.initial_deg", k, np.zeros(k))) if k else np.zeros(0)
-    q1 = np.deg2rad(rd.vector(art, "desired_deg", "articulated.desired_deg", k, np.zeros(k))) if k else np.zeros(0)
+    q0 = np.deg2rad(rd.vector(art, "initial_deg", "articulated.initial_deg", np.zeros(k), n=k, min=-360.0, max=360.0)) if k else np.zeros(0)
+    q1 = np.deg2rad(rd.vector(art, "desired_deg", "articulated.desired_deg", np.zeros(k), n=k, min=-360.0, max=360.0)) if k else np.zeros(0)
     st = rd.table(data, "stop", allowed=SECTION_KEYS["stop"])
     d = StopSpec()
+    sr = rd.within("stop")
+    nonneg, pos = dict(min=0.0), dict(min=0.0, min_open=True)
     stop = StopSpec(
-        task_tolerance=rd.number(st, "task_tolerance", "stop.task_tolerance", d.task_tolerance, nonneg=True),
-        goal_rotation_deg=rd.number(st, "goal_rotation_deg", "stop.goal_rotation_deg", d.goal_rotation_deg, positive=True),
-        goal_translation_m=rd.number(st, "goal_translation_m", "stop.goal_translation_m", d.goal_translation_m, positive=True),
-        settle_window=rd.number(st, "settle_window", "stop.settle_window", d.settle_window, positive=True, integer=True),
-        settle_improvement=rd.number(st, "settle_improvement", "stop.settle_improvement", d.settle_improvement, nonneg=True),
-        settled_ratio=rd.number(st, "settled_ratio", "stop.settled_ratio", d.settled_ratio, positive=True),
-        divergence_factor=rd.number(st, "divergence_factor", "stop.divergence_factor", d.divergence_factor, positive=True),
-        image_margin_px=rd.number(st, "image_margin_px", "stop.image_margin_px", d.image_margin_px, nonneg=True),
-        min_conditioning=rd.number(st, "min_conditioning", "stop.min_conditioning", d.min_conditioning, nonneg=True),
-        min_depth_m=rd.number(st, "min_depth_m", "stop.min_depth_m", d.min_depth_m, nonneg=True),
-        noise_floor_ratio=rd.number(st, "noise_floor_ratio", "stop.noise_floor_ratio", d.noise_floor_ratio, nonneg=True),
+        task_tolerance=sr.number(st, "task_tolerance", default=d.task_tolerance, **nonneg),
+        goal_rotation_deg=sr.number(st, "goal_rotation_deg", default=d.goal_rotation_deg, **pos, max=180.0),
+        goal_translation_m=sr.number(st, "goal_translation_m", default=d.goal_translation_m, **pos),
+        settle_window=sr.integer(st, "settle_window", default=d.settle_window, min=0, min_open=True, max=MAX_SETTLE_WINDOW),
+        settle_improvement=sr.number(st, "settle_improvement", default=d.settle_improvement, **nonneg),
+        settled_ratio=sr.number(st, "settled_ratio", default=d.settled_ratio, **pos),
+        divergence_factor=sr.number(st, "divergence_factor", default=d.divergence_factor, **pos),
+        image_margin_px=sr.number(st, "image_margin_px", default=d.image_margin_px, **nonneg, max=1e6),
+        min_conditioning=sr.number(st, "min_conditioning", default=d.min_conditioning, **nonneg, max=1.0, max_open=True),
+        min_depth_m=sr.number(st, "min_depth_m", default=d.min_depth_m, **nonneg),
+        noise_floor_ratio=sr.number(st, "noise_floor_ratio", default=d.noise_floor_ratio, **nonneg),
     )
     sat = rd.table(data, "saturation", allowed=SECTION_KEYS["saturation"])
     saturation = Saturation(
-        max_linear_m=rd.number(sat, "max_linear_m", "saturation.max_linear_m", None, positive=True) if "max_linear_m" in sat else None,
-        max_angular_deg=rd.number(sat, "max_angular_deg", "saturation.max_angular_deg", None, positive=True) if "max_angular_deg" in sat else None,
+        max_linear_m=rd.number(sat, "max_linear_m", "saturation.max_linear_m", None, **pos),
+        max_angular_deg=rd.number(sat, "max_angular_deg", "saturation.max_angular_deg", None, **pos),
     )
     law_options = rd.table(data, "law_options")
     try:
@@ -439,6 +403,8 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
     except ConfigError as exc:
         rd.fail("law_options", str(exc))
     meta = rd.table(data, "meta", allowed=SECTION_KEYS["meta"])
+    for key in sorted(set(meta) - {"tags"}):
+        rd.string(meta, key, f"meta.{key}")
     robot = rd.table(data, "robot")
     measurement = rd.table(data, "measurement")
     sc = Scenario(
@@ -477,7 +443,7 @@ def _validate_extensions(sc: Scenario) -> None:
     mcls.validate_table(sc.measurement, sc)
 
 
-def validate_geometry(sc: Scenario, rd: _Reader) -> None:
+def validate_geometry(sc: Scenario, rd: TableReader) -> None:
     """The object must be in front of both cameras and inside both images at the start and the
     goal, and every line must be reconstructable at the goal."""
     from stereovs.sim.measure import visibility
