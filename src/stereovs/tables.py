@@ -215,20 +215,22 @@ class TableReader:
         return f
 
     def integer(self, table: dict, key: str, path: str | None = None, default=REQUIRED, *,
-                min: int | None = None, max: int | None = None) -> int:
+                min: int | None = None, max: int | None = None,
+                min_open: bool = False, max_open: bool = False) -> int:
         """An integer (a float only when finite and integral, e.g. ``1e3``; never a boolean) in
-        ``[min, max]``. Give ``max`` when the value sizes an allocation."""
+        ``[min, max]`` (open ends with ``min_open``/``max_open``). Give ``max`` when the value
+        sizes an allocation."""
         path = self._path(key, path)
         val, given = self._get(table, key, path, default)
         if not given:
             return val
         if not _is_number(val):
-            self.fail(path, "must be an integer", val)
+            self.fail(path, "must be a number (an integer)", val)
         if isinstance(val, (float, np.floating)):
             if not math.isfinite(val) or val != math.floor(val):
                 self.fail(path, "must be an integer", val)
         i = int(val)
-        self._bounds(path, i, min, max, False, False, val)
+        self._bounds(path, i, min, max, min_open, max_open, val)
         return i
 
     def boolean(self, table: dict, key: str, path: str | None = None, default=REQUIRED) -> bool:
