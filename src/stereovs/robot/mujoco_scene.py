@@ -53,6 +53,7 @@ from stereovs.geometry import se3
 from stereovs.geometry.stereo import StereoRig
 from stereovs.robot.dh import DHRobot, dh_matrix
 from stereovs.robot.ik import IKError, solve_ik
+from stereovs.sim import ports
 
 #: GL back-ends MuJoCo can render off-screen with here (both through Mesa on a CPU)
 GL_BACKENDS = ("egl", "osmesa")
@@ -534,7 +535,7 @@ def _image_settings(sc):
     return _image_measurer_module(sc.source).settings_from_table(_images_table(dict(sc.measurement)), sc)
 
 
-class MujocoMeasurer:
+class MujocoMeasurer(ports.Measurer):
     """``[measurement] mode = "mujoco"``: the image pipeline fed with MuJoCo renderings.
 
     Wraps :class:`stereovs.vision.in_the_loop.ImageMeasurer` (line tracking, reconstruction,
@@ -571,5 +572,7 @@ class MujocoMeasurer:
         """The image measurer's per-iteration line errors (see ImageMeasurer.line_errors)."""
         return self.inner.line_errors
 
-    def measure(self, T_obj_rig, seg_obj, iteration: int):
-        return self.inner.measure(T_obj_rig, seg_obj, iteration)
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True):
+        """One measurement of the whole batch (the scene renders one rig pose at a time and
+        does not declare ``measures_subsets``)."""
+        return self.inner.measure(T_obj_rig, seg_obj, iteration, runs=runs, fits=fits)

@@ -45,6 +45,7 @@ from stereovs.robot.dh import DHRobot, default_rig_mount
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.robot.models import viper650, viper850
 from stereovs.robot.safety import STOP_ORDER, BatchSafetyLayer, BoxWorkspace, Outcome, SafetyConfig, SphereWorkspace
+from stereovs.sim import ports
 
 #: arm models of the ``[robot] model`` key
 MODELS = {"viper650": viper650, "viper850": viper850}
@@ -363,7 +364,7 @@ def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
 # --------------------------------------------------------------------------------------------
 # the plant
 # --------------------------------------------------------------------------------------------
-class ViperPlant:
+class ViperPlant(ports.Plant):
     """B Viper arms carrying the rig, in lockstep (see the module docstring).
 
     Build with :meth:`from_table`. State: ``q (B, 6)`` rad, ``T_world_obj (B, 4, 4)``,
@@ -449,10 +450,9 @@ class ViperPlant:
         s = 1.0 / np.maximum(1.0, np.max(np.abs(rates), axis=-1) / self._obj_speed)
         return q + rates * s[..., None] * dt
 
-    def step(self, twist, dt: float, active):
-        """Apply the rig twists ``(B, 6)`` (m/s, rad/s, rig frame) for ``dt`` seconds."""
-        from stereovs.sim.plant import PlantStep
-
+    def step(self, twist, dt: float, active, runs=slice(None)):
+        """Apply the rig twists ``(B, 6)`` (m/s, rad/s, rig frame) for ``dt`` seconds (the whole
+        batch: the safety layer watches every run, so the plant does not declare ``moves_subsets``)."""
         act = np.asarray(active, bool)
         # before the first observe() there is no measurement: no lines, no quality (a stop, never a pass)
         never = self._n_lines is None
@@ -488,7 +488,7 @@ class ViperPlant:
         self.time_s += dt
         self.last_record = self._record(qd_eff, clamped, j_scale, sp_scale, ac_scale, smin, lam, manip, outcome)
         run_outcome = np.where(act & stopped, outcome, "").astype(object)
-        return PlantStep(self.T_obj_rig, run_outcome, self.initial_record())
+        return ports.PlantStep(self.T_obj_rig, run_outcome, self.initial_record())
 
     def _record(self, qd, clamped, j_scale, sp_scale, ac_scale, smin, lam, manip, outcome) -> dict:
         return {

@@ -20,7 +20,6 @@ desired ones instead (direction within ``2 sin(goal_rotation/2)``, moment within
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -136,12 +135,11 @@ def simulate(
     settle_ratio = stop.settled_ratio if noisy else min(stop.settled_ratio, 1e-6)
     plant = make_plant(sc, T)
     measurer = make_measurer(sc, model_rig, target, keys)
-    # Finished runs are masked; when the measurer and the plant can work on a subset of the
-    # batch (and no history is recorded), only the active runs are computed.
-    subset = (not record and getattr(plant, "supports_runs", False)
-              and "runs" in inspect.signature(measurer.measure).parameters and not hasattr(plant, "observe"))
-    # a law that does not read the line fits lets the measurer skip them
-    fits_kw = {} if law.needs_fits or "fits" not in inspect.signature(measurer.measure).parameters else {"fits": False}
+    # Finished runs are masked; when the measurer and the plant declare that they work on a
+    # subset of the batch (stereovs.sim.ports) and no history is recorded, only the active
+    # runs are computed.
+    subset = not record and plant.moves_subsets and measurer.measures_subsets
+    fits = law.needs_fits  # a law that does not read the line fits lets the measurer skip them
     T_des = sc.T_rig_obj_desired
     # outcomes as small integers while looping (index into `names`; 0 = still running)
     names = ["", "feature_lost", "singular", "diverged", "converged", "local_minimum", "max_iterations"]
@@ -163,9 +161,8 @@ def simulate(
         a = np.flatnonzero(~done) if subset and done.any() else slice(None)
         Ta, qa = T[a], q[a]
         seg = sc.object.segments_at(qa) if k else sc.object.segments  # (B, n, 2, 3) per run, or (n, 2, 3) shared
-        obs, vis = measurer.measure(Ta, seg, it, runs=a, **fits_kw) if subset else measurer.measure(T, seg, it, **fits_kw)
-        if hasattr(plant, "observe"):  # robot plants' safety layer watches the measurements
-            plant.observe(obs, vis, it * sc.dt)
+        obs, vis = measurer.measure(Ta, seg, it, runs=a, fits=fits)
+        plant.observe(obs, vis, it * sc.dt)  # e.g. a robot plant's safety layer watches the measurements
         out, new_state = law.step(obs, {key: val[a] for key, val in state.items()})
         active = ~done[a]
         for key, val in new_state.items():
@@ -227,7 +224,7 @@ def simulate(
         if record:
             hist["twist"].append(twist.copy())
             hist["joint_rates"].append(jr.copy())
-        ps = plant.step(twist, sc.dt, run, runs=a) if subset else plant.step(twist, sc.dt, run)
+        ps = plant.step(twist, sc.dt, run, runs=a)
         T_new = ps.T_obj_rig
         if ps.outcome is None:
             plant_code[a] = 0
@@ -244,7 +241,7 @@ def simulate(
         path[a] += _norm(T_new[:, :3, 3] - Ta[:, :3, 3])
         T[a] = T_new
         # the object's joint motors (a robot plant may model their speed limit)
-        q[a] = plant.step_object_joints(qa, jr, sc.dt) if hasattr(plant, "step_object_joints") else qa + jr * sc.dt
+        q[a] = plant.step_object_joints(qa, jr, sc.dt)
         iters[a] += run
     # a finished run stands still: its final errors are those of its last measurement
     final["rot"], final["tr"] = _gt_errors(T_des, T)

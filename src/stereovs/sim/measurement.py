@@ -1,43 +1,28 @@
-"""How the controller measures the lines: the *measurer* of the servo loop, behind one interface.
+"""How the controller measures the lines: the measurers of the servo loop.
 
-* :class:`LineMeasurer` (``[measurement] mode = "lines"``, the default): ideal image lines of
-  the true cameras, optionally through the thesis noise model (:mod:`stereovs.sim.measure`).
-* ``mode = "images"``: rendered stereo images, line tracking and reconstruction
-  (:mod:`stereovs.vision.in_the_loop`), registered in :data:`MEASURERS` by import path.
+A measurer implements the :class:`~stereovs.sim.ports.Measurer` port and is registered in
+the entry-point group ``stereovs.measurers`` under its ``[measurement] mode``
+(``pyproject.toml``):
 
-A measurer is built once per simulation with ``(scenario, model_rig, target, keys)`` and
-called once per iteration with the true rig poses and the object segments (optionally with
-``runs=``, the indices of the batch's runs being measured, so that finished runs are skipped);
-it returns the
-:class:`~stereovs.control.base.Observation` for the law and the true
-:class:`~stereovs.sim.measure.Visibility` (whose ``tracking_lost`` may flag runs whose
-tracker lost a line). It validates its own ``[measurement]`` table (``validate_table``).
+* ``lines`` — :class:`LineMeasurer` (the default): ideal image lines of the true cameras,
+  optionally through the thesis noise model (:mod:`stereovs.sim.measure`);
+* ``images`` — rendered stereo images, line tracking and reconstruction
+  (:class:`stereovs.vision.in_the_loop.ImageMeasurer`);
+* ``mujoco`` — the same pipeline fed with MuJoCo renderings
+  (:class:`stereovs.robot.mujoco_scene.MujocoMeasurer`).
 """
 
 from __future__ import annotations
 
-
-from stereovs.errors import ConfigError
-from stereovs.sim._registry import load_registered
+from stereovs.sim import ports
 from stereovs.sim.measure import measure
 
-MEASURERS = {
-    "lines": "stereovs.sim.measurement:LineMeasurer",
-    "images": "stereovs.vision.in_the_loop:ImageMeasurer",
-    "mujoco": "stereovs.robot.mujoco_scene:MujocoMeasurer",
-}
 
-
-class LineMeasurer:
+class LineMeasurer(ports.Measurer):
     """Ideal (optionally noisy) image lines: the thesis's simulated measurement."""
 
     name = "lines"
-
-    @classmethod
-    def validate_table(cls, table: dict, sc) -> None:
-        extra = sorted(set(table) - {"mode"})
-        if extra:
-            raise ConfigError(f"{sc.source}: measurement.{extra[0]}: unknown key for mode 'lines' (only 'mode')")
+    measures_subsets = True
 
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys
@@ -51,8 +36,10 @@ class LineMeasurer:
 
 
 def measurer_class(mode: str, source: str = "<scenario>"):
-    return load_registered(MEASURERS, mode, "measurement.mode", source)
+    """The measurer class registered as ``mode`` (ConfigError naming ``measurement.mode``)."""
+    return ports.load(ports.MEASURER_GROUP, mode, "measurement.mode", source)
 
 
-def make_measurer(sc, model_rig, target, keys):
+def make_measurer(sc, model_rig, target, keys) -> ports.Measurer:
+    """The scenario's measurer for a batch with random keys ``keys (B,)``."""
     return measurer_class(sc.measurement.get("mode", "lines"), sc.source)(sc, model_rig, target, keys)

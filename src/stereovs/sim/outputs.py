@@ -17,6 +17,7 @@ import numpy as np
 
 from stereovs.geometry import so3
 from stereovs.sim.engine import BatchResult
+from stereovs.sim.plant import plant_class
 from stereovs.sim.scenario import Scenario
 
 
@@ -78,13 +79,8 @@ def write_run(out_dir: str | Path, sc: Scenario, result: BatchResult, figures: b
         from stereovs.sim.figures import plot_run
 
         summary["figures"] = [p.name for p in plot_run(out, sc, result, 0)]
-    # a robot plant may add its own outputs (figures, summary entries): write_outputs(out, sc, result, summary)
-    if sc.robot.get("model", "none") != "none":
-        from stereovs.sim.plant import plant_class
-
-        hook = getattr(plant_class(sc.robot["model"], sc.source), "write_outputs", None)
-        if hook is not None:
-            hook(out, sc, result, summary, figures)
+    # the plant adds its own outputs (summary entries, figures): stereovs.sim.ports.Plant.write_outputs
+    plant_class(sc.robot.get("model", "none"), sc.source).write_outputs(out, sc, result, summary, figures)
     with open(out / "summary.json", "w") as f:
         json.dump(summary, f, indent=2)
     return summary

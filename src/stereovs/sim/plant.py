@@ -1,58 +1,30 @@
-"""What moves the rig: the *plant* of the servo loop, behind one small interface.
+"""What moves the rig: the plants of the servo loop.
 
-The engine hands the plant the commanded rig screws; the plant moves the rig and reports
-the new rig poses ``T_obj_rig`` (object frame = world frame) and, per run, an optional
-safety outcome that stops that run (e.g. ``joint_limit``). Plants are batch-first.
+A plant implements the :class:`~stereovs.sim.ports.Plant` port: the engine hands it the
+commanded rig screws, it moves the rig and reports the new rig poses ``T_obj_rig`` (object
+frame = world frame) and, per run, an optional safety outcome that stops that run (e.g.
+``joint_limit``). Plants are batch-first, and registered in the entry-point group
+``stereovs.plants`` under their ``[robot] model`` (``pyproject.toml``):
 
-* :class:`PerfectIntegrator` (``[robot] model = "none"``, the default): the thesis's
-  perfect integrator, ``T_obj_rig ← T_obj_rig · exp(τ dt)`` (§3.1.4).
-* A robot arm (``[robot] model = "viper650"`` …), registered in :data:`PLANTS` by import
-  path. The interface a plant class implements:
-
-  - ``validate_table(table, scenario)`` (classmethod, optional): check the ``[robot]`` table
-    at load time, raising :class:`~stereovs.errors.ConfigError` naming the file and key;
-  - ``from_table(table, scenario, T_obj_rig)`` (classmethod): build for the initial rig
-    poses ``(B, 4, 4)`` of the batch;
-  - ``initial_record() -> dict``: per-run values to record before the first command
-    (e.g. ``{"q": (B, 6)}``), the same keys as ``PlantStep.record``;
-  - ``step(twist (B, 6), dt, active (B,)) -> PlantStep``: apply the commands (zero for
-    finished runs) for ``dt``; ``PlantStep.outcome`` names a safety stop ('' = none, or
-    None for the whole batch when no run stops).
-
-  - ``observe(obs, vis, time_s)`` (optional): called after every measurement, for safety
-    checks on the measurements (watchdog, feature count, fit quality);
-  - ``step_object_joints(q, joint_rates, dt) -> q`` (optional): the articulated object's
-    joint motors (e.g. a speed limit); without it the engine integrates the rates exactly.
-
-  The engine records the values as ``history["robot_<key>"]`` (one row per measurement).
+* ``none`` — :class:`PerfectIntegrator` (the default): the thesis's perfect integrator,
+  ``T_obj_rig ← T_obj_rig · exp(τ dt)`` (§3.1.4);
+* ``viper650``, ``viper850`` — the arm in the loop (:class:`stereovs.robot.sim_plant.ViperPlant`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
-from stereovs.sim._registry import load_registered
 from stereovs.geometry import se3
+from stereovs.sim import ports
+from stereovs.sim.ports import PlantStep
 
 
-@dataclass
-class PlantStep:
-    """Result of one plant step for ``B`` runs: new poses, a per-run outcome ('' = none; the
-    whole field None when no run stops), extra per-run values to record in the history (arrays
-    with leading dimension B)."""
-
-    T_obj_rig: np.ndarray
-    outcome: np.ndarray | None
-    record: dict = field(default_factory=dict)
-
-
-class PerfectIntegrator:
+class PerfectIntegrator(ports.Plant):
     """The thesis's simulated robot: integrates the body-frame screw exactly over ``dt``."""
 
     name = "none"
-    supports_runs = True  # step() can move a subset of the batch (``runs``)
+    moves_subsets = True
 
     def __init__(self, T_obj_rig):
         self.T = np.asarray(T_obj_rig, float).copy()
@@ -67,24 +39,13 @@ class PerfectIntegrator:
         self.T[runs] = T
         return PlantStep(T, None)
 
-    def initial_record(self) -> dict:
-        return {}
-
-
-#: plant name → "module:Class" (imported when a scenario asks for it)
-PLANTS = {
-    "none": "stereovs.sim.plant:PerfectIntegrator",
-    "viper650": "stereovs.robot.sim_plant:ViperPlant",
-    "viper850": "stereovs.robot.sim_plant:ViperPlant",
-}
-
 
 def plant_class(model: str, source: str = "<scenario>"):
-    return load_registered(PLANTS, model, "robot.model", source)
+    """The plant class registered as ``model`` (ConfigError naming ``robot.model``)."""
+    return ports.load(ports.PLANT_GROUP, model, "robot.model", source)
 
 
-def make_plant(sc, T_obj_rig):
+def make_plant(sc, T_obj_rig) -> ports.Plant:
     """Build the scenario's plant for the batch of initial rig poses ``T_obj_rig (B, 4, 4)``."""
     table = dict(sc.robot)
-    model = table.get("model", "none")
-    return plant_class(model, sc.source).from_table(table, sc, T_obj_rig)
+    return plant_class(table.get("model", "none"), sc.source).from_table(table, sc, T_obj_rig)

@@ -96,6 +96,7 @@ import numpy as np
 from stereovs.errors import ConfigError, GeometryError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
+from stereovs.sim import ports
 from stereovs.sim.measure import observation_from_lines, rig_frame_segments, visibility
 from stereovs.vision import render as rnd
 from stereovs.vision.detect import DETECTORS
@@ -348,7 +349,7 @@ class _Run:
     shifts: np.ndarray | None = None  # (2, M, 2, 2) image correction of each predicted edge end (px)
 
 
-class ImageMeasurer:
+class ImageMeasurer(ports.Measurer):
     """``[measurement] mode = "images"``: rendered (or supplied) stereo images, line tracking and
     reconstruction (module doc).
 
@@ -359,6 +360,7 @@ class ImageMeasurer:
     """
 
     name = "images"
+    measures_subsets = True
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
@@ -669,11 +671,12 @@ class ImageMeasurer:
         return False
 
     # --- the interface ------------------------------------------------------------------------
-    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None)):
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True):
         """One measurement of the runs ``runs`` of the batch (indices or a slice; their poses
         ``T_obj_rig (B', 4, 4)`` and segments): an :class:`Observation` and the true
         :class:`Visibility` with ``tracking_lost (B',)`` (see the module doc). Each run keeps its
-        tracker across calls, so a run is always given under its own index."""
+        tracker across calls, so a run is always given under its own index. The line fits come
+        with every tracked line (``fits`` is not needed to skip anything)."""
         sc, n = self.sc, self.n
         T = np.asarray(T_obj_rig, float)
         B = T.shape[0]

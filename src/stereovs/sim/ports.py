@@ -1,0 +1,194 @@
+"""The servo loop's plug-in points: the :class:`Measurer` and :class:`Plant` ports and their registry.
+
+The engine (:func:`stereovs.sim.engine.simulate`) knows a measurer and a plant only through
+these two protocols: it calls their declared methods and reads their declared abilities,
+and never probes an object for a method or a parameter. An adapter states what it can do:
+
+* **abilities** are class attributes, ``False`` unless the adapter says otherwise —
+  :attr:`Measurer.measures_subsets`, :attr:`Plant.moves_subsets` (both needed for the engine
+  to compute only the runs still active when no history is recorded);
+* **optional behaviour** is a method of the port with a neutral default, which the engine
+  always calls: :meth:`Plant.observe` (does nothing), :meth:`Plant.step_object_joints`
+  (exact integration), :meth:`Plant.write_outputs` (adds nothing), ``validate_table``
+  (accepts only the selecting key), :meth:`Plant.initial_record` (records nothing).
+
+The built-in adapters subclass the ports explicitly, so they inherit the defaults; a class
+that does not subclass them must define every member listed in :data:`MEASURER_MEMBERS` /
+:data:`PLANT_MEMBERS` (checked when it is loaded).
+
+Registration: Python entry points (``pyproject.toml``), one group per port —
+``[project.entry-points."stereovs.measurers"]`` (``[measurement] mode``) and
+``[project.entry-points."stereovs.plants"]`` (``[robot] model``), ``name = "module:Class"``.
+A name is imported only when a scenario asks for it (a line-mode run never imports OpenCV's
+tracker or MuJoCo), ``stereovs.sim`` imports no adapter package, and another installed
+distribution can add a measurer or a plant without touching this one
+(``docs/simulator.md``, "Plug-in points").
+"""
+
+from __future__ import annotations
+
+import functools
+from abc import abstractmethod
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from stereovs.errors import ConfigError
+
+#: entry-point group of the measurers (``[measurement] mode``)
+MEASURER_GROUP = "stereovs.measurers"
+#: entry-point group of the plants (``[robot] model``)
+PLANT_GROUP = "stereovs.plants"
+
+
+@dataclass
+class PlantStep:
+    """Result of one plant step for ``B`` runs: new poses ``T_obj_rig (B, 4, 4)``, a per-run
+    outcome ('' = none; the whole field None when no run stops), extra per-run values to record
+    in the history (arrays with leading dimension B, same keys as :meth:`Plant.initial_record`)."""
+
+    T_obj_rig: np.ndarray
+    outcome: np.ndarray | None
+    record: dict = field(default_factory=dict)
+
+
+def _only_key(table: dict, sc, section: str, key: str, value: str) -> None:
+    extra = sorted(set(table) - {key})
+    if extra:
+        raise ConfigError(f"{sc.source}: {section}.{extra[0]}: unknown key for {key} {value!r} (only {key!r})")
+
+
+class Measurer(Protocol):
+    """How the controller measures the lines (``[measurement] mode = name``).
+
+    Built once per simulation as ``cls(scenario, model_rig, target, keys)`` (``keys (B,)``: the
+    runs' random keys, :func:`stereovs.sim.noise.run_keys`), then :meth:`measure` once per
+    iteration.
+    """
+
+    #: the ``[measurement] mode`` it is registered under
+    name: ClassVar[str]
+    #: ``measure(..., runs=r)`` measures only the runs ``r`` of the batch (indices or a slice)
+    measures_subsets: ClassVar[bool] = False
+
+    @classmethod
+    def validate_table(cls, table: dict, sc) -> None:
+        """Check the ``[measurement]`` table at load time (ConfigError naming file and key).
+        Default: no key but ``mode``."""
+        _only_key(table, sc, "measurement", "mode", cls.name)
+
+    @abstractmethod
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True) -> tuple[Any, Any]:
+        """Measure the runs ``runs`` (their true poses ``T_obj_rig (B', 4, 4)``, object segments
+        ``(B', n, 2, 3)`` or ``(n, 2, 3)``, metres) at ``iteration``: the
+        :class:`~stereovs.control.base.Observation` for the law and the true
+        :class:`~stereovs.sim.measure.Visibility` (``tracking_lost`` may flag runs whose tracker
+        lost a line). The engine passes ``runs`` other than ``slice(None)`` only to a measurer
+        that :attr:`measures_subsets`; ``fits=False`` says the law reads no line fits (a measurer
+        may then skip them)."""
+
+
+class Plant(Protocol):
+    """What moves the rig (``[robot] model = name``); batch-first.
+
+    Built once per simulation with :meth:`from_table`; per iteration the engine calls
+    :meth:`observe` after the measurement, then :meth:`step` with the commanded screws and
+    :meth:`step_object_joints` with the law's joint rates. The values of
+    :meth:`initial_record` and ``PlantStep.record`` are kept as ``history["robot_<key>"]``.
+    """
+
+    #: the ``[robot] model`` it is registered under (one class may serve several models)
+    name: ClassVar[str]
+    #: ``step(..., runs=r)`` moves only the runs ``r`` of the batch (indices or a slice). A plant
+    #: that watches the whole batch's measurements in :meth:`observe` leaves it False.
+    moves_subsets: ClassVar[bool] = False
+
+    @classmethod
+    def validate_table(cls, table: dict, sc) -> None:
+        """Check the ``[robot]`` table at load time (ConfigError naming file and key).
+        Default: no key but ``model``."""
+        _only_key(table, sc, "robot", "model", table.get("model", cls.name))
+
+    @classmethod
+    @abstractmethod
+    def from_table(cls, table: dict, sc, T_obj_rig) -> "Plant":
+        """Build for the batch's initial rig poses ``T_obj_rig (B, 4, 4)`` (object frame = world)."""
+
+    def initial_record(self) -> dict:
+        """Per-run values to record before the first command (e.g. ``{"q_deg": (B, 6)}``)."""
+        return {}
+
+    @abstractmethod
+    def step(self, twist, dt: float, active, runs=slice(None)) -> PlantStep:
+        """Apply the commanded body screws ``twist (B', 6)`` (m and rad per unit time; zero for
+        finished runs, ``active (B',)`` False) for ``dt``; ``runs`` as in :attr:`moves_subsets`."""
+
+    def observe(self, obs, vis, time_s: float) -> None:
+        """Called after every measurement (the Observation, the true Visibility, its time in s):
+        e.g. a safety layer's watchdog and feature checks. Default: nothing."""
+
+    def step_object_joints(self, q, rates, dt: float) -> np.ndarray:
+        """The articulated object's joints after ``dt`` at the law's ``rates (B', k)`` (rad):
+        default the exact integration ``q + rates dt`` (a plant may model the motors)."""
+        return q + rates * dt
+
+    @classmethod
+    def write_outputs(cls, out_dir, sc, result, summary: dict, figures: bool) -> None:
+        """Add the plant's entries to ``summary`` and (with ``figures``) its figures in
+        ``out_dir``, after :func:`stereovs.sim.outputs.write_run`. Default: nothing."""
+
+
+#: what a registered measurer class must have (the port's members)
+MEASURER_MEMBERS = ("name", "measures_subsets", "validate_table", "measure")
+#: what a registered plant class must have
+PLANT_MEMBERS = ("name", "moves_subsets", "validate_table", "from_table", "initial_record", "step", "observe",
+                 "step_object_joints", "write_outputs")
+_PORTS = {MEASURER_GROUP: ("measurer", MEASURER_MEMBERS), PLANT_GROUP: ("plant", PLANT_MEMBERS)}
+_FLAGS = ("measures_subsets", "moves_subsets")
+
+
+@functools.cache
+def registered(group: str) -> dict[str, str]:
+    """The names registered in an entry-point ``group`` → ``"module:Class"`` (sorted by name)."""
+    if group not in _PORTS:
+        raise ValueError(f"unknown port group {group!r}; ports: {', '.join(_PORTS)}")
+    eps = {ep.name: ep.value for ep in entry_points(group=group)}
+    return dict(sorted(eps.items()))
+
+
+def missing_members(cls, group: str) -> list[str]:
+    """The port members ``cls`` lacks (or whose ability flag is not a bool), in port order."""
+    members = _PORTS[group][1]
+    out = [m for m in members if not hasattr(cls, m)]
+    out += [m for m in _FLAGS if m in members and hasattr(cls, m) and not isinstance(getattr(cls, m), bool)]
+    return out
+
+
+@functools.cache
+def _load(group: str, value: str):
+    from importlib.metadata import EntryPoint
+
+    return EntryPoint(name="", value=value, group=group).load()
+
+
+def load(group: str, name: str, key: str, source: str = "<scenario>"):
+    """The class registered as ``name`` in ``group``, checked against its port.
+
+    ConfigError ``"<source>: <key>: …"`` when the name is unknown (listing the registered
+    ones), when its module cannot be imported here (e.g. an optional extra missing), or when
+    the class lacks a member of the port.
+    """
+    reg = registered(group)
+    if name not in reg:
+        raise ConfigError(f"{source}: {key}: unknown value {name!r}; available: {', '.join(reg)}")
+    try:
+        cls = _load(group, reg[name])
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"{source}: {key}: {name!r} is not available in this installation ({exc})") from None
+    missing = missing_members(cls, group)
+    if missing:
+        raise ConfigError(f"{source}: {key}: {name!r} ({reg[name]}) is not a {_PORTS[group][0]} of "
+                          f"stereovs.sim.ports: missing or wrong {', '.join(missing)}")
+    return cls
