@@ -31,3 +31,16 @@ def line_errors(lines, gt_lines, gt_segments):
     c = np.abs(np.einsum("nk,nk->n", lines[:, :2], gt_lines[:, :2]))
     ang = np.degrees(np.arccos(np.clip(c, -1, 1)))
     return off, ang
+
+
+@pytest.fixture(scope="session")
+def small_recording(tmp_path_factory):
+    """A 10-frame disturbed recording (texture, lighting, noise, motion blur, edge 1 occluded on
+    frames 2–3, frame 4 dropped, frame 6 corrupt) written in every format: ``(root, truth)``
+    (``truth.files`` relative to ``root``)."""
+    from stereovs.vision import recording as rec
+
+    cfg = rec.RecordingConfig.disturbed(n_frames=10, occluded_frames=(2, 3), dropped_frame=4, corrupt_frame=6,
+                                        motion_blur_substeps=4, shutter=0.3, taught_frames=2)
+    root = tmp_path_factory.mktemp("recording")
+    return root, rec.write_recording(root, cfg)
