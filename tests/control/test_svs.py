@@ -480,3 +480,81 @@ def test_least_squares_matches_lstsq_and_zeroes_singular_runs():
         want = np.zeros(3) if singular[i] else np.linalg.lstsq(A[i], b[i], rcond=None)[0]
         np.testing.assert_allclose(x[i], want, atol=1e-12)
     np.testing.assert_array_equal(svs.least_squares(A, b, np.ones(9, bool)), 0.0)
+
+
+# --- beyond the thesis: orientation through the horizontal, masking ---------------------------
+def _about_optical_axis(sc, angles_deg):
+    """Object poses for the rig turned about the optical axis through the object's centroid."""
+    Rd, td = se3.split(sc.T_rig_obj_desired)
+    c = Rd @ sc.object.segments.reshape(-1, 3).mean(0) + td
+    out = []
+    for a in angles_deg:
+        R = so3.from_rotvec_deg([0.0, 0.0, a])
+        out.append(se3.inverse(se3.make(R, c - R @ c)) @ sc.T_rig_obj_desired)
+    return np.stack(out)
+
+
+@given(segments_in_front(n=3), st.integers(0, 7))
+def test_target_orientation_is_the_sign_rule_on_the_state_vectors(seg, flips):
+    """align_orientation flips (s_Ω, s_V) together to v·v_ref ≥ 0, and gives the same state
+    whatever the orientation the constraints chose."""
+    g = svs.geometry(THESIS)
+    v, w = lines.from_points(seg[:, 0], seg[:, 1])
+    so, sv, ok = _state(THESIS, v, w, g)
+    if not ok.all():
+        return
+    k = np.array([(-1.0) ** ((flips >> i) & 1) for i in range(3)])[:, None]
+    a_o, a_v = svs.align_orientation(k * so, k * sv, so, g)
+    np.testing.assert_allclose(a_o, so, atol=0)
+    np.testing.assert_allclose(a_v, sv, atol=0)
+    va, wa = svs.lines_from_state(a_o, a_v, g)
+    vr, _ = svs.lines_from_state(so, sv, g)
+    assert np.all(np.sum(va * vr, axis=1) > 0)
+    # the aligned state is still the Plücker line (with the reference's orientation)
+    np.testing.assert_allclose(np.abs(np.sum(va * v, axis=1)), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("law", ["svs-decoupled", "svs-sequential"])
+def test_a_line_through_the_horizontal_keeps_its_orientation(law):
+    """Starts turned 35–45° about the optical axis, where one line's image passes through the
+    horizontal: with the thesis's orientation the state vector flips and the first command
+    loses the object; oriented like the target, the law reaches the goal (as pbvs-euclidean)."""
+    base = scenario.load("fig3_4_euclidean", [f'law="{law}"', "law_options={}", "iterations=400"])
+    T0 = _about_optical_axis(base, [35.0, 40.0, 45.0])
+    thesis = scenario.load("fig3_4_euclidean", [f'law="{law}"', 'law_options={orientation="thesis", mask_conditioning=0.0}'])
+    r = engine.simulate(thesis, T0, record=False)
+    assert list(r.status) == ["feature_lost"] * 3 and np.all(r.iterations <= 1)
+    r = engine.simulate(base, T0, record=False)
+    assert list(r.status) == ["converged"] * 3 and r.reached_goal.all()
+    assert np.all(r.final_rotation_error_deg < 1e-4) and np.all(r.final_translation_error_m < 1e-6)
+
+
+def test_masked_line_leaves_a_minimum_norm_translation():
+    """svs-decoupled with one of three lines masked: not singular, V in the span the other two
+    observe (orthogonal to the null direction of their rows −u_i), the masked line's task NaN."""
+    v, w = _three_lines()
+    law = SVSDecoupled(_target(v, w), THESIS, Gains(), {"mask_conditioning": 0.05})
+    T = se3.inverse(se3.make(so3.from_rotvec_deg([3.0, -2.0, 4.0]), [0.02, -0.01, 0.03]))
+    vm, wm = lines.transform(T[:3, :3], T[:3, 3], v, w)
+    obs = _observation(vm, wm)
+    out, _ = law.step(obs, {})
+    assert not out.singular[0]
+    so, sv, ok, cond = svs.state_vectors(obs.l_left[0], obs.l_right[0], law.geom, return_conditioning=True)
+    law2 = SVSDecoupled(_target(v, w), THESIS, Gains(), {"mask_conditioning": float(np.sort(cond)[0]) * 1.0001})
+    out2, _ = law2.step(obs, {})
+    assert not out2.singular[0] and np.isnan(out2.task[0, 9 + int(np.argmin(cond))])
+    masked = int(np.argmin(cond))
+    keep = [i for i in range(3) if i != masked]
+    u = np.cross(vm, wm)[keep]
+    null = np.cross(u[0], u[1])
+    assert abs(out2.twist[0, :3] @ null) < 1e-9 * np.linalg.norm(null) * max(np.linalg.norm(out2.twist[0, :3]), 1e-12)
+    assert np.linalg.norm(out2.twist[0, :3]) > 0
+
+
+def test_robust_options_are_checked():
+    v, w = _three_lines()
+    for Law in (SVSSequential, SVSDecoupled):
+        with pytest.raises(ConfigError, match="orientation"):
+            Law(_target(v, w), THESIS, Gains(), {"orientation": "sideways"})
+        with pytest.raises(ConfigError, match="mask_conditioning"):
+            Law(_target(v, w), THESIS, Gains(), {"mask_conditioning": 1.5})

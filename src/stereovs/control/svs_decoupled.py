@@ -38,9 +38,11 @@ import numpy as np
 from stereovs.features import svs_state as svs
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.svs_sequential import (
+    ROBUST_OPTIONS,
+    check_robust_options,
     desired_state,
     direction_rank,
-    measured_state,
+    robust_state,
     stack,
 )
 from stereovs.errors import ConfigError
@@ -55,27 +57,32 @@ class SVSDecoupled(ControlLaw):
         "rank_tolerance": OptionSpec(
             float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× or of H = [−u_iᵀ] is below this"
         ),
+        **ROBUST_OPTIONS,
     }
 
     def setup(self) -> None:
         if not (0.0 < self.opts["rank_tolerance"] < 1.0):
             raise ConfigError(f"law {self.name!r}: option 'rank_tolerance' must be in (0, 1)")
+        check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, s_v_des = desired_state(self, self.geom)
         self.s_des = svs.half_squared_distance(s_v_des, self.geom)
 
     def step(self, obs: Observation, state):
         g = self.geom
-        so, sv, ok, v = measured_state(obs, g)
+        so, sv, ok, v, masked_lines = robust_state(self, obs)
         B = so.shape[0]
         eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
         e = np.where(ok, svs.half_squared_distance(sv, g) - self.s_des, 0.0)
         H = np.where(ok[..., None], svs.distance_interaction(so, sv, g), 0.0)
         tol = self.opts["rank_tolerance"]
-        singular = (direction_rank(v, ok) <= tol) | (svs.rank_ratio(H) <= tol)
+        # a line masked near the singular configuration leaves H rank-deficient for a while: the
+        # translation then moves only in the directions the other lines observe (minimum norm)
+        masked = np.any(masked_lines, axis=1)
+        singular = (direction_rank(v, ok) <= tol) | ((svs.rank_ratio(H) <= tol) & ~masked) | ~np.any(ok, axis=1)
         HO = stack(svs.rotation_interaction(so, g), ok)
         W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular)
-        V = -self.gains.translation * svs.least_squares(H, e, singular)
+        V = -self.gains.translation * svs.least_squares(H, e, singular, rcond=tol)
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
         out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)

@@ -85,13 +85,27 @@ def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
     return so, sv
 
 
-def measured_state(obs: Observation, geom: svs.SVSGeometry):
-    """``(s_Ω, s_V, ok (B, n), v (B, n, 3))`` of the observation's image lines, zero where not ok."""
-    so, sv, ok = svs.state_vectors(obs.l_left, obs.l_right, geom)
+def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, mask_conditioning: float = 0.0,
+                   return_masked: bool = False):
+    """``(s_Ω, s_V, ok (B, n), v (B, n, 3))`` of the observation's image lines, zero where not ok.
+
+    ``s_omega_ref (n, 3)``: when given, each line's state vectors are oriented like it
+    (:func:`stereovs.features.svs_state.align_orientation`; None keeps the thesis's orientation
+    by the constraints). Lines whose interpretation planes meet at a sine ≤ ``mask_conditioning``
+    (near the baseline-singular configuration) are masked (not ok); ``return_masked`` also
+    returns ``masked (B, n)``, the lines valid but masked by that rule.
+    """
+    so, sv, ok, cond = svs.state_vectors(obs.l_left, obs.l_right, geom, return_conditioning=True)
     ok = ok & np.asarray(obs.valid, bool)
+    masked = ok & ~(cond > mask_conditioning)
+    ok = ok & ~masked
+    if s_omega_ref is not None:
+        so, sv = svs.align_orientation(np.nan_to_num(so), np.nan_to_num(sv), s_omega_ref, geom)
     so = np.where(ok[..., None], so, 0.0)
     sv = np.where(ok[..., None], sv, 0.0)
     v, _ = svs.lines_from_state(so, sv, geom)
+    if return_masked:
+        return so, sv, ok, v, masked
     return so, sv, ok, v
 
 
@@ -105,6 +119,34 @@ def stack(A, ok) -> np.ndarray:
     """``(B, n, 3, 3)`` blocks to ``(B, 3n, 3)`` with zero rows for lines not ok."""
     A = np.where(ok[..., None, None], A, 0.0)
     return A.reshape(A.shape[0], -1, 3)
+
+
+#: options of both SVS laws beyond the thesis (``docs/laws/svs.md``)
+ROBUST_OPTIONS = {
+    "orientation": OptionSpec(
+        str, "target",
+        "orientation of the state vectors: 'target' (flipped to v·v* > 0, consistent through the "
+        "baseline-singular configuration) or 'thesis' (fixed by the scale constraints of §4.3.1)",
+        svs.ORIENTATIONS,
+    ),
+    "mask_conditioning": OptionSpec(
+        float, 0.0,
+        "mask a line while the sine between its interpretation planes is ≤ this (0: never, the thesis)",
+    ),
+}
+
+
+def check_robust_options(law: ControlLaw) -> None:
+    m = law.opts["mask_conditioning"]
+    if not (0.0 <= m < 1.0):
+        raise ConfigError(f"law {law.name!r}: option 'mask_conditioning' must be in [0, 1), got {m!r}")
+
+
+def robust_state(law: ControlLaw, obs: Observation):
+    """:func:`measured_state` with the law's ``orientation`` and ``mask_conditioning`` options;
+    returns ``(s_Ω, s_V, ok, v, masked)``."""
+    ref = law.s_omega_des if law.opts["orientation"] == "target" else None
+    return measured_state(obs, law.geom, ref, law.opts["mask_conditioning"], return_masked=True)
 
 
 class SVSSequential(ControlLaw):
@@ -122,6 +164,7 @@ class SVSSequential(ControlLaw):
         "rank_tolerance": OptionSpec(
             float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× is below this (near-parallel lines)"
         ),
+        **ROBUST_OPTIONS,
     }
 
     def setup(self) -> None:
@@ -132,6 +175,7 @@ class SVSSequential(ControlLaw):
             raise ConfigError(f"law {self.name!r}: option 'switch_patience' must be ≥ 1, got {self.opts['switch_patience']!r}")
         if not (0.0 < self.opts["rank_tolerance"] < 1.0):
             raise ConfigError(f"law {self.name!r}: option 'rank_tolerance' must be in (0, 1)")
+        check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, self.s_v_des = desired_state(self, self.geom)
 
@@ -146,7 +190,7 @@ class SVSSequential(ControlLaw):
 
     def step(self, obs: Observation, state):
         g = self.geom
-        so, sv, ok, v = measured_state(obs, g)
+        so, sv, ok, v, _ = robust_state(self, obs)
         eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
         eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
         B = eO.shape[0]

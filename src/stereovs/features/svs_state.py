@@ -106,14 +106,16 @@ def geometry(rig: StereoRig) -> SVSGeometry:
     )
 
 
-def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = MIN_CONDITIONING):
+def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = MIN_CONDITIONING,
+                  return_conditioning: bool = False):
     """``(s_Ω, s_V, valid)`` (eq. 4.5–4.8) from image lines ``(..., 3)`` in pixels (any scale/sign).
 
     ``valid`` is False where a line is not finite, where a scale constraint cannot be met
     (the interpretation plane contains the rig origin: the line is coplanar with the
     baseline) or where the two interpretation planes are (nearly) parallel; ``s_Ω, s_V``
     are NaN there. Units: ``s_Ω`` in 1/pixel² scale (``s_Ω = M_r v / m``), ``s_V`` in
-    metres/pixel (``s_V = M_r⁻ᵀ w``).
+    metres/pixel (``s_V = M_r⁻ᵀ w``). With ``return_conditioning`` also returns ``cond``, the sine
+    between the two interpretation planes (§2.3.6; 0 where not finite).
     """
     lr = np.asarray(l_left, float)  # thesis r
     ll = np.asarray(l_right, float)  # thesis l
@@ -135,7 +137,34 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
         cond = q / (np.linalg.norm(nr, axis=-1) * np.linalg.norm(nl, axis=-1))
         valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
         qs = np.where(valid, q, np.nan)[..., None]
+        if return_conditioning:
+            return S1 / qs, S2 / qs, valid, np.where(np.isfinite(cond), cond, 0.0)
         return S1 / qs, S2 / qs, valid
+
+
+#: orientation rules of the state vectors (``align_orientation``)
+ORIENTATIONS = ("target", "thesis")
+
+
+def align_orientation(s_omega, s_v, s_omega_ref, geom: SVSGeometry):
+    """Flip ``(s_Ω, s_V)`` (..., 3) where the line's direction ``v = m M_r⁻¹ s_Ω`` (eq. 4.9) points
+    away from the reference line's, ``v·v_ref < 0`` — the sign rule of §3.1.2 applied to the
+    state vectors (beyond the thesis; ``docs/laws/svs.md``).
+
+    The constraints of §4.3.1 orient a line by the side of the baseline its interpretation planes
+    lie on, so ``(v, w)`` flips to ``(−v, −w)`` when the line passes through the baseline-singular
+    configuration (e.g. an image line through the horizontal with the thesis rig); aligned with the
+    desired state vector it stays consistent with the target as long as the line turns by less than
+    90°. ``s_Ω`` and ``s_V`` are both divided by the same ``q``, so flipping both is the same line with
+    the opposite orientation, and the interaction matrices (linear in the state vectors) follow.
+    """
+    s_omega = np.asarray(s_omega, float)
+    s_v = np.asarray(s_v, float)
+    # v·v_ref = m² (M_r⁻¹ s_Ω)·(M_r⁻¹ s_Ω_ref): the sign of (M_r⁻¹ s_Ω)·(M_r⁻¹ s_Ω_ref)
+    a = s_omega @ geom.M_r_inv.T
+    b = np.asarray(s_omega_ref, float) @ geom.M_r_inv.T
+    k = np.where(a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2] < 0, -1.0, 1.0)[..., None]
+    return s_omega * k, s_v * k
 
 
 def lines_from_state(s_omega, s_v, geom: SVSGeometry):
@@ -205,15 +234,17 @@ def rank_ratio(A) -> np.ndarray:
     return np.where(ok & np.isfinite(r), r, 0.0)
 
 
-def least_squares(A, b, singular) -> np.ndarray:
+def least_squares(A, b, singular, rcond: float = 0.0) -> np.ndarray:
     """``A⁺ b`` for ``A (B, p, 3)``, ``b (B, p)``; zero where ``singular (B,)`` (only the other
-    runs are decomposed: a sequential law asks for the command of one phase per run)."""
+    runs are decomposed: a sequential law asks for the command of one phase per run).
+    Singular values ≤ ``rcond · σ_max`` are dropped (the minimum-norm solution of a
+    rank-deficient ``A``; ``rcond = 0`` inverts every nonzero one)."""
     x = np.zeros(np.shape(A)[:1] + (3,))
     use = ~np.asarray(singular, bool)
     if not use.any():
         return x
     U, S, Vt = np.linalg.svd(np.nan_to_num(A[use]), full_matrices=False)
     with np.errstate(invalid="ignore", divide="ignore"):
-        Sinv = np.where(S > 0, 1.0 / S, 0.0)
+        Sinv = np.where((S > 0) & (S > rcond * S[:, :1]), 1.0 / S, 0.0)
     x[use] = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, np.nan_to_num(b[use])))
     return x
