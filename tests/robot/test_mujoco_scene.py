@@ -17,7 +17,7 @@ from stereovs.robot import mujoco_scene as ms
 from stereovs.sim import scenario as S
 from stereovs.sim.engine import simulate
 from stereovs.sim.measure import rig_frame_segments
-from stereovs.vision.in_the_loop import rod_generators
+from stereovs.vision.rods import rod_generators
 
 mujoco = ms.import_mujoco((os.environ.get("MUJOCO_GL") or "egl").lower())
 GL = os.environ["MUJOCO_GL"]

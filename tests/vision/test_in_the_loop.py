@@ -15,6 +15,7 @@ from stereovs.sim import engine, scenario
 from stereovs.sim import noise as rnd
 from stereovs.sim.measure import noisy_fits, rig_frame_segments
 from stereovs.sim.target import build_target
+from stereovs.vision import image_settings, rods
 from stereovs.vision import in_the_loop as itl
 
 IMAGES = 'measurement.mode="images"'
@@ -51,7 +52,7 @@ def test_rod_axis_image_is_exact_from_both_or_one_silhouette():
     sc = scenario.load("fig3_4_euclidean")
     X = rig_frame_segments(se3.inverse(sc.T_rig_obj_initial)[None], sc.object.segments[None])[0]
     for cam in sc.rig.cameras:
-        gen, ok = itl.rod_generators(cam.center, X, 0.01)
+        gen, ok = rods.rod_generators(cam.center, X, 0.01)
         assert ok.all()
         # the generators are tangent to the rod: at distance r from the axis, parallel to it
         v, w = plucker.from_points(X[:, 0], X[:, 1])
@@ -60,9 +61,9 @@ def test_rod_axis_image_is_exact_from_both_or_one_silhouette():
         np.testing.assert_allclose(np.linalg.norm(gen[..., 0, :] - X[:, None, 0], axis=-1), 0.01, rtol=1e-9)
         l_axis = cam.project_lines(v, w)
         l_gen = cam.project_lines(vg, wg)
-        np.testing.assert_allclose(itl.rod_axis_lines(l_gen[:, 0], l_gen[:, 1], cam.K), l_axis, atol=1e-10)
+        np.testing.assert_allclose(rods.rod_axis_lines(l_gen[:, 0], l_gen[:, 1], cam.K), l_axis, atol=1e-10)
         for s in (0, 1):
-            one = itl.rod_axis_from_silhouette(l_gen[:, s], cam.K, cam.to_camera(X), 0.01)
+            one = rods.rod_axis_from_silhouette(l_gen[:, s], cam.K, cam.to_camera(X), 0.01)
             np.testing.assert_allclose(one, l_axis, atol=1e-10)
         # the bisector of the two image lines in pixels is not the axis (perspective): the test
         # above is not trivial
@@ -304,11 +305,11 @@ def test_bad_measurement_keys_name_the_key(name, overrides, key):
 
 
 def test_settings_defaults_and_documented_keys():
-    s = itl.settings_from_table({"mode": "images"}, scenario.load("fig3_4_euclidean"))
-    assert s == itl.ImageSettings() and s.contrast_grey == 200.0
+    s = image_settings.settings_from_table({"mode": "images"}, scenario.load("fig3_4_euclidean"))
+    assert s == image_settings.ImageSettings() and s.contrast_grey == 200.0
     # every key of the table is documented in the settings' docstring
-    for f in itl.ImageSettings.__dataclass_fields__:
-        assert f"``{f}``" in itl.ImageSettings.__doc__, f
+    for f in image_settings.ImageSettings.__dataclass_fields__:
+        assert f"``{f}``" in image_settings.ImageSettings.__doc__, f
 
 
 @pytest.mark.parametrize("style", ["rods", "polygon"])

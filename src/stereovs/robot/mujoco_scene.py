@@ -54,6 +54,8 @@ from stereovs.geometry.stereo import StereoRig
 from stereovs.robot.dh import DHRobot, dh_matrix
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.sim import ports
+from stereovs.vision.image_settings import settings_from_table
+from stereovs.vision.in_the_loop import ImageMeasurer
 
 #: GL back-ends MuJoCo can render off-screen with here (both through Mesa on a CPU)
 GL_BACKENDS = ("egl", "osmesa")
@@ -68,7 +70,7 @@ class SceneSpec:
     of the object (``object_style``, ``rod_diameter_m``, ``foreground_grey``,
     ``background_grey``, ``blur_px``; ``sensor_noise_grey`` is added by the image measurer)
     from the image measurer's keys
-    (:class:`stereovs.vision.in_the_loop.ImageSettings`).
+    (:class:`stereovs.vision.image_settings.ImageSettings`).
 
     ``gl``          "egl" or "osmesa" (default: ``$MUJOCO_GL`` if set, else "egl").
     ``arm``         render the arm and carry the cameras on its flange (default true); false:
@@ -515,15 +517,6 @@ class MujocoStereoRenderer:
 # --------------------------------------------------------------------------------------------
 # the measurer of [measurement] mode = "mujoco"
 # --------------------------------------------------------------------------------------------
-def _image_measurer_module(source: str):
-    try:
-        from stereovs.vision import in_the_loop
-    except ImportError as exc:
-        raise ConfigError(f"{source}: measurement.mode: 'mujoco' feeds rendered images to the image pipeline "
-                          f"(stereovs.vision.in_the_loop.ImageMeasurer), which is not available ({exc})") from None
-    return in_the_loop
-
-
 def _images_table(table: dict) -> dict:
     """The ``[measurement]`` table as the image measurer sees it: mode "images", no MuJoCo keys."""
     rest = {k: v for k, v in table.items() if k not in SCENE_KEYS}
@@ -532,7 +525,7 @@ def _images_table(table: dict) -> dict:
 
 
 def _image_settings(sc):
-    return _image_measurer_module(sc.source).settings_from_table(_images_table(dict(sc.measurement)), sc)
+    return settings_from_table(_images_table(dict(sc.measurement)), sc)
 
 
 class MujocoMeasurer(ports.Measurer):
@@ -553,8 +546,7 @@ class MujocoMeasurer(ports.Measurer):
         if sc.object.n_joints:
             raise ConfigError(f"{sc.source}: measurement.mode: 'mujoco' renders rigid objects; this one has "
                               f"{sc.object.n_joints} joint(s)")
-        mod = _image_measurer_module(sc.source)
-        mod.ImageMeasurer.validate_table(_images_table(table), sc)
+        ImageMeasurer.validate_table(_images_table(table), sc)
         try:
             import_mujoco(spec.gl)
         except ConfigError as exc:
@@ -562,10 +554,9 @@ class MujocoMeasurer(ports.Measurer):
         _arm_and_placement(sc, spec.arm)  # with the arm: its start must be reachable (ConfigError)
 
     def __init__(self, sc, model_rig, target, keys):
-        mod = _image_measurer_module(sc.source)
         self.source = MujocoStereoRenderer(sc)
-        self.inner = mod.ImageMeasurer(replace(sc, measurement=_images_table(dict(sc.measurement))), model_rig, target,
-                                       keys, image_source=self.source)
+        self.inner = ImageMeasurer(replace(sc, measurement=_images_table(dict(sc.measurement))), model_rig, target,
+                                   keys, image_source=self.source)
 
     @property
     def line_errors(self):
