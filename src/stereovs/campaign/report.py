@@ -12,16 +12,21 @@ from __future__ import annotations
 
 import csv
 import html
-import json
-import math
-import os
+import io
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from stereovs import jsonio
 from stereovs.campaign import stats
-from stereovs.campaign.runner import COLUMNS, CampaignResult, code_hash
+from stereovs.campaign.chunks import COLUMNS
+from stereovs.campaign.folder import write_text_atomic
+from stereovs.campaign.provenance import code_hash
+
+if TYPE_CHECKING:  # the runner imports this module to write its report, never the other way
+    from stereovs.campaign.runner import CampaignResult
 
 _COLORS = {
     "converged_at_goal": "#2ca02c", "converged_elsewhere": "#ff7f0e", "local_minimum": "#9467bd",
@@ -31,27 +36,6 @@ _COLORS = {
 
 def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def _clean(o):
-    """NaN/inf → None so that summary.json is strict JSON."""
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def summarise(result: CampaignResult) -> dict:
@@ -80,7 +64,7 @@ def summarise(result: CampaignResult) -> dict:
         laws[law] = s
     summary = {
         "campaign": spec.describe(),
-        "complete": result.complete and all(v["runs_missing"] == 0 for v in laws.values()),
+        "complete": not result.failed_chunks and all(v["runs_missing"] == 0 for v in laws.values()),
         "success_definition": "outcome converged_at_goal: status converged and the true rig pose within "
                               "stop.goal_rotation_deg / stop.goal_translation_m of the desired pose",
         "laws": laws,
@@ -97,7 +81,7 @@ def summarise(result: CampaignResult) -> dict:
             "run_steps_per_s": result.run_steps_per_s if result.run_steps_computed else None,
         },
     }
-    return _clean(json.loads(json.dumps(summary, default=_json_default)))
+    return jsonio.clean(summary)
 
 
 def _fmt(x) -> str:
@@ -109,17 +93,15 @@ def _fmt(x) -> str:
 
 
 def write_runs_csv(result: CampaignResult, path: Path) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        wr = csv.writer(f)
-        wr.writerow(("law",) + COLUMNS)
-        for law in result.spec.laws:
-            cols = result.columns[law]
-            arrays = [cols[k].tolist() for k in COLUMNS]
-            for row in zip(*arrays):
-                wr.writerow([law] + [_fmt(x) for x in row])
-    os.replace(tmp, path)
-    return path
+    f = io.StringIO(newline="")
+    wr = csv.writer(f)
+    wr.writerow(("law",) + COLUMNS)
+    for law in result.spec.laws:
+        cols = result.columns[law]
+        arrays = [cols[k].tolist() for k in COLUMNS]
+        for row in zip(*arrays):
+            wr.writerow([law] + [_fmt(x) for x in row])
+    return write_text_atomic(path, f.getvalue())
 
 
 def write_runs_parquet(result: CampaignResult, path: Path) -> Path | None:
@@ -285,8 +267,7 @@ def write_index(out: Path, summary: dict, figures: list[str]) -> tuple[Path, Pat
     md += ["| " + " | ".join(r) + " |" for r in rows]
     md += ["", "Files: `summary.json`, `runs.csv`" + (", `runs.parquet`" if (out / "runs.parquet").exists() else ""), ""]
     md += [f"![{f}]({f})" for f in figures]
-    p_md = out / "index.md"
-    p_md.write_text("\n".join(md) + "\n", encoding="utf-8")
+    p_md = write_text_atomic(out / "index.md", "\n".join(md) + "\n")
     e = html.escape
     h = ["<!doctype html><html><head><meta charset='utf-8'>", f"<title>Campaign {e(c['name'])}</title>",
          "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
@@ -303,8 +284,7 @@ def write_index(out: Path, summary: dict, figures: list[str]) -> tuple[Path, Pat
     h.append("</table><p>Files: <a href='summary.json'>summary.json</a>, <a href='runs.csv'>runs.csv</a></p>")
     h += [f"<h3>{e(f)}</h3><img src='{e(f)}'>" for f in figures]
     h.append("</body></html>")
-    p_html = out / "index.html"
-    p_html.write_text("\n".join(h) + "\n", encoding="utf-8")
+    p_html = write_text_atomic(out / "index.html", "\n".join(h) + "\n")
     return p_md, p_html
 
 
@@ -325,7 +305,5 @@ def write_all(result: CampaignResult, figures: bool = True) -> dict:
         figs = [p.name for p in plot_compare(out, summary)] + figs
     summary["files"] = files + figs
     write_index(out, summary, figs)
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(tmp, out / "summary.json")
+    write_text_atomic(out / "summary.json", jsonio.dumps(summary, indent=2) + "\n")
     return summary

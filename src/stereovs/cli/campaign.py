@@ -1,8 +1,10 @@
 """``stereovs campaign``: many servo runs from sampled start poses, summarised per law.
 
-Exit status: 0 when every chunk was computed (or found on disk), 1 when some chunks failed
-twice (they are listed in ``summary.json``; running the same command again retries them),
-2 on bad input.
+Exit status: 0 when every run is on disk (computed or resumed), 1 when runs are missing (chunks
+that failed twice are listed in ``summary.json``; running the same command again computes
+them), 2 on bad input (also: the folder is locked by another campaign or holds another one),
+130 on Ctrl-C, 143 on SIGTERM (128 + the signal; the chunks on disk stay, the workers are
+stopped).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError
 
 
@@ -80,37 +83,41 @@ def _flag_overrides(args) -> list[str]:
 
 def run_campaign_cmd(args) -> int:
     from stereovs.campaign import runner, spec
+    from stereovs.cli import outdir
+    from stereovs.tables import read_toml
 
     if args.list:
-        import tomllib
-
         for name in spec.builtin_names():
-            data = tomllib.loads((spec.builtin_dir() / f"{name}.toml").read_text(encoding="utf-8"))
+            data = read_toml(spec.builtin_dir() / f"{name}.toml", f"<builtin campaign {name}>")
             print(f"{name:<24} {data.get('title', '')}")
         return 0
+    for flag, val, top in (("--workers", args.workers, 1024), ("--runs", args.runs, spec.MAX_RUNS),
+                           ("--chunk-runs", args.chunk_runs, spec.MAX_CHUNK_RUNS)):
+        if val is not None and not 1 <= val <= top:
+            raise ConfigError(f"{flag}: must be an integer in 1..{top} (got {val})")
     camp = spec.load(args.file, _flag_overrides(args))
     opts = runner.RunOptions(engine=args.engine, workers=args.workers, scheduler=args.scheduler,
                              progress=not args.quiet, overwrite=args.overwrite)
-    out = Path(args.out or Path("out") / "campaigns" / camp.name)
+    out = outdir.prepare(args.out or Path("out") / "campaigns" / camp.name, "--out", files=("summary.json", "runs.csv"))
     try:
-        result = runner.run_campaign(camp, out, opts, write_report=False)
-    except KeyboardInterrupt:
+        result = runner.run_campaign(camp, out, opts, write_report=True, figures=not args.no_plots)
+    except KeyboardInterrupt as exc:
         n = len(list((out / "chunks").glob("*/runs-*.npz")))
-        print(f"\nstereovs: interrupted; {n} chunk(s) are on disk in {out}; run the same command to resume",
+        how = str(exc) if isinstance(exc, runner.Interrupted) else "interrupted"
+        print(f"\nstereovs: {how}; {n} chunk(s) are on disk in {out}; run the same command to resume",
               file=sys.stderr)
-        return 130
-    from stereovs.campaign import report
-
-    summary = report.write_all(result, figures=not args.no_plots)
+        return 128 + getattr(exc, "signum", 2)
+    summary = result.summary
     for law, s in summary["laws"].items():
-        print(json.dumps({"law": law, "runs": s["runs"], "success_rate": s["success_rate"],
+        print(jsonio.dumps({"law": law, "runs": s["runs"], "success_rate": s["success_rate"],
                           "success_ci95": s["success_ci95"], "outcomes": s["outcomes"]}))
     print(f"wrote {out}/summary.json, {out}/runs.csv, {out}/index.html"
           + (f" (resumed {result.chunks_resumed} of {result.chunks_total} chunks)" if result.chunks_resumed else ""))
     if result.failed_chunks:
         for f in result.failed_chunks:
             print(f"stereovs: chunk {f['law']} runs {f['start']}–{f['stop'] - 1} failed twice: {f['error']}", file=sys.stderr)
-        print(f"stereovs: campaign incomplete ({len(result.failed_chunks)} chunk(s) failed); run the same command "
-              "again to retry them", file=sys.stderr)
+    if not result.complete:
+        print(f"stereovs: campaign incomplete ({result.runs_missing} run(s) missing, {len(result.failed_chunks)} chunk(s) "
+              "failed); run the same command again to compute them", file=sys.stderr)
         return 1
     return 0

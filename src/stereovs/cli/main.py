@@ -1,9 +1,18 @@
 """``stereovs`` console entry point: discovers the sub-command modules of :mod:`stereovs.cli`.
 
 A sub-command module defines ``register(subparsers)``, which adds its parser and sets
-``func=callable(args) -> int`` as a default. Errors derived from
-:class:`stereovs.errors.StereovsError` (bad input, bad files) print ``stereovs: error: …``
-and exit with code 2.
+``func=callable(args) -> int`` as a default.
+
+The one error boundary of the command line (:func:`main`): every expected failure is one line
+``stereovs: error: …`` on stderr and an exit code, never a traceback —
+
+- :class:`stereovs.errors.StereovsError` (bad input, bad files: the message names the file,
+  the key and the value) → exit 2;
+- ``OSError`` (a file or folder that cannot be read or written) → exit 2 naming the path;
+- ``KeyboardInterrupt`` (Ctrl-C) → ``stereovs: interrupted``, exit 130;
+- ``RecursionError``/``MemoryError`` (input far outside any bound the readers know) → exit 2.
+
+Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -33,6 +42,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # while parsing or importing, before the command runs
+        print("\nstereovs: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:
@@ -46,11 +63,25 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except StereovsError as exc:
-        print(f"stereovs: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(str(exc))
     except FileNotFoundError as exc:
-        print(f"stereovs: error: file not found: {exc.filename}", file=sys.stderr)
-        return 2
+        return _error(f"file not found: {exc.filename}")
+    except OSError as exc:
+        from stereovs.cli.outdir import os_error_message
+
+        return _error(os_error_message(exc))
+    except KeyboardInterrupt:
+        print("\nstereovs: interrupted", file=sys.stderr)
+        return 130
+    except RecursionError:
+        return _error("input nested too deep")
+    except MemoryError:
+        return _error("out of memory: the input asks for more than this machine has (lower the runs, points or sizes)")
+
+
+def _error(message: str) -> int:
+    print(f"stereovs: error: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":  # pragma: no cover
