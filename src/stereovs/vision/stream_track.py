@@ -1,0 +1,402 @@
+"""Servoing on a stereo stream: taught lines found, tracked frame to frame, fed to a control law.
+
+:class:`StreamTracker` processes one :class:`~stereovs.vision.sources.StereoFrame` at a time
+(:meth:`~StreamTracker.process`) and returns a :class:`FrameResult` with a status:
+
+* ``tracking`` — the taught lines are tracked (sub-pixel tracker,
+  :meth:`StereoLineTracker.update`, predicted from the last poses), the pose ``T_des_cur`` is
+  estimated from them and the law gives the screw;
+* ``recovered`` — tracking was lost (or never started after a loss) and the lines were found
+  again in this frame by re-detection and re-association;
+* ``lost`` — too few good lines (fewer than two non-parallel ones, or fewer than the law
+  needs): zero screw (a robot is stopped), re-detection is tried on every frame;
+* ``skipped`` — the source flagged the frame (missing, corrupt, wrong size): zero screw,
+  tracking carries on from the last frame at the next good one.
+
+The first good frame is associated with the target without any hand-given correspondence
+(:func:`stereovs.vision.stream_associate.associate_lines`: hypothesise and verify on the full
+Plücker residual); its status is ``tracking`` when that succeeds. During tracking every line
+is verified against the pose of the others' (same direction/moment tolerances as the
+association): a line that drifted onto another edge is dropped from the pose and the law.
+
+Prediction (``prediction = "constant_velocity"``): the next pose is the last one moved by the
+last frame-to-frame motion, scaled to the time step (``se3.exp(r · se3.log(Δ))``), and the
+taught 3D segments are projected at it. The law receives an
+:class:`~stereovs.control.base.Observation` exactly as in the simulator: the tracked lines of
+the law's target lines, signs aligned with the target (``v·v* > 0``, ``(a, b)·(a*, b*) > 0``),
+``valid`` and ``conditioning``, and the line fits when the law reads them. Laws that take a
+fixed number of lines (``one-line-*``: 1, ``pbvs-two-lines``: 2) get the best-conditioned
+(and, for two, most perpendicular) taught lines; articulated laws are refused (a taught
+target is rigid). The unit of time of the screw is the second.
+
+Latency (``FrameResult.latency_ms``): the processing of one decoded stereo frame (grey
+conversion, tracking, reconstruction, pose, law), not the decoding.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from stereovs.control import registry
+from stereovs.control.base import Gains, Observation
+from stereovs.errors import ConfigError, GeometryError, StereovsError
+from stereovs.geometry import pose, se3, so3
+from stereovs.geometry.image_lines import ImageLineFit
+from stereovs.geometry.stereo import StereoRig
+from stereovs.geometry.vec import cross, dot, norm
+from stereovs.vision.calibration import StereoCalibration
+from stereovs.vision.grey import grey
+from stereovs.vision.pipeline import StereoLines, StereoLineTracker
+from stereovs.vision.stream_associate import Association, associate_lines
+from stereovs.vision.target import TaughtTarget
+from stereovs.vision.teach import detect_start
+from stereovs.vision.track import TrackConfig
+
+__all__ = ["StreamSettings", "FrameResult", "StreamTracker", "STATUSES", "choose_law_lines"]
+
+#: the per-frame statuses
+STATUSES = ("tracking", "recovered", "lost", "skipped")
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    """Settings of :class:`StreamTracker` (validated; a bad value is a ConfigError naming the key).
+
+    ``law``, ``law_options``: the control law and its options; ``gain``: λ for rotation and
+    translation (per second; None: the law's default); ``detector`` and ``min_length_px``:
+    start-up/recovery detection; ``search_radius_px``, ``blur_sigma_px``: the tracker;
+    ``min_conditioning``: lines closer to the baseline direction are invalid;
+    ``max_rotation_deg``, ``max_translation_m``: how far from the taught view the association
+    looks; ``angle_tol_deg``, ``distance_tol_m``: its per-line Plücker residual tolerances (also
+    the tracking verification); ``max_detected_lines``: longest detected lines associated;
+    ``prediction``: ``"constant_velocity"`` or ``"none"`` (the last segments).
+    """
+
+    law: str = "pbvs-euclidean"
+    law_options: Mapping[str, Any] = field(default_factory=dict)
+    gain: float | None = None
+    detector: str = "lsd"
+    min_length_px: float = 40.0
+    search_radius_px: float = 6.0
+    blur_sigma_px: float = 1.5
+    min_conditioning: float = 0.05
+    max_rotation_deg: float = 40.0
+    max_translation_m: float = 0.3
+    angle_tol_deg: float = 3.0
+    distance_tol_m: float = 0.03
+    max_detected_lines: int = 20
+    prediction: str = "constant_velocity"
+
+    def __post_init__(self):
+        def positive(key, lo=0.0, hi=np.inf, closed=False):
+            val = getattr(self, key)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val) \
+                    or not (lo <= val <= hi if closed else lo < val <= hi):
+                raise ConfigError(f"track settings: {key} must be a number in {'[' if closed else '('}{lo:g}, {hi:g}], got {val!r}")
+
+        registry.get(self.law)  # ConfigError listing the laws
+        if self.gain is not None:
+            positive("gain", hi=1e3)
+        for key, hi in (("min_length_px", 1e4), ("search_radius_px", 100.0), ("max_rotation_deg", 180.0),
+                        ("max_translation_m", 100.0), ("angle_tol_deg", 45.0), ("distance_tol_m", 10.0)):
+            positive(key, hi=hi)
+        positive("blur_sigma_px", hi=10.0, closed=True)
+        positive("min_conditioning", hi=1.0, closed=True)
+        if self.search_radius_px < 1:
+            raise ConfigError(f"track settings: search_radius_px must be ≥ 1, got {self.search_radius_px}")
+        if isinstance(self.max_detected_lines, bool) or not isinstance(self.max_detected_lines, int) or self.max_detected_lines < 2:
+            raise ConfigError(f"track settings: max_detected_lines must be an integer ≥ 2, got {self.max_detected_lines!r}")
+        if self.prediction not in ("constant_velocity", "none"):
+            raise ConfigError(f"track settings: prediction must be 'constant_velocity' or 'none', got {self.prediction!r}")
+        if not isinstance(self.law_options, Mapping):
+            raise ConfigError(f"track settings: law_options must be a mapping, got {self.law_options!r}")
+        if self.detector not in ("lsd", "fld", "edlines", "canny_ransac"):
+            raise ConfigError(f"track settings: detector must be lsd, fld, edlines or canny_ransac, got {self.detector!r}")
+
+
+@dataclass
+class FrameResult:
+    """One processed frame.
+
+    ``index``, ``time_s`` (from the source); ``status`` (:data:`STATUSES`); ``n_lines`` good
+    tracked lines; ``twist (6,)`` the law's ``(V, Ω)`` (m/s, rad/s, rig frame; zero unless
+    tracking/recovered); ``T_des_cur (4, 4)`` the estimated pose (None when not estimated);
+    ``latency_ms``; ``reason`` why a frame is not ``tracking`` (or which lines were dropped);
+    ``task_norm``; ``singular`` (the law could not compute a command); ``segments_left
+    (n, 2, 2)`` the tracked left segments of the taught lines (NaN where not good) and
+    ``valid (n,)``; ``association`` when this frame (re)associated.
+    """
+
+    index: int
+    time_s: float
+    status: str
+    n_lines: int = 0
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    T_des_cur: np.ndarray | None = None
+    latency_ms: float = 0.0
+    reason: str = ""
+    task_norm: float = float("nan")
+    singular: bool = False
+    segments_left: np.ndarray | None = None
+    valid: np.ndarray | None = None
+    association: Association | None = None
+    quality: float = float("nan")
+
+    @property
+    def moving(self) -> bool:
+        """Whether the frame produced a command (tracking or recovered, law not singular)."""
+        return self.status in ("tracking", "recovered") and not self.singular
+
+
+def choose_law_lines(target: TaughtTarget, max_lines: int | None) -> np.ndarray:
+    """Indices of the taught lines a law with at most ``max_lines`` lines uses: all when they fit,
+    else the best-conditioned one, then the line maximising conditioning × sine of the angle."""
+    n = target.n_lines
+    if max_lines is None or n <= max_lines:
+        return np.arange(n)
+    order = [int(np.argmax(target.conditioning))]
+    while len(order) < max_lines:
+        s = np.min([norm(cross(target.v, target.v[i])) for i in order], axis=0)
+        score = target.conditioning * s
+        score[order] = -1.0
+        order.append(int(np.argmax(score)))
+    return np.array(sorted(order))
+
+
+def fits_from_measurement(q) -> ImageLineFit:
+    """The :class:`ImageLineFit` summaries of tracked lines (their inlier points), for pose refinement."""
+    inl = q.inliers & np.all(np.isfinite(q.points), -1)
+    P = np.where(inl[..., None], q.points, 0.0)
+    n = inl.sum(-1).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = P.sum(-2) / n[:, None]
+        d = np.stack([q.lines[:, 1], -q.lines[:, 0]], -1)
+        along = np.where(inl, np.einsum("mnk,mk->mn", P - c[:, None], d), 0.0)
+        spread = np.sqrt(np.sum(along**2, -1) / n)
+    return ImageLineFit(q.lines, c, d, spread, n, q.rms)
+
+
+class StreamTracker:
+    """The per-frame engine (module doc). ``calibration``: :class:`StereoCalibration` or
+    :class:`StereoRig`; ``target``: :class:`TaughtTarget` (taught with the same image size)."""
+
+    def __init__(self, calibration, target: TaughtTarget, settings: StreamSettings | None = None):
+        s = settings or StreamSettings()
+        if isinstance(calibration, StereoCalibration):
+            rig = calibration.rig
+        elif isinstance(calibration, StereoRig):
+            rig = calibration
+        else:
+            raise ConfigError(f"StreamTracker: calibration must be a StereoCalibration or a StereoRig, got {type(calibration).__name__}")
+        if not isinstance(target, TaughtTarget):
+            raise ConfigError(f"StreamTracker: target must be a TaughtTarget, got {type(target).__name__}")
+        W, H = rig.left.width, rig.left.height
+        if tuple(target.image_size) != (W, H):
+            raise ConfigError(f"target: key 'image_size': taught on {target.image_size[0]}×{target.image_size[1]} images, "
+                              f"the calibration is for {W}×{H}")
+        law_cls = registry.get(s.law)
+        if law_cls.articulated:
+            raise ConfigError(f"law {s.law!r} drives an articulated object's joints; a taught target is rigid")
+        self.settings, self.rig, self.calibration, self.target = s, rig, calibration, target
+        self.law_lines = choose_law_lines(target, law_cls.max_lines)
+        gains = Gains() if s.gain is None else Gains(translation=float(s.gain), rotation=float(s.gain))
+        self.law = law_cls(target.control_target(self.law_lines), rig, gains, dict(s.law_options))
+        self.law_state = self.law.initial_state(1)
+        self.need_lines = max(2, law_cls.min_lines)
+        cfg = TrackConfig(search_radius=s.search_radius_px, blur_sigma=s.blur_sigma_px)
+        common = dict(detector=s.detector, min_length=s.min_length_px, min_conditioning=s.min_conditioning)
+        self.tracker = StereoLineTracker(calibration, cfg, **common)
+        self._finder = StereoLineTracker(calibration, cfg, max_lines=s.max_detected_lines, **common)
+        self.tracking = False
+        self.ever_tracked = False
+        self.association: Association | None = None
+        self._hist: list[tuple[float, np.ndarray]] = []  # (time, T_des_cur) of the last tracked frames
+        tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
+        self._target_ab = tl
+
+    # --- one frame ---------------------------------------------------------------------
+    def process(self, frame) -> FrameResult:
+        """Process one stereo frame (anything with ``index``, ``time_s``, ``left``, ``right``, ``ok``, ``error``)."""
+        t0 = time.perf_counter()
+        r = self._process(frame)
+        r.latency_ms = (time.perf_counter() - t0) * 1e3
+        return r
+
+    def _process(self, frame) -> FrameResult:
+        idx, ts = int(frame.index), float(frame.time_s)
+        if not frame.ok:
+            return FrameResult(idx, ts, "skipped", reason=frame.error or "missing image")
+        try:
+            left, right = grey(frame.left), grey(frame.right)
+            if left.shape != right.shape or left.shape != (self.rig.left.height, self.rig.left.width):
+                raise GeometryError(f"images are {left.shape[1]}×{left.shape[0]} and {right.shape[1]}×{right.shape[0]}, "
+                                    f"the calibration is for {self.rig.left.width}×{self.rig.left.height}")
+        except StereovsError as exc:
+            return FrameResult(idx, ts, "skipped", reason=str(exc))
+        why = ""
+        assoc = None
+        status = "tracking"
+        if self.tracking:
+            res = self._track(left, right, ts)
+            good = self._evaluate(res)
+            if good is None:
+                self.tracking = False
+                why = f"tracking lost ({self._lost_reason(res)})"
+        if not self.tracking:
+            res, assoc, msg = self._acquire(left, right)
+            good = self._evaluate(res) if res is not None else None
+            if good is None:
+                self._hist.clear()
+                detail = msg or (f"association found the target but {self._lost_reason(res)}" if res is not None else "")
+                return FrameResult(idx, ts, "lost", reason="; ".join(x for x in (why, detail) if x), association=assoc)
+            status = "recovered" if self.ever_tracked else "tracking"
+            self.tracking = self.ever_tracked = True
+            self._hist.clear()
+        valid, v, w, T, dropped = good
+        self._remember(ts, T)
+        out = self._law(res, valid, v, w)
+        singular = bool(out.singular[0])
+        if dropped:
+            why = "; ".join(x for x in (why, "dropped by the pose check: " + ", ".join(map(str, dropped))) if x)
+        if singular:
+            why = "; ".join(x for x in (why, "law singular (zero screw)") if x)
+        q = [res.quality_left.inlier_ratio[valid], res.quality_right.inlier_ratio[valid]]
+        return FrameResult(idx, ts, status, int(valid.sum()), np.where(np.isfinite(out.twist[0]), out.twist[0], 0.0), T,
+                           reason=why, task_norm=float(out.task_norm[0]), singular=singular,
+                           segments_left=np.where(valid[:, None, None], res.left_segments, np.nan), valid=valid,
+                           association=assoc, quality=float(np.mean(np.concatenate(q))) if valid.any() else float("nan"))
+
+    # --- acquisition -------------------------------------------------------------------
+    def _acquire(self, left, right):
+        """Detect every stereo line, associate with the target, start the tracker on the target lines."""
+        s = self.settings
+        try:
+            found = detect_start(self._finder, self.calibration, left, right)
+        except StereovsError as exc:
+            return None, None, f"detection failed: {exc}"
+        ok = ~found.lost
+        if ok.sum() < 2:
+            return None, None, f"{int(ok.sum())} stereo line(s) detected"
+        a = associate_lines(self.target.v, self.target.w, found.v[ok], found.w[ok],
+                            max_rotation_deg=s.max_rotation_deg, max_translation_m=s.max_translation_m,
+                            angle_tol_deg=s.angle_tol_deg, distance_tol_m=s.distance_tol_m)
+        self.association = a
+        if not a.valid:
+            return None, a, (f"association: {a.n_matched} taught line(s) matched among {int(ok.sum())} detected "
+                             f"({a.n_gated} of {a.n_hypotheses} hypotheses within {s.max_rotation_deg:g}° / "
+                             f"{s.max_translation_m:g} m)")
+        try:
+            res = self.tracker.initialise(left, right, model_segments=self._segments_at(a.T_des_cur),
+                                          polarity=(self.target.polarity_left, self.target.polarity_right))
+        except StereovsError as exc:
+            return None, a, f"tracker start failed: {exc}"
+        return res, a, ""
+
+    # --- tracking ----------------------------------------------------------------------
+    def _segments_at(self, T_des_cur) -> np.ndarray:
+        """The taught 3D segments ``(n, 2, 3)`` in the current rig frame at pose ``T_des_cur``."""
+        R, t = T_des_cur[:3, :3], T_des_cur[:3, 3]
+        return (self.target.endpoints - t) @ R
+
+    def _predict(self, ts) -> np.ndarray | None:
+        if not self._hist:
+            return None
+        t1, T1 = self._hist[-1]
+        if len(self._hist) < 2 or self.settings.prediction == "none":
+            return T1
+        t0, T0 = self._hist[-2]
+        if not (t1 > t0 and ts >= t1):
+            return T1
+        r = (ts - t1) / (t1 - t0)
+        return T1 @ se3.exp(r * se3.log(se3.inverse(T0) @ T1))
+
+    def _track(self, left, right, ts) -> StereoLines:
+        pred = None
+        if self.settings.prediction == "constant_velocity":
+            T = self._predict(ts)
+            pred = None if T is None else self._segments_at(T)
+        try:
+            return self.tracker.update(left, right, predicted_lines=pred)
+        except GeometryError:  # a predicted end point behind a camera: the last segments
+            return self.tracker.update(left, right)
+
+    def _remember(self, ts, T):
+        self._hist.append((ts, T))
+        del self._hist[:-2]
+
+    def _evaluate(self, res: StereoLines):
+        """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines."""
+        s = self.settings
+        tv, tw = self.target.v, self.target.w
+        valid = ~res.lost
+        if valid.sum() < 2:
+            return None
+        sg = np.where(dot(np.where(valid[:, None], res.v, 0.0), tv) < 0, -1.0, 1.0)[:, None]
+        v = np.where(valid[:, None], res.v * sg, 0.0)
+        w = np.where(valid[:, None], res.w * sg, 0.0)
+        dropped = []
+        for _ in range(2):
+            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
+            if not est.valid:
+                return None
+            Rv = v @ est.R.T
+            ang = np.degrees(np.arccos(np.clip(dot(Rv, tv), -1.0, 1.0)))
+            dist = norm(tw - (w @ est.R.T + cross(est.t, Rv)))
+            bad = valid & ((ang / s.angle_tol_deg) ** 2 + (dist / s.distance_tol_m) ** 2 >= 1.0)
+            if not bad.any():
+                break
+            if valid.sum() - bad.sum() < 2:
+                return None
+            # drop the worst line only (one bad line drags the pose of the others), then re-check
+            worst = int(np.argmax(np.where(bad, ang / s.angle_tol_deg + dist / s.distance_tol_m, -1.0)))
+            valid = valid.copy()
+            valid[worst] = False
+            dropped.append(int(res.ids[worst]))
+        else:
+            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
+        if int(valid[self.law_lines].sum()) < min(self.need_lines, len(self.law_lines)) or valid.sum() < 2:
+            return None
+        if not self._spread_ok(valid):
+            return None
+        return valid, v, w, se3.make(est.R, est.t), dropped
+
+    def _spread_ok(self, valid) -> bool:
+        vv = self.target.v[valid]
+        c = np.abs(vv @ vv.T) + 2.0 * np.eye(len(vv))
+        return bool(np.sqrt(max(0.0, 1.0 - float(c.min()) ** 2)) >= 0.05)
+
+    def _lost_reason(self, res) -> str:
+        bad = [f"{int(i)}: {r}" for i, r, lost in zip(res.ids, res.reason, res.lost) if lost]
+        good = int((~res.lost).sum())
+        return f"{good} good line(s), the law needs {self.need_lines}" + (f"; {', '.join(bad)}" if bad else "")
+
+    def _law(self, res: StereoLines, valid, v, w):
+        k = self.law_lines
+        ok = valid[k]
+        nan = np.where(ok[:, None], 0.0, np.nan)
+        ab_l, ab_r = self._target_ab
+        ll, lr = res.l_left[k], res.l_right[k]
+        ll = ll * np.where(np.sum(ll[:, :2] * ab_l, -1) < 0, -1.0, 1.0)[:, None]
+        lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
+        fl = fr = None
+        if self.law.needs_fits:
+            fl, fr = fits_from_measurement(res.quality_left.select(k)), fits_from_measurement(res.quality_right.select(k))
+            fl = ImageLineFit(*(np.asarray(getattr(fl, f))[None] for f in fl.__dataclass_fields__))
+            fr = ImageLineFit(*(np.asarray(getattr(fr, f))[None] for f in fr.__dataclass_fields__))
+        obs = Observation(v=(v[k] + nan)[None], w=(w[k] + nan)[None], valid=ok[None],
+                          conditioning=np.where(ok, res.conditioning[k], 0.0)[None],
+                          l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr)
+        out, self.law_state = self.law.step(obs, self.law_state)
+        return out
+
+
+def pose_columns(T) -> tuple[float, ...]:
+    """``(tx_m, ty_m, tz_m, rx_deg, ry_deg, rz_deg)`` of a pose (rotation vector), NaN for None."""
+    if T is None:
+        return (float("nan"),) * 6
+    rv = np.degrees(so3.log(T[:3, :3]))
+    return tuple(float(x) for x in (*T[:3, 3], *rv))
