@@ -58,11 +58,17 @@ def line_depth_errors(camera: Camera, endpoints, depth_gt, n_samples: int = 32) 
         raise GeometryError(f"line_depth_errors: depth map {Z.shape} but the camera is {camera.width}×{camera.height}")
     if len(E) == 0:
         return np.zeros(0)
+    fin = np.all(np.isfinite(E), axis=(1, 2))
+    E = np.where(fin[:, None, None], E, np.array([0.0, 0.0, 1.0]))  # placeholder, error NaN below
     t = np.linspace(0.0, 1.0, n_samples)
     P = E[:, :1] + t[None, :, None] * (E[:, 1:] - E[:, :1])  # (n, S, 3)
-    px, z = camera.project_points(P)
-    x = np.rint(px[..., 0]).astype(int, copy=False) if np.all(np.isfinite(px)) else np.rint(np.nan_to_num(px[..., 0], nan=-1)).astype(int)
-    y = np.rint(np.nan_to_num(px[..., 1], nan=-1)).astype(int)
+    Xc = camera.to_camera(P)
+    z = Xc[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = Xc @ camera.K.T
+        px = h[..., :2] / h[..., 2:3]
+    x = np.rint(np.nan_to_num(px[..., 0], nan=-1, posinf=-1, neginf=-1)).astype(int)
+    y = np.rint(np.nan_to_num(px[..., 1], nan=-1, posinf=-1, neginf=-1)).astype(int)
     inside = (x >= 0) & (x < camera.width) & (y >= 0) & (y < camera.height) & (z > 0)
     zg = np.full(z.shape, np.nan)
     zg[inside] = Z[y[inside], x[inside]]
@@ -70,7 +76,7 @@ def line_depth_errors(camera: Camera, endpoints, depth_gt, n_samples: int = 32) 
         rel = np.abs(z - zg) / zg
     rel = np.where(np.isfinite(rel), rel, np.nan)
     out = np.full(len(E), np.nan)
-    has = np.isfinite(rel).any(-1)
+    has = np.isfinite(rel).any(-1) & fin
     if np.any(has):
         out[has] = np.nanmedian(rel[has], axis=-1)
     return out

@@ -48,15 +48,14 @@ import numpy as np
 
 from stereovs.errors import ConfigError, GeometryError
 from stereovs.geometry.stereo import StereoRig
-from stereovs.vision import associate, detect as det, fit
+from stereovs.vision import associate, detect as det, edge_refine, fit
 from stereovs.vision.calibration import LensModel, StereoCalibration
-from stereovs.vision.track import TrackConfig, track_lines
 
 __all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "lbd_descriptors", "hamming_pairs",
-           "depth_std", "rig_and_lenses"]
+           "depth_std", "rig_and_lenses", "epipolar_coordinate", "side_consistency", "mutual_best"]
 
-#: Default minimum segment length as a fraction of the image diagonal (≈ 18 px at 741×500).
-MIN_LENGTH_FRACTION = 0.02
+#: Default minimum segment length as a fraction of the image diagonal (≈ 14 px at 741×500).
+MIN_LENGTH_FRACTION = 0.016
 
 
 @dataclass(frozen=True)
@@ -74,15 +73,19 @@ class StereoMatchSettings:
     ``max_lines``: keep the longest pairs (None: all).
     """
 
-    min_length_px: float = 18.0
-    lsd_scale: float = det.LSD_SCALE
+    min_length_px: float = 14.0
+    lsd_scale: float = 1.0
     min_overlap: float = 0.5
     max_angle_deg: float = 10.0
-    max_hamming: float = 90.0
+    max_hamming: float = 50.0
+    max_ratio: float = 1.0
+    max_side_disagreement: float = 0.4
+    align: bool = True
+    align_half_width_px: float = 3.0
     depth_range_m: tuple[float, float] = (0.05, 100.0)
     pixel_noise_px: float = 0.5
     max_rel_depth_std: float = 0.05
-    refine: bool = True
+    refine: bool = False
     search_radius_px: float = 2.0
     min_contrast: float = 6.0
     max_lines: int | None = None
@@ -149,6 +152,9 @@ class StereoLineSet:
     descriptors_left: np.ndarray | None
     hamming: np.ndarray = field(default_factory=lambda: np.zeros(0))
     refined: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    side_disagreement: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    aligned: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    align_rms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     counts: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -315,21 +321,45 @@ def _segments(gray, lens: LensModel, s: StereoMatchSettings):
     return raw, ideal
 
 
+def epipolar_coordinate(rig: StereoRig, cam, px) -> np.ndarray:
+    """Epipolar-plane angle ``φ (...)`` (radians) of pixels ``px (..., 2)`` of camera ``cam`` of ``rig``.
+
+    Every epipolar plane contains the baseline; ``φ`` is the angle of the plane around it
+    (0 for the plane through the left optical axis). Corresponding points of the two images
+    have equal ``φ`` whatever the rig (rectified or not), so the epipolar overlap of two
+    segments is the overlap of their ``φ`` intervals.
+    """
+    b = rig.right.center - rig.left.center
+    b = b / np.linalg.norm(b)
+    z = rig.left.R.T @ np.array([0.0, 0.0, 1.0])
+    u1 = z - (z @ b) * b
+    u1 /= np.linalg.norm(u1)
+    u2 = np.cross(b, u1)
+    A = associate.ray_matrix(cam)
+    d = np.asarray(px, float) @ A[:2] + A[2]
+    return np.arctan2(d @ u2, d @ u1)
+
+
 def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
     """Candidate pairs ``(i, j, hamming, geometric cost)`` passing every gate."""
-    ov = associate.epipolar_overlap(F, SL, SR)
     ul = SL[:, 1] - SL[:, 0]
     ur = SR[:, 1] - SR[:, 0]
     ul = ul / np.linalg.norm(ul, axis=-1, keepdims=True)
     ur = ur / np.linalg.norm(ur, axis=-1, keepdims=True)
+    pl = np.sort(epipolar_coordinate(rig, rig.left, SL), -1)
+    pr = np.sort(epipolar_coordinate(rig, rig.right, SR), -1)
+    inter = np.minimum(pl[:, None, 1], pr[None, :, 1]) - np.maximum(pl[:, None, 0], pr[None, :, 0])
+    shorter = np.minimum((pl[:, 1] - pl[:, 0])[:, None], (pr[:, 1] - pr[:, 0])[None, :])
     cos = ul @ ur.T
-    gate = (ov >= s.min_overlap) & (cos >= np.cos(np.radians(s.max_angle_deg)))
+    # oriented angle gate (it carries the polarity) and epipolar overlap gate
+    gate = (cos >= np.cos(np.radians(s.max_angle_deg))) & (inter >= s.min_overlap * shorter) & (inter > 0)
     i, j = np.nonzero(gate)
     if len(i) == 0:
         return i, j, np.zeros(0), np.zeros(0)
+    ov = inter[i, j] / np.maximum(shorter[i, j], 1e-12)
     ham = hamming_pairs(DL, DR, i, j)
     keep = ham <= s.max_hamming
-    i, j, ham = i[keep], j[keep], ham[keep]
+    i, j, ham, ov = i[keep], j[keep], ham[keep], ov[keep]
     # disparity consistency: both ends of the common part in front of both cameras, in range
     ll = fit.line_through(SL[i, 0], SL[i, 1])
     lr = fit.line_through(SR[j, 0], SR[j, 1])
@@ -341,8 +371,70 @@ def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
         z = cam.to_camera(X)[..., 2]
         ok &= np.all((z >= s.depth_range_m[0]) & (z <= s.depth_range_m[1]), axis=-1)
     ang = np.degrees(np.arccos(np.clip(cos[i, j], -1, 1)))
-    geo = (1.0 - ov[i, j]) + ang / s.max_angle_deg
+    geo = (1.0 - ov) + ang / s.max_angle_deg
     return i[ok], j[ok], ham[ok], geo[ok]
+
+
+def second_best(i, cost, n) -> np.ndarray:
+    """For each pair ``k``, the smallest ``cost`` among the *other* pairs sharing its ``i[k]`` (inf if none)."""
+    best = np.full(n, np.inf)
+    np.minimum.at(best, i, cost)
+    is_best = cost <= best[i]
+    # second smallest per group: the minimum after masking one best per group
+    order = np.lexsort((cost, i))
+    first = np.ones(len(i), bool)
+    first[1:] = i[order][1:] != i[order][:-1]
+    second = np.full(n, np.inf)
+    np.minimum.at(second, i[order][~first], cost[order][~first])
+    return np.where(is_best, second[i], best[i])
+
+
+def _bilinear(img, pts) -> np.ndarray:
+    """``img`` sampled at ``pts (..., 2)`` (bilinear, border replicated) as float32."""
+    P = np.asarray(pts, np.float32)
+    n = int(np.prod(P.shape[:-1]))
+    cols = 1024
+    flat = np.zeros((-(-n // cols) * cols, 2), np.float32)  # remap maps must stay below 32767 rows
+    flat[:n] = P.reshape(-1, 2)
+    flat = flat.reshape(-1, cols, 2)
+    out = cv2.remap(img, np.ascontiguousarray(flat[..., 0]), np.ascontiguousarray(flat[..., 1]), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1)[:n].astype(np.float32).reshape(P.shape[:-1])
+
+
+def side_consistency(F, gl, gr, seg_left, l_left, l_right, offsets=(1.5, 2.5, 3.5), n_samples: int = 16):
+    """Photometric disagreement ``(n, 2)`` of the two sides of each matched line (−, + side).
+
+    Points along the left segment are mapped to the right line through their epipolar
+    lines; both images are sampled at ``offsets`` px on each side along the line normals.
+    The disagreement of a side is the median absolute grey-level difference over its
+    samples, over the edge contrast (median |+side − −side| in the left image). A side that
+    disagrees is an occlusion (the two cameras see different backgrounds) or a view-dependent
+    edge (specularity, silhouette of a curved surface): the line's depth is not that of a
+    3D edge.
+    """
+    n = len(seg_left)
+    if n == 0:
+        return np.zeros((0, 2))
+    t = (np.arange(n_samples) + 0.5) / n_samples
+    P = seg_left[:, :1] + t[None, :, None] * (seg_left[:, 1:] - seg_left[:, :1])  # (n, T, 2)
+    h = np.concatenate([P, np.ones(P.shape[:-1] + (1,))], -1)
+    ep = h @ F  # epipolar lines in the right image
+    X = np.cross(ep, np.asarray(l_right, float)[:, None, :])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Q = X[..., :2] / X[..., 2:3]
+    o = np.concatenate([-np.asarray(offsets), np.asarray(offsets)])
+    nl = np.asarray(l_left, float)[:, None, None, :2]
+    nr = np.asarray(l_right, float)[:, None, None, :2]
+    A = _bilinear(gl, P[:, :, None] + o[None, None, :, None] * nl)  # (n, T, 2K)
+    B = _bilinear(gr, np.nan_to_num(Q, nan=-1e4)[:, :, None] + o[None, None, :, None] * nr)
+    k = len(offsets)
+    diff = np.abs(A - B)
+    contrast = np.abs(np.median(A[..., k:], axis=(1, 2)) - np.median(A[..., :k], axis=(1, 2)))
+    dis = np.stack([np.median(diff[..., :k], axis=(1, 2)), np.median(diff[..., k:], axis=(1, 2))], -1)
+    bad = ~np.all(np.isfinite(Q), axis=(1, 2))
+    out = dis / np.maximum(contrast, 1.0)[:, None]
+    return np.where(bad[:, None], np.inf, out)
 
 
 def mutual_best(i, j, cost, nL, nR) -> np.ndarray:
@@ -386,7 +478,10 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         i = j = np.zeros(0, int)
         ham = geo = np.zeros(0)
     counts["candidates"] = len(i)
-    keep = mutual_best(i, j, ham + 1e-3 * geo, len(SL), len(SR))
+    c = ham + 1e-3 * geo
+    keep = mutual_best(i, j, c, len(SL), len(SR))
+    if s.max_ratio < 1.0:
+        keep &= (ham <= s.max_ratio * second_best(i, ham, len(SL))) & (ham <= s.max_ratio * second_best(j, ham, len(SR)))
     i, j, ham = i[keep], j[keep], ham[keep]
     counts["matched"] = len(i)
     segL, segR = SL[i], SR[j]
@@ -399,11 +494,27 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     ll = fit.line_through(segL[:, 0], segL[:, 1]).reshape(-1, 3)
     lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
     common = _clip_to_epipolar(F, segL, segR)
+    dis = side_consistency(F, gl, gr, common, ll, lr) if n else np.zeros((0, 2))
+    aligned = np.zeros(n, bool)
+    arms = np.full(n, np.nan)
+    if s.align and n:
+        side_w = (dis <= np.maximum(s.max_side_disagreement, 0.3)).astype(float)
+        side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
+        a = edge_refine.align_pairs(F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px)
+        segR = np.where(a.ok[:, None, None], a.segments, segR)
+        lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
+        common = _clip_to_epipolar(F, segL, segR)
+        counts["aligned"] = int(np.count_nonzero(a.ok))
+        aligned, arms = a.ok, a.rms
     std, z = depth_std(rig, ll, lr, common, sig_l, sig_r)
     gate_std, _ = depth_std(rig, ll, lr, common, s.pixel_noise_px, s.pixel_noise_px)
     rec = rig.reconstruct(ll, lr, 0.0)
     ok = rec.valid & np.isfinite(z) & (gate_std <= s.max_rel_depth_std * np.abs(z))
     counts["ill_conditioned"] = int(np.count_nonzero(~ok))
+    if s.max_side_disagreement < np.inf and n:
+        photo = np.all(dis <= s.max_side_disagreement, axis=-1)
+        counts["inconsistent_sides"] = int(np.count_nonzero(ok & ~photo))
+        ok &= photo
     X = associate.endpoints_3d(rig, rec.v, rec.w, common)
     order = np.flatnonzero(ok)
     order = order[np.argsort(-np.linalg.norm(common[order, 1] - common[order, 0], axis=-1), kind="stable")]
@@ -412,26 +523,28 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     out = StereoLineSet(
         seg_left=common, seg_right=segR, l_left=ll, l_right=lr, v=rec.v, w=rec.w, endpoints=X,
         conditioning=rec.conditioning, depth_std_m=std, polarity_left=np.ones(n), polarity_right=np.ones(n),
-        descriptors_left=DL[i], hamming=ham, refined=refined, counts=counts,
+        descriptors_left=DL[i], hamming=ham, refined=refined, side_disagreement=dis,
+        aligned=aligned, align_rms=arms, counts=counts,
     )
     return out.select(order)
 
 
 def _refine(gl, gr, lenses, rawL, rawR, segL, segR, s: StereoMatchSettings):
-    """Sub-pixel re-measurement of both segments of each pair (one batched tracker call)."""
-    n = len(segL)
-    cfg = TrackConfig(search_radius=s.search_radius_px, min_contrast=s.min_contrast, min_length=0.5 * s.min_length_px,
-                      min_inliers=max(5, int(0.25 * s.min_length_px)), extend=0.0)
-    und = [None if l.is_identity else l.undistort for l in lenses]
-    distorted = any(u is not None for u in und)
-    m = track_lines([gl, gr], np.concatenate([rawL, rawR]), np.ones(2 * n), np.repeat([0, 1], n), cfg,
-                    undistort=und if distorted else None, fit_segments=np.concatenate([segL, segR]))
-    lost = m.lost[:n] | m.lost[n:]
-    good = ~lost
-    sig = 2.0 * np.maximum(m.rms, 0.25 * s.pixel_noise_px) / np.sqrt(np.maximum(m.n_inliers, 1))
-    sig = np.maximum(sig, 0.05)
-    newL = np.where(good[:, None, None], m.segments[:n], segL)
-    newR = np.where(good[:, None, None], m.segments[n:], segR)
-    sl = np.where(good, sig[:n], s.pixel_noise_px)
-    sr = np.where(good, sig[n:], s.pixel_noise_px)
+    """Sub-pixel re-measurement of both segments of each pair (:func:`edge_refine.refine_segments`).
+
+    The fit runs in the raw images; with lens distortion the refined end points are then
+    undistorted. A pair keeps its LSD segments unless both fits succeed.
+    """
+    out = []
+    for g, raw, lens in ((gl, rawL, lenses[0]), (gr, rawR, lenses[1])):
+        e = edge_refine.refine_segments(g, raw, search=s.search_radius_px, min_step=s.min_contrast)
+        seg = e.segments if lens.is_identity else lens.undistort(e.segments)
+        out.append((seg, e))
+    (sL, eL), (sR, eR) = out
+    good = eL.ok & eR.ok
+    floor = 0.25 * s.pixel_noise_px
+    newL = np.where(good[:, None, None], sL, segL)
+    newR = np.where(good[:, None, None], sR, segR)
+    sl = np.where(good, np.maximum(eL.offset_std, floor), s.pixel_noise_px)
+    sr = np.where(good, np.maximum(eR.offset_std, floor), s.pixel_noise_px)
     return newL, newR, sl, sr, good
