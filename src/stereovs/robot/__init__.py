@@ -6,8 +6,9 @@
 * :mod:`~stereovs.robot.ik` — :func:`solve_ik`, Levenberg–Marquardt with restarts;
 * :mod:`~stereovs.robot.control` — damped least squares, joint-speed saturation and
   joint-limit clamping (:func:`rate_step`, :class:`StepRecord`);
-* :mod:`~stereovs.robot.safety` — :class:`SafetyLayer` between any law and any robot, and
-  :class:`BatchSafetyLayer`, the same checks for B runs in lockstep;
+* :mod:`~stereovs.robot.safety` — :class:`BatchSafetyLayer`, the safety checks between any
+  law and any robot for B runs in lockstep, and :class:`SafetyLayer`, a batch of one;
+  :mod:`~stereovs.robot.safety_config` — its outcomes, workspaces and :class:`SafetyConfig`;
 * :mod:`~stereovs.robot.protocol` — the :class:`Robot` protocol and :class:`SimulatedArm`;
 * :mod:`~stereovs.robot.sim_plant` — :class:`ViperPlant`, the arm in the simulator's loop
   (``[robot] model = "viper650"``), imported on demand by :mod:`stereovs.sim.plant`;
@@ -33,17 +34,8 @@ from stereovs.robot.dh import DEFAULT_RIG_OFFSET_M, DHRobot, default_rig_mount, 
 from stereovs.robot.ik import IKError, IKResult, solve_ik
 from stereovs.robot.models import viper650, viper850
 from stereovs.robot.protocol import Robot, SimulatedArm
-from stereovs.robot.safety import (
-    BatchDecision,
-    BatchSafetyLayer,
-    BoxWorkspace,
-    Outcome,
-    SafetyConfig,
-    SafetyContext,
-    SafetyDecision,
-    SafetyLayer,
-    SphereWorkspace,
-)
+from stereovs.robot.safety import BatchDecision, BatchSafetyLayer, SafetyContext, SafetyDecision, SafetyLayer
+from stereovs.robot.safety_config import BoxWorkspace, Outcome, SafetyConfig, SphereWorkspace
 
 __all__ = [
     "DEFAULT_RIG_OFFSET_M",

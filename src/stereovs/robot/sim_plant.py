@@ -44,7 +44,8 @@ from stereovs.robot.control import RateControlConfig, integrate_joints, resolve_
 from stereovs.robot.dh import DHRobot, default_rig_mount
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.robot.models import viper650, viper850
-from stereovs.robot.safety import STOP_ORDER, BatchSafetyLayer, BoxWorkspace, Outcome, SafetyConfig, SphereWorkspace
+from stereovs.robot.safety import BatchSafetyLayer
+from stereovs.robot.safety_config import STOP_ORDER, BoxWorkspace, Outcome, SafetyConfig, SphereWorkspace
 from stereovs.sim import ports
 
 #: arm models of the ``[robot] model`` key
