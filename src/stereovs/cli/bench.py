@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError
 
 #: top-level keys → the benchmark that provides them
@@ -124,7 +125,7 @@ def gather(quick: bool = False, only: list[str] | None = None, folder: str | Non
         "notes": notes,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
     })
-    return json.loads(json.dumps(out, default=_plain))
+    return jsonio.clean(json.loads(json.dumps(out, default=_plain)))  # strict JSON: NaN/inf → null
 
 
 def _plain(o):
@@ -164,10 +165,17 @@ def _human(res: dict) -> str:
 
 
 def run_bench(args) -> int:
+    if args.out:  # checked before the benchmarks run
+        from stereovs.cli import outdir
+
+        target = Path(args.out)
+        outdir.prepare(target.parent if str(target.parent) else ".", "--out")
+        if target.is_dir():
+            raise ConfigError(f"--out {target}: is a folder; give a file name such as bench.json")
     res = gather(quick=args.quick, only=args.only, folder=args.benchmarks,
                  log=None if args.json else (lambda m: print(m, file=sys.stderr)))
-    text = json.dumps(res, indent=2)
+    text = jsonio.dumps(res, indent=2)
     if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+        outdir.write_text(target, text + "\n")
     print(text if args.json else _human(res))
     return 0

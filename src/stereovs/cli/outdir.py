@@ -39,14 +39,17 @@ def prepare(path: str | os.PathLike, flag: str = "--out", files: tuple[str, ...]
     where = f"{flag} {out}"
     if str(path) == "":
         raise ConfigError(f"{flag}: must be a folder path (got '')")
-    top = _existing_ancestor(out.absolute())
+    limit = _name_max(Path.cwd() if not out.is_absolute() else Path(out.anchor))
+    for part in out.parts:
+        if len(os.fsencode(part)) > limit:
+            raise ConfigError(f"{where[:120]}…: the name {part[:40]!r}… is longer than {limit} bytes")
+    try:
+        top = _existing_ancestor(out.absolute())
+    except OSError as exc:
+        raise ConfigError(f"{where}: {_reason(exc)}") from None
     if top.exists() and not top.is_dir():
         what = "is a file, not a folder" if top == out.absolute() else f"is below {top}, which is a file"
         raise ConfigError(f"{where}: {what}")
-    limit = _name_max(top)
-    for part in out.parts:
-        if len(os.fsencode(part)) > limit:
-            raise ConfigError(f"{where}: the name {part[:40]!r}… is longer than {limit} bytes")
     try:
         out.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".stereovs-probe-", dir=out)

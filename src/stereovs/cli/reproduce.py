@@ -4,8 +4,9 @@ with the thesis's reported outcome beside ours."""
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
+
+from stereovs import jsonio
 
 
 def register(sub) -> None:
@@ -23,8 +24,9 @@ def _fmt(x, spec=".3g"):
 def run(args) -> int:
     from stereovs.sim import engine, outputs, scenario
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from stereovs.cli import outdir
+
+    out = outdir.prepare(args.out, "--out", files=("results.json", "index.md", "index.html"))
     names = args.only or scenario.builtin_names()
     rows = []
     for name in names:
@@ -38,7 +40,7 @@ def run(args) -> int:
                 else f"{s['final_rotation_error_deg']:.3g}° {s['final_translation_error_m']:.3g} m")
         print(f"{name:<36} {s['status']:<14} goal={str(s['reached_goal']):<5} {errs}  ({s['iterations']} it)")
     with open(out / "results.json", "w") as f:
-        json.dump(rows, f, indent=2)
+        jsonio.dump(rows, f, indent=2)
     _write_markdown(out / "index.md", rows)
     _write_html(out / "index.html", rows)
     print(f"wrote {out}/index.md and {out}/index.html ({len(rows)} scenarios)")

@@ -26,24 +26,27 @@ def register(sub) -> None:
 def run_simulate(args) -> int:
     from stereovs.sim import engine, outputs, scenario
 
+    from stereovs import jsonio
+    from stereovs.cli import outdir
+
     sc = scenario.load(args.scenario, args.overrides)
-    out = Path(args.out or Path("out") / sc.name)
+    # the output folder is checked before the run, so a bad --out costs no simulation
+    out = outdir.prepare(args.out or Path("out") / sc.name, "--out", files=("summary.json", "trajectory.csv"))
     res = engine.simulate(sc)
     summary = outputs.write_run(out, sc, res, figures=not args.no_figures)
-    print(json.dumps({k: summary[k] for k in ("scenario", "law", "status", "reached_goal", "iterations",
+    print(jsonio.dumps({k: summary[k] for k in ("scenario", "law", "status", "reached_goal", "iterations",
                                               "final_rotation_error_deg", "final_translation_error_m")}))
     print(f"wrote {out}/summary.json, {out}/trajectory.csv" + ("" if args.no_figures else " and figures"))
     return 0
 
 
 def run_scenarios(args) -> int:
-    import tomllib
-
     from stereovs.sim import scenario
+    from stereovs.tables import read_toml
 
     rows = []
     for name in scenario.builtin_names():
-        data = tomllib.loads((scenario.builtin_dir() / f"{name}.toml").read_text(encoding="utf-8"))
+        data = read_toml(scenario.builtin_dir() / f"{name}.toml", f"<builtin {name}>")
         meta = data.get("meta", {})
         rows.append({"name": name, "law": data.get("law"), "figure": meta.get("figure", ""), "title": meta.get("title", "")})
     if args.json:

@@ -10,10 +10,11 @@ a robot plant records (``robot_<key>`` columns, in the plant's units).
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
+
+from stereovs import jsonio
 
 from stereovs.geometry import so3
 from stereovs.sim.engine import BatchResult
@@ -82,5 +83,5 @@ def write_run(out_dir: str | Path, sc: Scenario, result: BatchResult, figures: b
     # the plant adds its own outputs (summary entries, figures): stereovs.sim.ports.Plant.write_outputs
     plant_class(sc.robot.get("model", "none"), sc.source).write_outputs(out, sc, result, summary, figures)
     with open(out / "summary.json", "w") as f:
-        json.dump(summary, f, indent=2)
+        jsonio.dump(summary, f, indent=2)  # strict JSON: NaN/inf (e.g. after singular) → null
     return summary
