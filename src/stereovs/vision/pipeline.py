@@ -29,6 +29,7 @@ from stereovs.errors import GeometryError
 from stereovs.geometry.stereo import StereoRig
 from stereovs.vision import associate, detect as det
 from stereovs.vision.calibration import LensModel, StereoCalibration
+from stereovs.vision.stereo_match import StereoMatchSettings, detect_stereo_lines
 from stereovs.vision.track import REASONS, LineMeasurement, TrackConfig, track_lines
 
 __all__ = ["StereoLines", "StereoLineTracker"]
@@ -70,12 +71,14 @@ class StereoLineTracker:
 
     ``calibration``: a :class:`StereoCalibration` (lens distortion used) or a
     :class:`StereoRig` (no distortion). ``config``: :class:`TrackConfig`. ``detector``: one of
-    :data:`stereovs.vision.detect.DETECTORS` for start-up and recovery; ``min_length`` px;
+    :data:`stereovs.vision.detect.DETECTORS` for start-up and recovery; ``min_length`` px
+    (recovery and model-based start-up: 40 px when not given; the matcher: its image-size default);
     ``max_lines``: keep the longest stereo pairs at start-up; ``recover``: re-detect lost
     lines; ``recover_margin`` px: detection window around the prediction; ``recover_distance``
     px (default twice the search radius): largest distance between a re-detected segment
     and the prediction (a closer gate avoids locking onto a parallel edge, e.g. an
-    occluder's); ``min_conditioning``.
+    occluder's); ``min_conditioning``; ``match_settings``: the
+    :class:`~stereovs.vision.stereo_match.StereoMatchSettings` of start-up without a model.
     """
 
     def __init__(
@@ -84,12 +87,13 @@ class StereoLineTracker:
         config: TrackConfig | None = None,
         *,
         detector: str = "lsd",
-        min_length: float = 40.0,
+        min_length: float | None = None,
         max_lines: int | None = None,
         recover: bool = True,
         recover_margin: float = 25.0,
         recover_distance: float | None = None,
         min_conditioning: float = 0.02,
+        match_settings: StereoMatchSettings | None = None,
     ):
         if isinstance(calibration, StereoRig):
             rig = calibration
@@ -105,7 +109,10 @@ class StereoLineTracker:
         self.lenses = lenses
         self.config = config or TrackConfig()
         self.detector = detector
-        self.min_length = float(min_length)
+        self.min_length = 40.0 if min_length is None else float(min_length)
+        self._min_length_given = min_length is not None
+        self._calibration = calibration
+        self.match_settings = match_settings
         self.max_lines = max_lines
         self.recover = bool(recover)
         self.recover_margin = float(recover_margin)
@@ -156,10 +163,11 @@ class StereoLineTracker:
                    model_image_segments=None, polarity=None, occluders=None) -> StereoLines:
         """Start (or restart) tracking from full-image detection.
 
-        Without a model: detected segments of both images are matched by epipolar overlap,
-        orientation, polarity and depth (:func:`associate.match_stereo`), and every pair (the
-        ``max_lines`` longest) becomes a tracked line, oriented with the brighter side
-        positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
+        Without a model: the stereo pairs of
+        :func:`stereovs.vision.stereo_match.detect_stereo_lines` (LSD + LBD matching with
+        ``match_settings``, default :meth:`StereoMatchSettings.for_image` with this tracker's
+        ``detector``, ``max_lines`` and, when given, ``min_length``) each become a tracked
+        line, oriented with the brighter side positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
         frame) or ``model_image_segments = (left (M, 2, 2), right (M, 2, 2))`` (its predicted
         segments in each image, ideal pixels, e.g. the two silhouettes of a rod, which are not
         the images of one 3D segment): each predicted edge is associated with a detection
@@ -170,28 +178,12 @@ class StereoLineTracker:
         ``occluders``: as in :meth:`update`, for the first measurement.
         """
         gl, gr = self._gray_pair(img_left, img_right)
-        cfg = self.config
-        dets = []
-        for k, g in enumerate((gl, gr)):
-            # detection in raw images; refinement in ideal pixels
-            d = det.detect(g, self.detector, min_length=self.min_length, refine=False)
-            dets.append(d)
         if model_segments is None and model_image_segments is None:
-            segs = []
-            for k, g in enumerate((gl, gr)):
-                m = track_lines(g, dets[k].endpoints, np.zeros(len(dets[k])), config=cfg,
-                                undistort=[self._undistort[k]], fit_segments=self.lenses[k].undistort(dets[k].endpoints))
-                e = np.where((m.polarity < 0)[:, None, None], m.segments[:, ::-1], m.segments)[~m.lost]
-                ok = np.linalg.norm(e[:, 1] - e[:, 0], axis=-1) >= self.min_length
-                segs.append(_dedupe(e[ok]))
-            l2r, _, _ = associate.match_stereo(self.rig, segs[0], segs[1], polarity_left=np.ones(len(segs[0])),
-                                               polarity_right=np.ones(len(segs[1])), min_conditioning=self.min_conditioning)
-            li = np.flatnonzero(l2r >= 0)
-            order = np.argsort(-np.linalg.norm(segs[0][li, 1] - segs[0][li, 0], axis=-1))
-            li = li[order][: self.max_lines] if self.max_lines else li[order]
-            n = len(li)
-            self._reset(segs[0][li], segs[1][l2r[li]], np.ones(n), np.ones(n))
+            # the real-image stereo matcher: the same code path as ``stereovs detect`` and ``teach``
+            found = detect_stereo_lines(self._calibration, gl, gr, self._match_settings())
+            self._reset(found.seg_left, found.seg_right, found.polarity_left, found.polarity_right)
         else:
+            dets = [det.detect(g, self.detector, min_length=self.min_length, refine=False) for g in (gl, gr)]
             pred = self._project(model_segments) if model_image_segments is None else self._image_segments(model_image_segments)
             M = len(pred[0])
             pol = [np.zeros(M), np.zeros(M)] if polarity is None else [np.broadcast_to(np.asarray(p, float), (M,)).copy() for p in polarity]
@@ -210,6 +202,14 @@ class StereoLineTracker:
             for k in range(2):
                 self.segments[k] = np.where(np.isfinite(segs[k]), segs[k], pred[k])
         return self.update(gl, gr, occluders=occluders)
+
+    def _match_settings(self) -> StereoMatchSettings:
+        if self.match_settings is not None:
+            return self.match_settings
+        over = dict(detector=self.detector, max_lines=self.max_lines)
+        if self._min_length_given:
+            over["min_length_px"] = self.min_length
+        return StereoMatchSettings.for_image(self.rig.left.width, self.rig.left.height, **over)
 
     def _image_segments(self, pair) -> list[np.ndarray]:
         if not isinstance(pair, (tuple, list)) or len(pair) != 2:
@@ -341,22 +341,3 @@ def _replace_row(q: LineMeasurement, i: int, r: LineMeasurement) -> LineMeasurem
         vals[k] = a
     return LineMeasurement(**vals)
 
-
-def _dedupe(segs, max_angle_deg: float = 2.0, max_distance: float = 1.5) -> np.ndarray:
-    """Drop segments lying on an already kept (longer) segment: same line and overlapping."""
-    if len(segs) < 2:
-        return segs
-    order = np.argsort(-np.linalg.norm(segs[:, 1] - segs[:, 0], axis=-1))
-    kept = []
-    for i in order:
-        if kept:
-            _, _, cost = associate.match_segments(segs[kept], segs[i][None], max_angle_deg=max_angle_deg,
-                                                  max_distance=max_distance, min_overlap=0.5)
-            if np.any(np.isfinite(cost)) and np.isfinite(cost).any():
-                # duplicates of the same edge have the same orientation (bright side)
-                same = [kept[j] for j in np.flatnonzero(np.isfinite(cost[:, 0]))
-                        if np.dot(segs[kept[j], 1] - segs[kept[j], 0], segs[i, 1] - segs[i, 0]) > 0]
-                if same:
-                    continue
-        kept.append(i)
-    return segs[np.sort(kept)]

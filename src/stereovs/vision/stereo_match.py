@@ -52,7 +52,8 @@ from stereovs.vision import associate, detect as det, edge_refine, fit
 from stereovs.vision.calibration import LensModel, StereoCalibration
 
 __all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "lbd_descriptors", "hamming_pairs",
-           "depth_std", "rig_and_lenses", "epipolar_coordinate", "side_consistency", "mutual_best"]
+           "depth_std", "rig_and_lenses", "epipolar_coordinate", "side_consistency", "mutual_best",
+           "merge_collinear"]
 
 #: Default minimum segment length as a fraction of the image diagonal (≈ 14 px at 741×500).
 MIN_LENGTH_FRACTION = 0.016
@@ -74,6 +75,8 @@ class StereoMatchSettings:
     """
 
     min_length_px: float = 14.0
+    detector: str = "lsd"
+    merge: bool = True
     lsd_scale: float = 1.0
     min_overlap: float = 0.5
     max_angle_deg: float = 10.0
@@ -105,6 +108,8 @@ class StereoMatchSettings:
         lo, hi = (float(x) for x in self.depth_range_m)
         if not (0 < lo < hi):
             raise ConfigError(f"StereoMatchSettings: depth_range_m must be (near, far) with 0 < near < far, got {self.depth_range_m}")
+        if self.detector not in det.DETECTORS:
+            raise ConfigError(f"StereoMatchSettings: detector must be one of {det.DETECTORS}, got {self.detector!r}")
         if self.max_lines is not None and not (isinstance(self.max_lines, (int, np.integer)) and self.max_lines > 0):
             raise ConfigError(f"StereoMatchSettings: max_lines must be a positive integer or None, got {self.max_lines!r}")
 
@@ -314,9 +319,79 @@ def depth_std(rig: StereoRig, l_left, l_right, seg_left, sigma_left, sigma_right
 # --------------------------------------------------------------------------------------------
 # the matcher
 # --------------------------------------------------------------------------------------------
+def merge_collinear(segments, *, max_angle_deg: float = 2.0, max_distance: float = 1.0, max_gap: float = 4.0) -> np.ndarray:
+    """Merge the oriented segments ``(N, 2, 2)`` that lie on one edge (pieces of one detection).
+
+    Two segments are joined when their orientations differ by at most ``max_angle_deg``,
+    every end point of each lies within ``max_distance`` px of the other's line, and the gap
+    between them along the line is at most ``max_gap`` px; the groups (connected components,
+    :func:`scipy.sparse.csgraph.connected_components`) become one segment: the TLS line of
+    their end points weighted by length, from the first to the last projected end point.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    S = np.asarray(segments, float).reshape(-1, 2, 2)
+    N = len(S)
+    if N < 2:
+        return S
+    u = S[:, 1] - S[:, 0]
+    L = np.linalg.norm(u, axis=-1)
+    u = u / L[:, None]
+    lines = fit.line_through(S[:, 0], S[:, 1])
+    cos = u @ u.T
+    cand = np.triu(cos >= np.cos(np.radians(max_angle_deg)), 1)
+    i, j = np.nonzero(cand)
+    if len(i) == 0:
+        return S
+    dij = np.abs(np.einsum("kpc,kc->kp", S[j], lines[i, :2]) + lines[i, 2:3]).max(-1)
+    dji = np.abs(np.einsum("kpc,kc->kp", S[i], lines[j, :2]) + lines[j, 2:3]).max(-1)
+    si = np.einsum("kpc,kc->kp", S[i], u[i])  # abscissae along segment i
+    sj = np.einsum("kpc,kc->kp", S[j], u[i])
+    gap = np.maximum(sj.min(-1) - si.max(-1), si.min(-1) - sj.max(-1))
+    ok = (dij <= max_distance) & (dji <= max_distance) & (gap <= max_gap)
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return S
+    n_comp, lab = connected_components(coo_matrix((np.ones(len(i)), (i, j)), shape=(N, N)), directed=False)
+    if n_comp == N:
+        return S
+    # per group of ≥ 2 members: length-weighted TLS through the end points, oriented like its longest member
+    size = np.bincount(lab, minlength=n_comp)
+    single = size[lab] == 1
+    multi = np.flatnonzero(~single)
+    g_ids, g_lab = np.unique(lab[multi], return_inverse=True)
+    G, K = len(g_ids), int(size[g_ids].max())
+    order = np.argsort(g_lab, kind="stable")
+    members = multi[order]
+    rank = np.arange(len(members)) - np.searchsorted(g_lab[order], g_lab[order])
+    pts = np.zeros((G, K, 2, 2))
+    wts = np.zeros((G, K, 2))
+    pts[g_lab[order], rank] = S[members]
+    wts[g_lab[order], rank] = L[members, None]
+    gline, _, _ = fit.fit_tls(pts.reshape(G, 2 * K, 2), wts.reshape(G, 2 * K))
+    longest = np.full(G, -1)
+    by_len = np.argsort(L[members])
+    longest[g_lab[order][by_len]] = members[by_len]
+    gline = fit.orient_lines(gline, lines[longest])
+    d = np.stack([gline[:, 1], -gline[:, 0]], -1)
+    t = np.einsum("gnpc,gc->gnp", pts, d).reshape(G, -1)
+    w = wts.reshape(G, -1) > 0
+    t0 = np.where(w, t, np.inf).min(-1)
+    t1 = np.where(w, t, -np.inf).max(-1)
+    foot = -gline[:, 2:3] * gline[:, :2]
+    out = np.stack([foot + t0[:, None] * d, foot + t1[:, None] * d], 1)
+    flip = np.einsum("gc,gc->g", out[:, 1] - out[:, 0], u[longest]) < 0
+    out = np.where(flip[:, None, None], out[:, ::-1], out)
+    return np.concatenate([S[single], out])
+
+
 def _segments(gray, lens: LensModel, s: StereoMatchSettings):
-    d = det.detect(gray, "lsd", min_length=s.min_length_px, refine=False, lsd_scale=s.lsd_scale)
+    d = det.detect(gray, s.detector, min_length=min(s.min_length_px, 10.0), refine=False, lsd_scale=s.lsd_scale)
     raw = d.endpoints
+    if s.merge:
+        raw = merge_collinear(raw)
+    raw = raw[np.linalg.norm(raw[:, 1] - raw[:, 0], axis=-1) >= s.min_length_px]
     ideal = lens.undistort(raw) if not lens.is_identity else raw
     return raw, ideal
 
