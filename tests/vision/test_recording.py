@@ -118,3 +118,12 @@ def test_bad_configs():
         rec.generate(rec.RecordingConfig(n_frames=3, start_offset_m=(0.5, 0, 0)))
     with pytest.raises(ConfigError, match="unknown format"):
         rec.generate(rec.RecordingConfig(n_frames=2)).write("/nonexistent-dir-never-created", formats=("avi",))
+
+
+def test_every_calibration_file_gives_the_rig(small_recording):
+    root, truth = small_recording
+    r = rec.recording_rig()
+    for files in (truth.files["calibration_ros1"], truth.files["calibration_ros2"]):
+        c = cal.load_calibration(root / files[0], root / files[1])
+        assert np.allclose(c.rig.right.t, r.right.t, atol=1e-12) and np.allclose(c.rig.right.R, np.eye(3))
+        assert np.allclose(c.rig.right.K, r.right.K)

@@ -83,3 +83,141 @@ def test_folder_errors(tmp_path):
     frames = list(s.open_source(z))
     assert frames[0].ok and not frames[1].ok
     assert re.search(r"0001.png is 60×40 but .*0001.png is 10×10", frames[1].error)
+
+
+# --------------------------------------------------------------------------------------------
+# every source on a generated recording (fixture small_recording: 10 frames, 4 dropped, 6 corrupt)
+# --------------------------------------------------------------------------------------------
+from stereovs.vision import recording as rec  # noqa: E402
+
+
+def _frames(source):
+    with source as src_:
+        return list(src_)
+
+
+def _same_images(frames, truth_rec_root):
+    """Frames equal the folder's PNG files pixel for pixel (lossless formats)."""
+    for f in frames:
+        if f.ok:
+            png = cv2.imread(str(truth_rec_root / "left" / f"{f.index:06d}.png"), cv2.IMREAD_UNCHANGED)
+            left = f.left if f.left.ndim == 2 else cv2.cvtColor(f.left, cv2.COLOR_BGR2GRAY)
+            assert np.array_equal(left, png), f.index
+
+
+def test_bag_and_mcap_sources(small_recording):
+    root, truth = small_recording
+    for path in (root / truth.files["bag"], root / truth.files["mcap"]):
+        src_ = s.open_source(path)
+        assert isinstance(src_, s.BagSource) and src_.left_topic == rec.LEFT_TOPIC
+        calib = src_.calibration()
+        frames = _frames(src_)
+        assert [f.index for f in frames] == list(range(10))
+        assert [f.ok for f in frames] == [k not in (4, 6) for k in range(10)]
+        assert rec.LEFT_TOPIC in frames[4].error and "dropped" in frames[4].error and frames[4].right is not None
+        assert rec.RIGHT_TOPIC in frames[6].error and "does not fit" in frames[6].error and frames[6].left is not None
+        t = np.array([f.time_s for f in frames])
+        assert np.allclose(t - t[0], truth.time_s, atol=1e-6)
+        _same_images(frames, root)
+        assert np.allclose(calib.rig.right.t, [-0.2, 0, 0]) and np.allclose(calib.rig.left.K, truth.rig.left.K)
+        assert calib.rig.left.width == 600 and "camera_info" in calib.source
+
+
+def test_bag_topic_errors(small_recording):
+    root, truth = small_recording
+    bag = root / truth.files["bag"]
+    with pytest.raises(ConfigError, match=r"topic '/nope' is not in the bag \(topics: .*/stereo/left/image_raw"):
+        s.open_source(bag, left_topic="/nope", right_topic=rec.RIGHT_TOPIC)
+    with pytest.raises(ConfigError, match=r"camera_info' is sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image"):
+        s.open_source(bag, left_topic="/stereo/left/camera_info", right_topic=rec.RIGHT_TOPIC)
+    with pytest.raises(ConfigError, match="the right topic is missing"):
+        s.open_source(bag, left_topic=rec.LEFT_TOPIC)
+    # swapped topics are honoured
+    with s.open_source(bag, left_topic=rec.RIGHT_TOPIC, right_topic=rec.LEFT_TOPIC, max_frames=3) as b:
+        f = next(iter(b))
+        assert np.array_equal(f.left, cv2.imread(str(root / "right" / "000000.png"), cv2.IMREAD_UNCHANGED))
+        assert len(list(b)) == 3
+    bad = root / "broken.mcap"
+    bad.write_bytes(b"not an mcap file")
+    with pytest.raises(ConfigError, match="broken.mcap: cannot read as a ROS 2 bag or MCAP"):
+        s.open_source(bad)
+
+
+def test_bag_with_other_image_topics_needs_names(tmp_path):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Image, Header, Time = (ts.types[n] for n in ("sensor_msgs/msg/Image", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))
+    img = _img(0)
+    with Writer(tmp_path / "b3", version=8) as w:
+        for topic in ("/a/image", "/b/image", "/c/image"):
+            conn = w.add_connection(topic, Image.__msgtype__, typestore=ts)
+            for k, enc in enumerate(("mono8", "rgb8")):
+                data = img if enc == "mono8" else np.dstack([img, img // 2, img // 4])
+                m = Image(header=Header(stamp=Time(sec=10, nanosec=k * 1000), frame_id="x"), height=40, width=60,
+                          encoding=enc, is_bigendian=0, step=60 * (1 if enc == "mono8" else 3),
+                          data=np.ascontiguousarray(data).reshape(-1))
+                w.write(conn, 10 * 10**9 + k * 1000, ts.serialize_cdr(m, Image.__msgtype__))
+    with pytest.raises(ConfigError, match=r"b3: 3 image topics, cannot choose two: give --left-topic and --right-topic"):
+        s.open_source(tmp_path / "b3")
+    with s.open_source(tmp_path / "b3", left_topic="/a/image", right_topic="/c/image") as b:
+        frames = list(b)
+        assert b.calibration() is None
+    assert len(frames) == 2 and all(f.ok for f in frames)
+    assert np.array_equal(frames[0].left, img)
+    rgb = frames[1].right  # rgb8 decoded to BGR
+    assert rgb.shape == (40, 60, 3) and np.array_equal(rgb[..., 2], img) and np.array_equal(rgb[..., 0], img // 4)
+
+
+def test_video_source(small_recording):
+    root, truth = small_recording
+    lv, rv = (root / n for n in truth.files["videos"])
+    src_ = s.open_source(left_video=lv, right_video=rv)
+    assert isinstance(src_, s.VideoSource) and src_.frame_count == 10 and src_.fps == pytest.approx(30)
+    frames = _frames(src_)
+    assert len(frames) == 10 and all(f.ok for f in frames)  # the video's dropped/corrupt frames are black
+    assert frames[4].left.max() == 0 and frames[6].right.max() == 0
+    assert [f.time_s for f in frames] == pytest.approx(truth.time_s)
+    _same_images([f for f in frames if not truth.black[f.index]], root)  # FFV1 is lossless
+    with pytest.raises(ConfigError, match=r"nope.mkv: video file not found"):
+        s.open_source(left_video=lv, right_video=root / "nope.mkv")
+    with pytest.raises(ConfigError, match="give both --left-video and --right-video"):
+        s.open_source(left_video=lv)
+    short = root / "short.mkv"
+    rec.generate(rec.RecordingConfig(n_frames=3)).write(root / "short", formats=("video",))
+    (root / "short" / "left.mkv").rename(short)
+    with pytest.raises(ConfigError, match=r"has 10 frames and .*short.mkv has 3"):
+        s.open_source(left_video=lv, right_video=short)
+    junk = root / "junk.mkv"
+    junk.write_bytes(b"\x00" * 100)
+    with pytest.raises(ConfigError, match=r"junk.mkv.*cannot open the video"):
+        s.open_source(left_video=junk, right_video=rv)
+
+
+def test_camera_source_same_path_as_video(small_recording):
+    root, truth = small_recording
+    lv, rv = (str(root / n) for n in truth.files["videos"])
+    src_ = s.open_source(cameras=f"{lv},{rv}")
+    assert isinstance(src_, s.CameraSource)
+    frames = _frames(src_)
+    # 10 frames, then failed grabs (flagged, naming the camera) until max_failures in a row
+    assert [f.ok for f in frames] == [True] * 10 + [False] * src_.max_failures
+    assert "grab failed or timed out" in frames[-1].error and lv in frames[-1].error
+    t = [f.time_s for f in frames]
+    assert t[0] == 0 and all(b >= a for a, b in zip(t, t[1:]))  # capture clock
+    _same_images([f for f in frames[:10] if not truth.black[f.index]], root)
+    with s.open_source(cameras=[lv, rv], max_frames=2) as c:
+        assert len(list(c)) == 2
+    with pytest.raises(ConfigError, match="cameras: expected two devices"):
+        s.open_source(cameras="0")
+    with pytest.raises(ConfigError, match=r"cannot open the camera '/nonexistent/cam.mkv'"):
+        s.open_source(cameras=f"/nonexistent/cam.mkv,{rv}")
+
+
+def test_folder_source_on_recording(small_recording):
+    root, truth = small_recording
+    frames = _frames(s.open_source(root))
+    assert [f.ok for f in frames] == (~truth.flagged).tolist()
+    assert frames[4].left is None and "dropped" in frames[4].error
+    assert frames[6].right is None and "000006.png" in frames[6].error and "corrupt" in frames[6].error

@@ -41,8 +41,8 @@ view, ``taught_frames`` frames with independent noise), ``left.mkv``/``right.mkv
 lossless) or ``.avi`` (MJPG), ``bag/`` (ROS 2 bag, sqlite3 storage), ``mcap/`` (ROS 2 bag, MCAP
 storage; ``mcap/mcap_0.mcap`` is a standalone MCAP file), topics ``/stereo/left/image_raw``,
 ``/stereo/right/image_raw`` (``mono8``) and ``/stereo/{left,right}/camera_info``;
-``calibration.yaml`` (OpenCV stereo), ``left.yaml``/``right.yaml`` (ROS 1 camera_calibration)
-and ``truth.json``, read back by :func:`load_truth`.
+``calibration.yaml`` (OpenCV stereo), ``left.yaml``/``right.yaml`` (ROS 1 camera_calibration),
+``left_ros2.yaml``/``right_ros2.yaml`` (ROS 2 CameraInfo dumps) and ``truth.json``, read back by :func:`load_truth`.
 """
 
 from __future__ import annotations
@@ -416,10 +416,10 @@ def _write_calibration_files(out: Path, rig: StereoRig, files: dict):
 
     cal.write_opencv_stereo(out / "calibration.yaml", rig)
     files["calibration_opencv"] = "calibration.yaml"
-    writer = getattr(cal, "write_ros_pair", None)
-    if writer is not None:
-        writer(out / "left.yaml", out / "right.yaml", rig, version=1)
-        files["calibration_ros1"] = ["left.yaml", "right.yaml"]
+    cal.write_ros_pair(out / "left.yaml", out / "right.yaml", rig, version=1)
+    files["calibration_ros1"] = ["left.yaml", "right.yaml"]
+    cal.write_ros_pair(out / "left_ros2.yaml", out / "right_ros2.yaml", rig, version=2)
+    files["calibration_ros2"] = ["left_ros2.yaml", "right_ros2.yaml"]
 
 
 def _write_folder(out: Path, L, R, dropped, corrupt):
