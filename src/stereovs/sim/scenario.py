@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from stereovs.tables import TableReader, parse_toml, read_toml
+from stereovs.control import visibility as visibility_layer
 from stereovs.control.base import Gains
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
@@ -47,7 +48,7 @@ TOP_KEYS = {
     "name", "description", "law", "iterations", "dt", "gain", "gain_translation", "gain_rotation",
     "gain_joint", "seed", "oriented_lines", "object", "initial", "desired", "noise", "rig",
     "calibration_error", "articulated", "stop", "saturation", "law_options", "meta", "desired_features",
-    "robot", "measurement",
+    "robot", "measurement", "visibility",
 }
 SECTION_KEYS = {
     "object": {"lines"},
@@ -64,6 +65,7 @@ SECTION_KEYS = {
     },
     "saturation": {"max_linear_m", "max_angular_deg"},
     "meta": {"title", "figure", "thesis_outcome", "description", "tags"},
+    "visibility": set(visibility_layer.KEYS),
 }
 
 
@@ -176,6 +178,7 @@ class Scenario:
     law_options: dict = field(default_factory=dict)
     robot: dict = field(default_factory=dict)
     measurement: dict = field(default_factory=dict)
+    visibility: visibility_layer.VisibilitySpec = visibility_layer.VisibilitySpec()
     name: str = "scenario"
     meta: dict = field(default_factory=dict)
     source: str = "<memory>"
@@ -407,11 +410,12 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
         rd.string(meta, key, f"meta.{key}")
     robot = rd.table(data, "robot")
     measurement = rd.table(data, "measurement")
+    visibility = visibility_layer.parse(rd.within("visibility"), rd.table(data, "visibility", allowed=SECTION_KEYS["visibility"]))
     sc = Scenario(
         law=law, object=obj, T_rig_obj_initial=T0, T_rig_obj_desired=T1, iterations=int(iterations), dt=float(dt),
         gains=gains, seed=int(seed), oriented_lines=oriented, desired_features=desired_features, noise=noise, rig=rig, calibration_error=calib,
         joints_initial=q0, joints_desired=q1, stop=stop, saturation=saturation, law_options=dict(law_options),
-        robot=dict(robot), measurement=dict(measurement), name=str(name), meta=dict(meta), source=source,
+        robot=dict(robot), measurement=dict(measurement), visibility=visibility, name=str(name), meta=dict(meta), source=source,
     )
     validate_geometry(sc, rd)
     _validate_extensions(sc)

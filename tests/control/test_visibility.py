@@ -1,0 +1,195 @@
+"""The visibility layer (control.visibility): its rows by finite differences, the end points
+from the reconstructed lines, the QP against scipy, batch independence, closed loops through
+the engine, the infeasible outcome and the [visibility] table."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.optimize import minimize
+
+from stereovs.control import visibility as vl
+from stereovs.control.base import Observation
+from stereovs.errors import ConfigError
+from stereovs.geometry import plucker as lines
+from stereovs.geometry import se3, so3
+from stereovs.geometry.stereo import StereoRig
+from stereovs.sim import engine, scenario
+from stereovs.sim.measure import Visibility
+
+RIG = StereoRig.thesis()
+
+
+def _moved_points(X, tau, h):
+    """Static points (rig frame) after the rig moved by exp(h τ)."""
+    Ti = se3.inverse(se3.exp(h * np.asarray(tau, float)))
+    return X @ Ti[:3, :3].T + Ti[:3, 3]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3), st.lists(st.floats(-1, 1), min_size=6, max_size=6))
+def test_pixel_rates_match_finite_differences(xy, tau):
+    X = np.array([xy[0], xy[1], 1.0 + xy[2]])[None]
+    (pl, Jl), (pr, Jr) = vl.pixel_rates(X, RIG)
+    h = 1e-6
+    for cam, p, J in ((RIG.left, pl, Jl), (RIG.right, pr, Jr)):
+        plus = cam.project_points(_moved_points(X, tau, h))[0]
+        minus = cam.project_points(_moved_points(X, tau, -h))[0]
+        np.testing.assert_allclose((plus - minus)[0] / (2 * h), J[0] @ tau, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(p[0], cam.project_points(X)[0][0], atol=1e-9)
+
+
+def test_conditioning_and_its_rates():
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-0.2, 0.2, (20, 3)) + [0, 0, 1.0]
+    q = rng.uniform(-0.2, 0.2, (20, 3)) + [0, 0, 1.0]
+    v, w = lines.from_points(p, q)
+    rec = RIG.reconstruct(*RIG.project_lines(v, w))
+    np.testing.assert_allclose(vl.line_conditioning(v, w, RIG), rec.conditioning, atol=1e-9)
+    g = vl.conditioning_rates(v, w, RIG)
+    for tau in rng.normal(size=(3, 6)):
+        h = 1e-6
+        c = []
+        for s in (h, -h):
+            Ti = se3.inverse(se3.exp(s * tau))
+            vm, wm = lines.transform(Ti[:3, :3], Ti[:3, 3], v, w)
+            c.append(vl.line_conditioning(vm, wm, RIG))
+        np.testing.assert_allclose((c[0] - c[1]) / (2 * h), g @ tau, atol=1e-5)
+
+
+def test_end_points_from_the_reconstructed_lines():
+    rng = np.random.default_rng(5)
+    seg = rng.uniform(-0.15, 0.15, (2, 4, 2, 3)) + [0, 0, 1.0]
+    v, w = lines.from_points(seg[..., 0, :], seg[..., 1, :])
+    px = RIG.left.project_points(seg.reshape(-1, 3))[0].reshape(2, 4, 2, 2)
+    X = vl.endpoints_on_lines(px, v, w, RIG)
+    np.testing.assert_allclose(X, seg, atol=1e-9)
+
+
+def test_hildreth_solves_the_qp():
+    """Against scipy's SLSQP on random small QPs with a feasible origin."""
+    rng = np.random.default_rng(6)
+    B, k = 6, 5
+    A = rng.normal(size=(B, k, 6))
+    b = rng.uniform(0.0, 1.0, (B, k))
+    y0 = rng.normal(size=(B, 6)) * 2
+    y = vl.hildreth(y0, A, b, sweeps=300)
+    for i in range(B):
+        res = minimize(lambda x: 0.5 * np.sum((x - y0[i]) ** 2), np.zeros(6), jac=lambda x: x - y0[i],
+                       constraints=[{"type": "ineq", "fun": lambda x: b[i] - A[i] @ x, "jac": lambda x: -A[i]}],
+                       method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+        np.testing.assert_allclose(y[i], res.x, atol=1e-6)
+        assert np.all(A[i] @ y[i] <= b[i] + 1e-8)
+
+
+def _observation(T_rig_obj, seg_obj):
+    X = seg_obj @ T_rig_obj[:3, :3].T + T_rig_obj[:3, 3]
+    v, w = lines.from_points(X[:, 0], X[:, 1])
+    n = v.shape[0]
+    obs = Observation(v[None], w[None], np.ones((1, n), bool), np.ones((1, n)), np.zeros((1, n, 3)), np.zeros((1, n, 3)))
+    pl = RIG.left.project_points(X.reshape(-1, 3))[0].reshape(1, n, 2, 2)
+    pr = RIG.right.project_points(X.reshape(-1, 3))[0].reshape(1, n, 2, 2)
+    return obs, Visibility(np.ones(1, bool), np.ones(1, bool), None, pl, pr)
+
+
+def test_the_layer_keeps_the_barrier_and_leaves_safe_screws_alone():
+    sc = scenario.load("fig3_4_euclidean")
+    seg = sc.object.segments
+    layer = vl.VisibilityLayer(vl.VisibilitySpec(enabled=True, margin_px=10.0, max_step_px=0.0), RIG, 1.0)
+    obs, vis = _observation(sc.T_rig_obj_desired, seg)
+    small = np.array([[0.001, 0.0, 0.0, 0.0, 0.0, 0.001]])
+    out, infeasible = layer.apply(small, obs, vis)
+    np.testing.assert_array_equal(out, small)
+    assert not infeasible[0]
+    # a strong pan (rotation about y) would push the points out of the images in one step
+    pan = np.array([[0.0, 0.0, 0.0, 0.0, 0.3, 0.0]])
+    out, infeasible = layer.apply(pan, obs, vis)
+    A, b, _ = layer.constraints(obs, vis)
+    assert not infeasible[0]
+    assert np.all(A[0] @ out[0] <= b[0] + 1e-9)
+    assert np.any(A[0] @ pan[0] > b[0])
+    assert out[0] @ pan[0] > 0  # still turns the same way, less
+
+
+def test_the_layer_does_not_depend_on_the_batch():
+    sc = scenario.load("fig3_4_euclidean")
+    seg = sc.object.segments
+    layer = vl.VisibilityLayer(vl.VisibilitySpec(enabled=True), RIG, 1.0)
+    rng = np.random.default_rng(7)
+    obs_list, vis_list, taus = [], [], []
+    for i in range(9):
+        T = se3.make(so3.from_rotvec_deg(rng.uniform(-10, 10, 3)), [rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 1.0])
+        o, v = _observation(T, seg)
+        obs_list.append(o)
+        vis_list.append(v)
+        taus.append(rng.normal(size=6) * [0.05, 0.05, 0.05, 0.2, 0.2, 0.2])
+    cat = lambda xs, f: np.concatenate([getattr(x, f) for x in xs])
+    obs = Observation(*(cat(obs_list, f) for f in ("v", "w", "valid", "conditioning", "l_left", "l_right")))
+    vis = Visibility(np.ones(9, bool), np.ones(9, bool), None, cat(vis_list, "px_left"), cat(vis_list, "px_right"))
+    out, inf = layer.apply(np.stack(taus), obs, vis)
+    for i in range(9):
+        oi, ii = layer.apply(taus[i][None], obs_list[i], vis_list[i])
+        np.testing.assert_array_equal(oi[0], out[i])
+        assert ii[0] == inf[i]
+
+
+def _about_optical_axis(sc, angles_deg):
+    Rd, td = se3.split(sc.T_rig_obj_desired)
+    c = Rd @ sc.object.segments.reshape(-1, 3).mean(0) + td
+    out = []
+    for a in angles_deg:
+        R = so3.from_rotvec_deg([0.0, 0.0, a])
+        out.append(se3.inverse(se3.make(R, c - R @ c)) @ sc.T_rig_obj_desired)
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("law", ["svs-decoupled", "svs-sequential"])
+def test_svs_with_the_layer_through_the_horizontal_up_to_60_degrees(law):
+    """Without the layer the SVS laws lose the object from ±60° and 50° (their rotation task on
+    s_Ω turns the rig out of the image plane); with it they reach the goal, as pbvs-euclidean."""
+    over = [f'law="{law}"', "law_options={}", "iterations=400"]
+    plain = scenario.load("fig3_4_euclidean", over)
+    T0 = _about_optical_axis(plain, [-60.0, 50.0, 60.0])
+    r = engine.simulate(plain, T0, record=False)
+    assert list(r.status) == ["feature_lost"] * 3
+    r = engine.simulate(scenario.load("fig3_4_euclidean", over + ["visibility.enabled=true"]), T0, record=False)
+    assert list(r.status) == ["converged"] * 3 and r.reached_goal.all()
+
+
+def test_the_layer_keeps_the_margin_in_a_closed_loop():
+    """pbvs-plucker-global from a start whose straight path leaves the images: with the layer
+    every end point stays inside both images at every iteration (the 10 px margin, less the
+    first-order prediction error: checked ≥ 5 px) and the run reaches the goal."""
+    over = ["visibility.enabled=true", "visibility.margin_px=10.0"]
+    # run 361 of the campaign plucker_robust_visibility_triangle (pbvs-euclidean: feature_lost)
+    start = ["initial.translation=[-0.0005, 0.0016, 0.9977]", "initial.rotation=[-28.071, 13.719, -30.705]"]
+    sc = scenario.load("triangle_plucker_global", over + start)
+    T0 = sc.T_rig_obj_initial[None]
+    plain = engine.simulate(scenario.load("triangle_plucker_global", start), T0, record=False)
+    assert plain.status[0] == "feature_lost"
+    res = engine.simulate(sc, T0)
+    assert res.status[0] == "converged" and res.reached_goal[0]
+    from stereovs.sim.measure import visibility
+
+    for T in res.history["T_obj_rig"]:
+        vis = visibility(sc.rig, T, sc.object.segments, sc.stop, with_conditioning=False)
+        for px, cam in ((vis.px_left, sc.rig.left), (vis.px_right, sc.rig.right)):
+            lo = np.minimum(px[..., 0], cam.width - 1 - px[..., 0]).min()
+            lo = min(lo, np.minimum(px[..., 1], cam.height - 1 - px[..., 1]).min())
+            assert lo >= 5.0
+
+
+def test_infeasible_constraints_stop_the_run_with_an_outcome():
+    """A margin no pose can meet (the object is wider than the image minus twice the margin)."""
+    sc = scenario.load("fig3_4_euclidean", ["visibility.enabled=true", "visibility.margin_px=190.0", "visibility.patience=3"])
+    r = engine.simulate(sc, record=False)
+    assert r.status[0] == "visibility_infeasible" and r.iterations[0] == 2
+
+
+def test_the_table_is_checked():
+    for bad, key in (("visibility.margin=3", "visibility.margin"), ("visibility.margin_px=-1", "visibility.margin_px"),
+                     ("visibility.barrier_gain=0", "visibility.barrier_gain"), ("visibility.enabled=1", "visibility.enabled"),
+                     ("visibility.min_conditioning=1.0", "visibility.min_conditioning"), ("visibility.sweeps=0", "visibility.sweeps")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            scenario.load("fig3_4_euclidean", [bad])
+    sc = scenario.load("fig3_4_euclidean")
+    assert sc.visibility == vl.VisibilitySpec() and vl.make_layer(sc.visibility, RIG, 1.0) is None
