@@ -12,7 +12,8 @@ from stereovs.control import registry
 from stereovs.control.pbvs_euclidean import PBVSEuclidean
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
-from stereovs.robot.sim_plant import DEFAULT_Q_DESIRED_DEG, SAFETY_OUTCOMES, ViperPlant, parse_spec
+from stereovs.robot.plant_spec import DEFAULT_Q_DESIRED_DEG, SAFETY_OUTCOMES, parse_spec
+from stereovs.robot.sim_plant import ViperPlant
 from stereovs.sim import scenario as S
 from stereovs.sim.engine import simulate
 from stereovs.sim.outputs import write_run

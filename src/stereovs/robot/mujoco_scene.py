@@ -372,7 +372,8 @@ def _arm_and_placement(sc, arm: bool = True):
     """The arm, ``T_world_obj`` and the start joints (None without ``arm``) for the scene of ``sc``:
     the placement of the scenario's arm plant (``[robot]``), or of the default Viper 650 when
     the plant is the perfect integrator."""
-    from stereovs.robot.sim_plant import MODELS, object_placement, parse_spec, resolve_start
+    from stereovs.robot.plant_spec import MODELS, parse_spec
+    from stereovs.robot.sim_plant import object_placement, resolve_start
 
     table = dict(sc.robot)
     if table.get("model", "none") not in MODELS:

@@ -39,7 +39,7 @@ def open_robot(name: str):
     simulator's default desired joints), or ``package.module:factory`` — a callable returning a
     driver that implements the Robot protocol."""
     from stereovs.robot import Robot, SimulatedArm, viper650, viper850
-    from stereovs.robot.sim_plant import DEFAULT_Q_DESIRED_DEG
+    from stereovs.robot.plant_spec import DEFAULT_Q_DESIRED_DEG
 
     if name in ROBOT_NAMES:
         model = viper650() if name == "sim-viper650" else viper850()
