@@ -26,6 +26,7 @@ import numpy as np
 
 from stereovs.control import registry
 from stereovs.control.base import Target
+from stereovs.control.visibility import make_layer
 from stereovs.geometry import plucker, se3, so3
 from stereovs.geometry.vec import norm as _norm
 from stereovs.sim import noise as rnd
@@ -126,6 +127,7 @@ def simulate(
     target = build_target(sc, sc.desired_features) if target is None else target
     law = registry.get(sc.law)(target, model_rig, sc.gains, sc.law_options)
     state = law.initial_state(B)
+    layer = make_layer(sc.visibility, model_rig, sc.dt)  # [visibility]: None unless enabled
     stop = sc.stop
     T = se3.inverse(T0)  # T_obj_rig
     # With noisy measurements the task settles at the noise floor (≤ settled_ratio × initial).
@@ -142,8 +144,9 @@ def simulate(
     fits = law.needs_fits  # a law that does not read the line fits lets the measurer skip them
     T_des = sc.T_rig_obj_desired
     # outcomes as small integers while looping (index into `names`; 0 = still running)
-    names = ["", "feature_lost", "singular", "diverged", "converged", "local_minimum", "max_iterations"]
-    LOST, SING, DIV, CONV, LOCAL, MAXIT = range(1, 7)
+    names = ["", "feature_lost", "singular", "diverged", "converged", "local_minimum", "max_iterations", "visibility_infeasible"]
+    LOST, SING, DIV, CONV, LOCAL, MAXIT, BLOCKED = range(1, 8)
+    blocked = np.zeros(B, int)  # consecutive iterations the visibility layer found no feasible screw
     status = np.full(B, MAXIT, dtype=np.int8)
     done = np.zeros(B, bool)
     iters = np.zeros(B, int)
@@ -165,6 +168,11 @@ def simulate(
         plant.observe(obs, vis, it * sc.dt)  # e.g. a robot plant's safety layer watches the measurements
         out, new_state = law.step(obs, {key: val[a] for key, val in state.items()})
         active = ~done[a]
+        cmd, stuck = out.twist, np.zeros(active.shape, bool)
+        if layer is not None:  # the law's screw made to keep the end points in view (control.visibility)
+            cmd, infeasible = layer.apply(out.twist, obs, vis)
+            blocked[a] = np.where(infeasible, blocked[a] + 1, 0)
+            stuck = blocked[a] >= layer.spec.patience
         for key, val in new_state.items():
             val = np.asarray(val)
             if key not in state:
@@ -195,7 +203,7 @@ def simulate(
             if noisy:  # noise-dominated task: its mean within noise_floor_ratio × its spread
                 at_floor |= m_new <= stop.noise_floor_ratio * np.std(new_w, axis=0)
         code = plant_code[a]
-        for mask, c in ((lost, LOST), (sing, SING), (div, DIV), (conv, CONV), (settled & at_floor, CONV), (settled, LOCAL)):
+        for mask, c in ((lost, LOST), (sing, SING), (div, DIV), (stuck, BLOCKED), (conv, CONV), (settled & at_floor, CONV), (settled, LOCAL)):
             code = np.where((code == 0) & mask, c, code)
         newly = active & (code != 0)
         status[a] = np.where(newly, code, status[a])
@@ -218,7 +226,7 @@ def simulate(
             break
         # --- command and integration (finished runs stand still) ---
         run = ~done[a]
-        twist = np.where(run[:, None], saturate(out.twist, sc.saturation), 0.0)
+        twist = np.where(run[:, None], saturate(cmd, sc.saturation), 0.0)
         jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
         jr = np.where(run[:, None], jr, 0.0)
         if record:
