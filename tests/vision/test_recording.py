@@ -127,3 +127,23 @@ def test_every_calibration_file_gives_the_rig(small_recording):
         c = cal.load_calibration(root / files[0], root / files[1])
         assert np.allclose(c.rig.right.t, r.right.t, atol=1e-12) and np.allclose(c.rig.right.R, np.eye(3))
         assert np.allclose(c.rig.right.K, r.right.K)
+
+
+def test_record_cli_and_codec_cost(tmp_path, capsys):
+    from stereovs.cli.main import main
+
+    out = tmp_path / "r"
+    assert main(["record", str(out), "--frames", "5", "--formats", "folder,video", "--codec", "mjpg", "--check", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    png, mjpg = rep["folder (PNG)"], rep["videos (mjpg)"]
+    assert png["frames"] == mjpg["frames"] == 5 and png["lost"] == mjpg["lost"] == 0
+    # noise-free renders: PNG keeps the exact coverage (≤ 0.005 px), MJPG costs accuracy but stays sub-0.05 px
+    assert png["offset_px_rms"] < 0.005 and png["offset_px_rms"] < mjpg["offset_px_rms"] < 0.05
+    assert (out / "left.avi").is_file() and not (out / "bag").exists()
+    assert main(["record", str(tmp_path / "d"), "--frames", "12", "--disturbed", "--formats", "folder"]) == 0
+    t = rec.load_truth(tmp_path / "d")
+    assert t.config.texture and t.config.dropped_frame == 7 and t.config.occluded_frames == (4, 5)
+    assert main(["record", str(tmp_path / "x"), "--occlude", "1-2"]) == 2
+    assert "--occlude: expected LINE:FIRST-LAST" in capsys.readouterr().err
+    assert main(["record", str(tmp_path / "x"), "--frames", "4", "--drop", "9"]) == 2
+    assert "'dropped_frame' = 9" in capsys.readouterr().err

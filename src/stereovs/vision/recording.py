@@ -38,7 +38,7 @@ Files (:meth:`Recording.write`)
 -------------------------------
 ``left/``, ``right/`` (PNG, ``000000.png`` …), ``taught/left``, ``taught/right`` (the desired
 view, ``taught_frames`` frames with independent noise), ``left.mkv``/``right.mkv`` (FFV1,
-lossless) or ``.avi`` (MJPG), ``bag/`` (ROS 2 bag, sqlite3 storage), ``mcap/`` (ROS 2 bag, MCAP
+lossless) or ``.avi`` (MJPG, lossy), ``bag/`` (ROS 2 bag, sqlite3 storage), ``mcap/`` (ROS 2 bag, MCAP
 storage; ``mcap/mcap_0.mcap`` is a standalone MCAP file), topics ``/stereo/left/image_raw``,
 ``/stereo/right/image_raw`` (``mono8``) and ``/stereo/{left,right}/camera_info``;
 ``calibration.yaml`` (OpenCV stereo), ``left.yaml``/``right.yaml`` (ROS 1 camera_calibration),
@@ -80,8 +80,11 @@ __all__ = [
 T_LEFT_MID = se3.make(np.eye(3), np.array([0.1, 0.0, 0.0]))
 LEFT_TOPIC, RIGHT_TOPIC = "/stereo/left/image_raw", "/stereo/right/image_raw"
 LEFT_INFO, RIGHT_INFO = "/stereo/left/camera_info", "/stereo/right/camera_info"
-#: codec name -> (fourcc, file suffix, writer quality or None)
-VIDEO_CODECS = {"ffv1": ("FFV1", ".mkv", None), "mjpg": ("MJPG", ".avi", 95)}
+#: codec name -> (fourcc, file suffix). FFV1 is lossless; MJPG is written at the FFmpeg
+#: backend's default quality (that backend ignores ``VIDEOWRITER_PROP_QUALITY``: same bytes at
+#: 50, 95 and 100; the built-in ``CAP_OPENCV_MJPEG`` writer honours it but writes grey frames
+#: that FFmpeg cannot decode).
+VIDEO_CODECS = {"ffv1": ("FFV1", ".mkv"), "mjpg": ("MJPG", ".avi")}
 _FORMATS = ("folder", "video", "bag", "mcap")
 
 
@@ -157,10 +160,14 @@ class RecordingConfig:
 
     @classmethod
     def disturbed(cls, **changes) -> "RecordingConfig":
-        """Every disturbance at once: texture, gain 1 → 0.7, noise σ 2, motion blur (5 renders),
-        edge 1 occluded on frames 10–13, frame 17 dropped, frame 22 corrupt."""
+        """Every disturbance at once: texture, gain 1 → 0.7, noise σ 2, optics blur 0.5 px, motion
+        blur (5 renders), edge 1 occluded on frames 10–13, frame 17 dropped, frame 22 corrupt (for
+        30 frames; the frame indices scale with ``n_frames``)."""
+        n = int(changes.get("n_frames", 30))
+        at = lambda x: min(int(round(x * n / 30)), n - 1)  # noqa: E731
         base = dict(texture=True, gain_end=0.7, noise_sigma=2.0, blur_sigma=0.5, motion_blur_substeps=5,
-                    occluded_line=1, occluded_frames=(10, 11, 12, 13), dropped_frame=17, corrupt_frame=22)
+                    occluded_line=1, occluded_frames=tuple(range(at(10), max(at(14), at(10) + 1))),
+                    dropped_frame=at(17), corrupt_frame=at(22))
         base.update(changes)
         return cls(**base)
 
@@ -440,7 +447,7 @@ def _write_folder(out: Path, L, R, dropped, corrupt):
 
 
 def _write_videos(out: Path, L, R, black, fps, codec):
-    fourcc, suffix, quality = VIDEO_CODECS[codec]
+    fourcc, suffix = VIDEO_CODECS[codec]
     names = []
     for side, imgs in (("left", L), ("right", R)):
         f = out / f"{side}{suffix}"
@@ -450,8 +457,6 @@ def _write_videos(out: Path, L, R, black, fps, codec):
         vw = cv2.VideoWriter(str(f), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h), isColor=False)
         if not vw.isOpened():  # pragma: no cover - depends on the OpenCV build
             raise ConfigError(f"{f}: OpenCV cannot write {fourcc} video in this build")
-        if quality is not None:
-            vw.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
         for k, img in enumerate(imgs):
             vw.write(np.zeros_like(img) if black[k] else img)
         vw.release()
