@@ -14,7 +14,7 @@ import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
-from stereovs.geometry.validate import as_array, check_mode
+from stereovs.geometry.validate import as_array, check_mode, check_plucker
 from stereovs.geometry.vec import rows_times
 
 
@@ -145,11 +145,11 @@ class Camera:
         """Image lines of 3D lines (eq. 2.1): ``l ∝ K⁻ᵀ (R w + t × R v)``, ``a² + b² = 1``.
 
         A line through the optical centre projects to a point, not a line: it raises
-        GeometryError (``on_degenerate="raise"``) or gives a NaN row (``"nan"``).
+        GeometryError (``on_degenerate="raise"``) or gives a NaN row (``"nan"``). Input that is
+        not a line — wrong shape, ``v = 0``, or ``v·w ≠ 0`` — always raises GeometryError.
         """
         check_mode("on_degenerate", on_degenerate, ("raise", "nan"))
-        v = np.asarray(v, dtype=float)
-        w = np.asarray(w, dtype=float)
+        v, w = check_plucker(f"project_lines ({self.name})", v, w)
         l = w @ self._A.T + v @ self._B.T
         n = np.sqrt(l[..., 0] * l[..., 0] + l[..., 1] * l[..., 1])
         scale = np.maximum(np.abs(w).max(axis=-1), np.abs(v).max(axis=-1))

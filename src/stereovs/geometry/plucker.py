@@ -11,7 +11,8 @@ import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.geometry import so3
-from stereovs.geometry.validate import as_array
+from stereovs.geometry.validate import as_array, check_rotation
+from stereovs.geometry.validate import check_broadcast as _broadcast
 
 #: Relative tolerance under which a length, a cross product or a sine counts as zero.
 EPS = 1e-12
@@ -135,22 +136,28 @@ def transform(R, t, v, w) -> tuple[np.ndarray, np.ndarray]:
 
     ``R (..., 3, 3)``, ``t (..., 3)``, ``v, w (..., 3)``; for a stack of lines with one pose,
     give ``R`` shape ``(3, 3)`` or add an axis: ``R[..., None, :, :]``.
+
+    Raises GeometryError when an argument has the wrong shape, is not finite, or ``R`` is not
+    a rotation (``RᵀR = I`` within 1e-6, ``det R = +1``).
     """
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float)
-    v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    R = check_rotation("R", R)
+    t = as_array("t", t, (3,))
+    v = as_array("v", v, (3,))
+    w = as_array("w", w, (3,))
+    _broadcast("transform", R=R.shape[:-1], t=t.shape, v=v.shape, w=w.shape)
     Rv = np.einsum("...ij,...j->...i", R, v)
     Rw = np.einsum("...ij,...j->...i", R, w)
     return Rv, Rw + np.cross(t, Rv)
 
 
 def inverse_transform(R, t, v, w) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`transform`: lines in the frame X given lines in ``X' = R X + t``."""
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float)
-    v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    """Inverse of :func:`transform`: lines in the frame X given lines in ``X' = R X + t``
+    (the same checks)."""
+    R = check_rotation("R", R)
+    t = as_array("t", t, (3,))
+    v = as_array("v", v, (3,))
+    w = as_array("w", w, (3,))
+    _broadcast("inverse_transform", R=R.shape[:-1], t=t.shape, v=v.shape, w=w.shape)
     Rt = np.swapaxes(R, -1, -2)
     v0 = np.einsum("...ij,...j->...i", Rt, v)
     w0 = np.einsum("...ij,...j->...i", Rt, w - np.cross(t, v))

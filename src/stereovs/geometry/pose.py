@@ -36,6 +36,12 @@ from stereovs.geometry.vec import solve_sym3, sym_adjugate3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
+#: Below this spread :func:`from_lines` refines the pose by Gauss-Newton on all six Plücker
+#: residuals: the translation along nearly parallel lines is then fixed by the moments.
+NEAR_PARALLEL_SPREAD = 1e-2
+#: Smallest conditioning (√(λ_min/λ_max) of the Gauss-Newton normal matrix) accepted by
+#: :func:`from_lines` for nearly parallel lines.
+MIN_POSE_CONDITIONING = 1e-9
 
 
 @dataclass(frozen=True)
@@ -45,7 +51,8 @@ class PoseEstimate:
     ``R, t``: ``T_ref_cur`` (identity/zero where not valid); ``valid``: at least two
     non-parallel lines; ``spread``: ``2 √c₂ / tr M`` with ``M = Σ w v vᵀ`` and
     ``c₂ = ½ (tr² M − tr M²)`` its second invariant — 0 for parallel lines, the sine of
-    the angle between them for two lines;
+    the angle between them for two lines — the smaller of the reference's and the current
+    lines' spreads (the translation is solved with the reference directions);
     ``residual_rms``: RMS of the Plücker residuals ``|v_ref − R v|``, ``|w_ref − R w − t × R v|``.
     """
 
@@ -235,9 +242,9 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
     M = np.swapaxes(wv_cur, -1, -2) @ v_cur
     R = umeyama_rotation(C, M)
-    tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
-    c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
-    spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
+    spread = _spread(M)
+    # the translation is solved with the reference directions: they must not be parallel either
+    spread = np.minimum(spread, _spread(np.swapaxes(wv * v_ref, -1, -2) @ v_ref))
     valid = spread > MIN_DIRECTION_SPREAD
     # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
@@ -261,18 +268,82 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     return PoseEstimate(R, t, valid, spread, res)
 
 
+def _spread(M) -> np.ndarray:
+    """``2 √c₂ / tr M`` of ``M = Σ w v vᵀ (..., 3, 3)``: 0 for parallel directions."""
+    tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
+    c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
+    return 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
+
+
+def refine(v_ref, w_ref, v_cur, w_cur, R, t, weights=None, iterations: int = 8):
+    """Gauss-Newton on all six Plücker residuals ``v_ref − R v``, ``w_ref − R w − t × R v``
+    (eq. 3.3–3.4) from ``(R, t)``; the lines' signs must already agree. Returns ``(R, t,
+    conditioning)`` with ``conditioning = √(λ_min/λ_max)`` of the normal matrix ``JᵀJ``
+    (0 when the pose is not determined, e.g. a translation along parallel lines).
+
+    With nearly parallel lines the direction fit leaves the rotation about their common
+    direction — and so the translation along it — poorly determined; the moments fix both.
+    Perturbation ``R ← exp(δθ) R``, ``t ← t + δt``: ``∂r_v/∂δθ = [Rv]×``,
+    ``∂r_w/∂δθ = [Rw]× + [t]× [Rv]×``, ``∂r_w/∂δt = [Rv]×``.
+    """
+    v_ref, w_ref, v_cur, w_cur = (np.asarray(x, float) for x in (v_ref, w_ref, v_cur, w_cur))
+    shape = np.broadcast_shapes(v_ref.shape, w_ref.shape, v_cur.shape, w_cur.shape)
+    sw = np.ones(shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, float), shape[:-1])
+    sw = np.sqrt(sw)[..., None, None]
+    R, t = np.array(R, float), np.array(t, float)
+    cond = np.zeros(shape[:-2])
+    for it in range(iterations + 1):
+        Rv = v_cur @ np.swapaxes(R, -1, -2)
+        Rw = w_cur @ np.swapaxes(R, -1, -2)
+        r = np.concatenate([v_ref - Rv, w_ref - Rw - _cross(t[..., None, :], Rv)], axis=-1)[..., None]  # (..., n, 6, 1)
+        S_v, S_w, S_t = so3.skew(Rv), so3.skew(Rw), so3.skew(t)[..., None, :, :]
+        zero = np.zeros(S_v.shape)
+        J = np.concatenate([np.concatenate([S_v, zero], axis=-1),
+                            np.concatenate([S_w + S_t @ S_v, S_v], axis=-1)], axis=-2) * sw  # (..., n, 6, 6)
+        JtJ = np.sum(np.swapaxes(J, -1, -2) @ J, axis=-3)
+        Jtr = np.sum(np.swapaxes(J, -1, -2) @ (r * sw), axis=-3)
+        lam = np.linalg.eigvalsh(JtJ)
+        cond = np.sqrt(np.clip(lam[..., 0], 0.0, None) / np.maximum(lam[..., -1], 1e-300))
+        if it == iterations:
+            break
+        ok = cond > 1e-14
+        delta = np.linalg.solve(np.where(ok[..., None, None], JtJ, np.eye(6)), -Jtr)[..., 0]
+        delta = np.where(ok[..., None], delta, 0.0)
+        R = so3.exp(delta[..., :3]) @ R
+        t = t + delta[..., 3:]
+    return R, t, cond
+
+
 def from_lines(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True):
     """``(R, t) = T_ref_cur`` such that ``v_ref = R v_cur`` and ``w_ref = R w_cur + t × R v_cur``.
 
     Raises :class:`~stereovs.errors.PoseError` if fewer than two non-parallel lines are given
-    (in any batch element). See :func:`estimate` for the batched form with a mask.
+    — in the reference or the current lines, in any batch element — or, for nearly parallel
+    lines (spread below :data:`NEAR_PARALLEL_SPREAD`, refined by :func:`refine` on the
+    moments), if the pose stays undetermined (conditioning ≤ :data:`MIN_POSE_CONDITIONING`).
+    See :func:`estimate` for the batched form with a mask.
     """
     est = estimate(v_ref, w_ref, v_cur, w_cur, weights, sign_rule)
     if not np.all(est.valid):
         nbad = int(np.count_nonzero(~np.asarray(est.valid)))
         raise PoseError(
             f"pose from lines: {nbad} problem(s) with fewer than two non-parallel lines "
-            f"(direction spread {np.min(est.spread):.3g} ≤ {MIN_DIRECTION_SPREAD}); "
+            f"(direction spread {np.min(est.spread):.3g} ≤ {MIN_DIRECTION_SPREAD}, reference or current lines); "
             "rotation and translation need two lines that are not parallel"
         )
-    return est.R, est.t
+    R, t = est.R, est.t
+    near = np.asarray(est.spread) < NEAR_PARALLEL_SPREAD
+    if np.any(near):
+        v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
+        if sign_rule:
+            s = np.where(_dot(v_ref, v_cur) < 0, -1.0, 1.0)[..., None]
+            v_cur, w_cur = v_cur * s, w_cur * s
+        R2, t2, cond = refine(v_ref, w_ref, v_cur, w_cur, R, t, weights)
+        if np.any(near & (cond <= MIN_POSE_CONDITIONING)):
+            raise PoseError(
+                f"pose from lines: the lines are nearly parallel (direction spread {np.min(est.spread):.3g}) and the "
+                f"pose is not determined by their moments either (conditioning {np.min(cond):.3g} ≤ {MIN_POSE_CONDITIONING:g})"
+            )
+        R = np.where(near[..., None, None], R2, R)
+        t = np.where(near[..., None], t2, t)
+    return R, t

@@ -12,14 +12,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereovs.errors import ReconstructionError
+from stereovs.errors import GeometryError, ReconstructionError
 from stereovs.geometry import so3
-from stereovs.geometry.validate import check_mode
+from stereovs.geometry.validate import as_array, check_mode
 from stereovs.geometry.vec import cross, dot, norm
 from stereovs.geometry.camera import Camera, intrinsics
 
 #: Default minimum sine of the angle between the two interpretation planes.
 MIN_CONDITIONING = 1e-9
+
+
+def _check_conditioning(min_conditioning) -> None:
+    """``min_conditioning`` is a sine: a finite number in [0, 1)."""
+    if isinstance(min_conditioning, bool) or not isinstance(min_conditioning, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(min_conditioning) or not 0.0 <= min_conditioning < 1.0:
+        raise GeometryError(f"min_conditioning: must be a number in [0, 1) (a sine), got {min_conditioning!r}")
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,13 @@ class StereoRig:
         that ``|v| = 1``. The sign is chosen so that the line re-projects onto ``l_left``
         with its orientation: oriented image lines give oriented 3D lines.
         """
+        _check_conditioning(min_conditioning)
+        l_left = as_array("l_left", l_left, (3,), finite=False)
+        l_right = as_array("l_right", l_right, (3,), finite=False)
+        try:
+            np.broadcast_shapes(l_left.shape, l_right.shape)
+        except ValueError:
+            raise GeometryError(f"reconstruct: shapes do not broadcast: l_left {l_left.shape}, l_right {l_right.shape}") from None
         nl, dl = self.left.plane_parts(l_left)
         nr, dr = self.right.plane_parts(l_right)
         v = cross(nl, nr)
