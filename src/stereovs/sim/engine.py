@@ -227,6 +227,9 @@ def simulate(
         # --- command and integration (finished runs stand still) ---
         run = ~done[a]
         twist = np.where(run[:, None], saturate(cmd, sc.saturation), 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):  # a step τ·dt beyond floats: `diverged` below
+            step_bad = ~np.all(np.isfinite(twist * sc.dt), axis=1)
+        twist = np.where(step_bad[:, None], 0.0, twist)
         jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
         jr = np.where(run[:, None], jr, 0.0)
         if record:
@@ -243,6 +246,10 @@ def simulate(
                 if name not in names:
                     names.append(str(name))
             plant_code[a] = np.array([names.index(str(x)) for x in uniq], dtype=np.int8)[inv.reshape(-1)]
+        pose_nan = ~np.all(np.isfinite(T_new), axis=(1, 2)) | step_bad
+        if pose_nan.any():  # a non-finite new pose (a step far too large) is `diverged`, never measured
+            T_new = np.where(pose_nan[:, None, None], Ta, T_new)
+            plant_code[a] = np.where(pose_nan & (plant_code[a] == 0), DIV, plant_code[a])
         if record:
             for key, val in ps.record.items():
                 plant_hist.setdefault(key, []).append(np.asarray(val).copy())
