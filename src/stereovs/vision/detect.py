@@ -30,7 +30,7 @@ from stereovs.errors import GeometryError
 from stereovs.vision import fit
 from stereovs.vision.track import TrackConfig, track_lines
 
-__all__ = ["Segments", "detect", "DETECTORS", "lsd_offset", "LSD_SCALE", "to_gray"]
+__all__ = ["Segments", "detect", "DETECTORS", "lsd_offset", "LSD_SCALE", "to_gray", "robust_uint8"]
 
 DETECTORS = ("lsd", "fld", "edlines", "canny_ransac")
 LSD_SCALE = 0.8
@@ -71,9 +71,32 @@ class Segments:
         return cls(e, fit.line_through(e[:, 0], e[:, 1]).reshape(-1, 3), c)
 
 
-def to_gray(image) -> np.ndarray:
-    """A 2D uint8 grey image from grey/BGR/BGRA uint8 or float images."""
+#: Percentiles mapped to 0 and 255 when an integer image of more than 8 bits is reduced to 8 bits.
+ROBUST_PERCENTILES = (0.1, 99.9)
+
+
+def robust_uint8(image) -> np.ndarray:
+    """An integer image of more than 8 bits (e.g. uint16) scaled to uint8 by robust percentiles.
+
+    :data:`ROBUST_PERCENTILES` of the image map to 0 and 255 (values beyond are clipped), so
+    a few hot or dead pixels do not squeeze the rest of the image into a few grey levels, as
+    min–max normalisation would. A constant image maps to 0.
+    """
     img = np.asarray(image)
+    lo, hi = np.percentile(img, ROBUST_PERCENTILES)
+    if not hi > lo:
+        lo, hi = float(img.min()), float(img.max())
+    if not hi > lo:
+        return np.zeros(img.shape, np.uint8)
+    out = (img.astype(np.float32) - np.float32(lo)) * np.float32(255.0 / (hi - lo))
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def to_gray(image) -> np.ndarray:
+    """A 2D uint8 grey image from grey/BGR/BGRA uint8, wider integer (robust scaling) or float images."""
+    img = np.asarray(image)
+    if img.dtype.kind in "ui" and img.dtype.itemsize > 1:
+        img = robust_uint8(img)
     if img.ndim == 3 and img.shape[2] in (3, 4):
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
     elif img.ndim == 3 and img.shape[2] == 1:

@@ -1,0 +1,251 @@
+"""Real-image stereo line matching (issue 12): each stage on rendered scenes (exact ground truth),
+the whole front end on the real Middlebury *Motorcycle* pair shipped by scikit-image."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from stereovs.errors import ConfigError
+from stereovs.geometry import plucker, so3
+from stereovs.geometry.camera import Camera
+from stereovs.geometry.stereo import StereoRig
+from stereovs.vision import edge_refine, ground_truth as gt, render as r, stereo_match as sm
+from stereovs.vision.fit import line_through
+
+MOTORCYCLE = dict(f_px=994.978, cx=311.193, cy=254.877, doffs_px=31.086, baseline_m=0.193001)
+
+
+@pytest.fixture(scope="module")
+def motorcycle():
+    from skimage import data
+
+    left, right, disp = data.stereo_motorcycle()
+    calib = gt.rectified_calibration(**MOTORCYCLE, width=741, height=500, source="middlebury-motorcycle")
+    depth = gt.depth_from_disparity(disp, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"])
+    return calib, left[..., ::-1].copy(), right[..., ::-1].copy(), depth  # RGB → BGR, as cv2.imread gives
+
+
+@pytest.fixture(scope="module")
+def rendered(left_origin_rig):
+    scene = r.thesis_scene().transformed(t=[0.1, 0.0, 0.0])
+    L, R = r.render_stereo(left_origin_rig, scene, rng=0, noise_sigma=2, blur_sigma=0.8)
+    return left_origin_rig, scene, L, R
+
+
+def _closest(vg, v):
+    return int(np.argmax(np.abs(vg @ v)))
+
+
+# --- the real pair --------------------------------------------------------------------------
+def test_motorcycle_minimums_at_default_settings(motorcycle):
+    """Default settings on the real pair: lines, median relative depth error, share within 5 %.
+
+    Measured (benchmarks/bench_stereo_match.py): ≈ 220 lines, median ≈ 0.21 %, ≈ 96 % within
+    5 %; the bounds leave a small margin for OpenCV builds."""
+    calib, left, right, depth = motorcycle
+    found = sm.detect_stereo_lines(calib, left, right)
+    err = gt.line_depth_errors(calib.rig.left, found.endpoints, depth)
+    s = gt.summary(err)
+    assert s["lines"] >= 180, s
+    assert s["median_rel_depth_error"] <= 0.004, s
+    assert s["share_within"] >= 0.93, s
+    # every field has one row per line; oriented image lines agree with the segments
+    n = len(found)
+    for name in ("seg_left", "seg_right", "l_left", "l_right", "v", "w", "endpoints", "conditioning", "depth_std_m",
+                 "polarity_left", "polarity_right", "descriptors_left", "hamming"):
+        assert len(getattr(found, name)) == n, name
+    assert found.descriptors_left.dtype == np.uint8 and found.descriptors_left.shape == (n, 32)
+    assert np.allclose(found.l_left, line_through(found.seg_left[:, 0], found.seg_left[:, 1]))
+    assert np.all(np.isfinite(found.depth_std_m)) and np.all(found.depth_std_m > 0)
+    # the lines the pixel noise predicts to be accurate are the accurate ones (on the median)
+    rel_std = found.depth_std_m / found.endpoints[..., 2].mean(-1)
+    good = rel_std <= np.median(rel_std)
+    assert np.nanmedian(err[good]) <= np.nanmedian(err[~good])
+
+
+def test_settings_scale_with_image_and_refuse_bad_values():
+    small, big = sm.StereoMatchSettings.for_image(640, 480), sm.StereoMatchSettings.for_image(2560, 1920)
+    assert big.min_length_px == pytest.approx(4 * small.min_length_px)
+    assert sm.StereoMatchSettings.for_image(100, 80).min_length_px == 10.0
+    assert sm.StereoMatchSettings.for_image(640, 480, min_length_px=33).min_length_px == 33
+    for bad in (dict(min_length_px=-1), dict(max_angle_deg=float("nan")), dict(depth_range_m=(2.0, 1.0)),
+                dict(min_overlap=1.5), dict(detector="hough"), dict(max_lines=0)):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            sm.StereoMatchSettings(**bad)
+    with pytest.raises(ConfigError, match="unknown"):
+        sm.StereoMatchSettings.for_image(640, 480, min_lenght_px=3)
+
+
+# --- rendered scenes: each stage -------------------------------------------------------------
+def test_rendered_triangle_reconstructed(rendered):
+    rig, scene, L, R = rendered
+    found = sm.detect_stereo_lines(rig, L.image, R.image)
+    assert len(found) == 3
+    vg, wg = plucker.from_points(scene.edges[:, 0], scene.edges[:, 1])
+    for i in range(3):
+        k = _closest(vg, found.v[i])
+        s = np.sign(vg[k] @ found.v[i])
+        assert abs(vg[k] @ found.v[i]) > np.cos(np.radians(0.3))
+        assert np.linalg.norm(s * wg[k] - found.w[i]) < 2e-3
+        # 3D end points on the true edge
+        P0, u = scene.edges[k, 0], scene.edges[k, 1] - scene.edges[k, 0]
+        u = u / np.linalg.norm(u)
+        off = found.endpoints[i] - P0
+        assert np.linalg.norm(off - (off @ u)[:, None] * u, axis=-1).max() < 0.005
+    # brighter side (inside the triangle) on the positive side of every left line
+    c = L.segments[:, 0].mean(0)
+    assert np.all(found.l_left @ np.r_[c, 1.0] > 0) and np.all(found.polarity_left == 1)
+    assert found.aligned.all()
+
+
+def test_uint16_with_hot_pixel_gives_the_same_lines(rendered):
+    rig, _, L, R = rendered
+    l16, r16 = (im.astype(np.uint16) * 200 for im in (L.image, R.image))
+    l16[5, 5] = r16[7, 9] = 65535
+    a = sm.detect_stereo_lines(rig, L.image, R.image)
+    b = sm.detect_stereo_lines(rig, l16, r16)
+    assert len(b) == len(a) == 3
+    order = [int(np.argmin(np.linalg.norm(a.seg_left.mean(1) - m, axis=-1))) for m in b.seg_left.mean(1)]
+    assert np.abs(b.seg_left.mean(1) - a.seg_left[order].mean(1)).max() < 0.3
+
+
+def test_line_near_the_baseline_direction_is_rejected(left_origin_rig):
+    """A rectangle turned 0.05°: its two near-horizontal edges (±1 px → tens of degrees of
+    3D error) are rejected by the noise-derived conditioning gate, the two others kept."""
+    rect = r.rectangle(0.16, 0.1, rotation_deg=0.05)
+    scene = r.thesis_scene(rect, tilt_deg=0.0).transformed(t=[0.1, 0.0, 0.0])
+    L, R = r.render_stereo(left_origin_rig, scene, rng=1, noise_sigma=1, blur_sigma=0.8)
+    found = sm.detect_stereo_lines(left_origin_rig, L.image, R.image)
+    ang = np.degrees(np.arctan2(np.abs(found.l_left[:, 0]), np.abs(found.l_left[:, 1])))  # from horizontal
+    assert len(found) == 2 and np.all(ang > 80), ang
+    assert found.counts["ill_conditioned"] >= 2
+
+
+def test_empty_result_says_why(rendered):
+    rig, _, L, R = rendered
+    flat = np.full_like(L.image, 90)
+    found = sm.detect_stereo_lines(rig, flat, flat)
+    assert len(found) == 0 and "no line segment" in found.hint()
+    swapped = sm.detect_stereo_lines(rig, R.image, L.image)  # right image given as left: no positive depth
+    assert len(swapped) == 0 and swapped.hint()
+
+
+def test_depth_std_matches_the_rectified_formula(left_origin_rig):
+    """Vertical line in a rectified rig: σ_Z = Z²/(f B) · √(σl² + σr²) (disparity noise)."""
+    rig = left_origin_rig
+    f, B, Z = rig.left.K[0, 0], rig.baseline, 1.3
+    P = np.array([[0.05, -0.1, Z], [0.05, 0.1, Z]])
+    segL, _ = rig.left.project_points(P)
+    segR, _ = rig.right.project_points(P)
+    ll, lr = line_through(segL[0], segL[1])[None], line_through(segR[0], segR[1])[None]
+    std, z = sm.depth_std(rig, ll, lr, segL[None], 0.3, 0.4)
+    assert z[0] == pytest.approx(Z, rel=1e-9)
+    assert std[0] == pytest.approx(Z**2 / (f * B) * np.hypot(0.3, 0.4), rel=1e-3)
+
+
+@hsettings(max_examples=25, deadline=None)
+@given(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.1, 0.1), st.floats(0.05, 0.5))
+def test_epipolar_coordinate_equal_for_corresponding_points(rx, ry, rz, b):
+    """φ of the two images of one 3D point agree for any (non-rectified) rig."""
+    K = np.array([[800.0, 0, 320], [0, 780, 240], [0, 0, 1]])
+    R = so3.exp(np.array([rx, ry, rz]) * 0.3)
+    rig = StereoRig(Camera(K, np.eye(3), np.zeros(3), 640, 480, "left"),
+                    Camera(K, R, -R @ np.array([b, 0.02, 0.01]), 640, 480, "right"))
+    X = np.random.default_rng(0).uniform([-0.5, -0.4, 1.0], [0.5, 0.4, 4.0], (20, 3))
+    pl, _ = rig.left.project_points(X)
+    pr, _ = rig.right.project_points(X)
+    assert np.allclose(sm.epipolar_coordinate(rig, rig.left, pl), sm.epipolar_coordinate(rig, rig.right, pr), atol=1e-9)
+
+
+def test_mutual_best_and_second_best_against_brute_force():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        nL, nR = 7, 6
+        i, j = np.nonzero(rng.random((nL, nR)) < 0.5)
+        cost = rng.permutation(len(i)).astype(float)  # distinct costs
+        keep = sm.mutual_best(i, j, cost, nL, nR)
+        for k in range(len(i)):
+            best_l = cost[k] == cost[i == i[k]].min()
+            best_r = cost[k] == cost[j == j[k]].min()
+            assert keep[k] == (best_l and best_r)
+        sec = sm.second_best(i, cost, nL)
+        for k in range(len(i)):
+            others = np.sort(cost[(i == i[k]) & (np.arange(len(i)) != k)])
+            assert sec[k] == (others[0] if len(others) else np.inf)
+
+
+def test_hamming_pairs_against_unpackbits():
+    rng = np.random.default_rng(4)
+    a = rng.integers(0, 256, (9, 32), dtype=np.uint8)
+    b = rng.integers(0, 256, (11, 32), dtype=np.uint8)
+    i, j = rng.integers(0, 9, 40), rng.integers(0, 11, 40)
+    ref = np.unpackbits(a[i] ^ b[j], axis=1).sum(1)
+    assert np.array_equal(sm.hamming_pairs(a, b, i, j), ref)
+
+
+def test_lbd_descriptors_follow_the_image(rendered):
+    """An integer shift of the image and the segments leaves the LBD descriptors nearly equal;
+    descriptors of different edges differ more (order kept)."""
+    _, _, L, _ = rendered
+    img = L.image
+    segs = L.segments
+    shifted = np.zeros_like(img)
+    shifted[:, 7:] = img[:, :-7]
+    da = sm.lbd_descriptors(img, segs)
+    db = sm.lbd_descriptors(shifted, segs + [7.0, 0.0])
+    idx = np.arange(3)
+    same = sm.hamming_pairs(da, db, idx, idx)
+    other = sm.hamming_pairs(da, db, idx, (idx + 1) % 3)
+    assert np.all(same <= 10) and np.all(other > same.max())
+
+
+def test_merge_collinear_joins_pieces_only():
+    a = np.array([[[10.0, 10.0], [60.0, 12.0]], [[62.0, 12.08], [120.0, 14.4]],  # one edge, 2 px gap
+                  [[10.0, 15.0], [60.0, 17.0]]])  # parallel edge 5 px away
+    out = sm.merge_collinear(a)
+    assert len(out) == 2
+    long = out[np.argmax(np.linalg.norm(out[:, 1] - out[:, 0], axis=-1))]
+    assert np.allclose(long, [[10.0, 10.0], [120.0, 14.4]], atol=0.05)
+    assert np.dot(long[1] - long[0], [1.0, 0.0]) > 0  # orientation kept
+
+
+def test_edge_fit_recovers_the_rendered_edges(rendered):
+    """Segments moved by 0.7 px and turned slightly are brought back to the exact edges."""
+    _, _, L, _ = rendered
+    segs, lines = L.segments[:, ::-1], -L.lines  # the renderer's polygon has the bright side negative
+    n = lines[:, :2]
+    moved = segs + 0.7 * n[:, None, :] + np.array([[0.0, 0.0], [0.3, -0.2]])
+    e = edge_refine.refine_segments(L.image, moved)
+    assert e.ok.all() and np.all(e.n_points > 60)  # up to 128 samples per segment
+    off = np.einsum("npc,nc->np", e.segments, n) + lines[:, 2:3]
+    assert np.abs(off).max() < 0.03, off
+    assert np.all(np.einsum("nc,nc->n", e.lines[:, :2], n) > 0.99)  # orientation kept
+    # wrong polarity (segments reversed): no edge of that sign nearby, the fit says so
+    assert not edge_refine.refine_segments(L.image, moved[:, ::-1]).ok.any()
+
+
+def test_align_pairs_moves_the_right_segment_onto_the_truth(rendered):
+    rig, _, L, R = rendered
+    F = rig.fundamental_matrix()
+    moved = R.segments + np.array([0.6, 0.0])
+    a = edge_refine.align_pairs(F, L.image, R.image, L.segments, moved)
+    assert a.ok.all()
+    off = np.einsum("npc,nc->np", a.segments, R.lines[:, :2]) + R.lines[:, 2:3]
+    assert np.abs(off).max() < 0.05, off
+
+
+def test_ground_truth_helpers_round_trip():
+    calib = gt.rectified_calibration(**MOTORCYCLE, width=741, height=500)
+    X = np.array([[0.3, -0.2, 3.0], [-0.5, 0.1, 4.5]])
+    pl, _ = calib.rig.left.project_points(X)
+    pr, _ = calib.rig.right.project_points(X)
+    d = pl[:, 0] - pr[:, 0]  # Middlebury: x_right = x_left − d
+    assert np.allclose(pl[:, 1], pr[:, 1])
+    assert np.allclose(gt.depth_from_disparity(d, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"]), X[:, 2])
+    # a fronto-parallel plane at 3 m: a segment on it has zero error, one at 3.3 m 10 %
+    Z = np.full((500, 741), 3.0)
+    E = np.array([[[0.0, 0.0, 3.0], [0.2, 0.1, 3.0]], [[0.0, 0.0, 3.3], [0.1, 0.0, 3.3]], [[np.nan] * 3] * 2])
+    err = gt.line_depth_errors(calib.rig.left, E, Z)
+    assert err[0] == pytest.approx(0.0, abs=1e-12) and err[1] == pytest.approx(0.1) and np.isnan(err[2])
+    s = gt.summary(err)
+    assert s["lines"] == 3 and s["evaluated"] == 2 and s["share_within"] == 0.5
