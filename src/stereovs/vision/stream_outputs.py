@@ -16,16 +16,16 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError
 from stereovs.vision.stream_track import FrameResult, pose_columns
 
-__all__ = ["COLUMNS", "ROBOT_COLUMNS", "FramesWriter", "strict_json", "write_summary", "plot_run", "OverlayStrip",
+__all__ = ["COLUMNS", "ROBOT_COLUMNS", "FramesWriter", "write_summary", "plot_run", "OverlayStrip",
            "STRIP_TILES"]
 
 COLUMNS = ("frame", "time_s", "status", "n_lines", "vx", "vy", "vz", "wx_deg", "wy_deg", "wz_deg", "latency_ms",
@@ -74,25 +74,9 @@ class FramesWriter:
             self._fh.close()
 
 
-def strict_json(obj):
-    """``obj`` with NaN/inf replaced by None and numpy values by Python ones (for ``allow_nan=False``)."""
-    if isinstance(obj, dict):
-        return {str(k): strict_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [strict_json(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return strict_json(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(float(obj)) else None
-    return obj
-
-
 def write_summary(path, summary: dict) -> None:
-    Path(path).write_text(json.dumps(strict_json(summary), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    """``summary.json``: strict JSON (:func:`stereovs.jsonio.dumps`, non-finite numbers as ``null``)."""
+    Path(path).write_text(jsonio.dumps(summary, indent=1) + "\n", encoding="utf-8")
 
 
 def plot_run(out_dir, results: list[FrameResult]) -> list[Path]:

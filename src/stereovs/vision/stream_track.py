@@ -49,9 +49,11 @@ from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
 from stereovs.geometry.vec import cross, dot, norm
 from stereovs.vision.calibration import StereoCalibration
+from stereovs.vision.edge_fits import tracked_fits
 from stereovs.vision.grey import grey
 from stereovs.vision.pipeline import StereoLines, StereoLineTracker
 from stereovs.vision.stream_associate import Association, associate_lines
+from stereovs.vision.stream_pose import _cameras, refine_pose
 from stereovs.vision.target import TaughtTarget
 from stereovs.vision.teach import detect_start
 from stereovs.vision.track import TrackConfig
@@ -73,7 +75,10 @@ class StreamSettings:
     ``max_rotation_deg``, ``max_translation_m``: how far from the taught view the association
     looks; ``angle_tol_deg``, ``distance_tol_m``: its per-line Plücker residual tolerances (also
     the tracking verification); ``max_detected_lines``: longest detected lines associated;
-    ``prediction``: ``"constant_velocity"`` or ``"none"`` (the last segments).
+    ``prediction``: ``"constant_velocity"`` or ``"none"`` (the last segments);
+    ``refine_pose``: refine ``T_des_cur`` on the image residuals (Gauss–Newton,
+    :mod:`stereovs.vision.stream_pose`; ``refine_iterations`` steps) instead of keeping the
+    linear pose from the 3D lines.
     """
 
     law: str = "pbvs-euclidean"
@@ -90,6 +95,8 @@ class StreamSettings:
     distance_tol_m: float = 0.03
     max_detected_lines: int = 20
     prediction: str = "constant_velocity"
+    refine_pose: bool = True
+    refine_iterations: int = 2
 
     def __post_init__(self):
         def positive(key, lo=0.0, hi=np.inf, closed=False):
@@ -110,6 +117,10 @@ class StreamSettings:
             raise ConfigError(f"track settings: search_radius_px must be ≥ 1, got {self.search_radius_px}")
         if isinstance(self.max_detected_lines, bool) or not isinstance(self.max_detected_lines, int) or self.max_detected_lines < 2:
             raise ConfigError(f"track settings: max_detected_lines must be an integer ≥ 2, got {self.max_detected_lines!r}")
+        if not isinstance(self.refine_pose, bool):
+            raise ConfigError(f"track settings: refine_pose must be true or false, got {self.refine_pose!r}")
+        if isinstance(self.refine_iterations, bool) or not isinstance(self.refine_iterations, int) or not 1 <= self.refine_iterations <= 50:
+            raise ConfigError(f"track settings: refine_iterations must be an integer in [1, 50], got {self.refine_iterations!r}")
         if self.prediction not in ("constant_velocity", "none"):
             raise ConfigError(f"track settings: prediction must be 'constant_velocity' or 'none', got {self.prediction!r}")
         if not isinstance(self.law_options, Mapping):
@@ -167,19 +178,6 @@ def choose_law_lines(target: TaughtTarget, max_lines: int | None) -> np.ndarray:
     return np.array(sorted(order))
 
 
-def fits_from_measurement(q) -> ImageLineFit:
-    """The :class:`ImageLineFit` summaries of tracked lines (their inlier points), for pose refinement."""
-    inl = q.inliers & np.all(np.isfinite(q.points), -1)
-    P = np.where(inl[..., None], q.points, 0.0)
-    n = inl.sum(-1).astype(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c = P.sum(-2) / n[:, None]
-        d = np.stack([q.lines[:, 1], -q.lines[:, 0]], -1)
-        along = np.where(inl, np.einsum("mnk,mk->mn", P - c[:, None], d), 0.0)
-        spread = np.sqrt(np.sum(along**2, -1) / n)
-    return ImageLineFit(q.lines, c, d, spread, n, q.rms)
-
-
 class StreamTracker:
     """The per-frame engine (module doc). ``calibration``: :class:`StereoCalibration` or
     :class:`StereoRig`; ``target``: :class:`TaughtTarget` (taught with the same image size)."""
@@ -215,6 +213,8 @@ class StreamTracker:
         self.ever_tracked = False
         self.association: Association | None = None
         self._hist: list[tuple[float, np.ndarray]] = []  # (time, T_des_cur) of the last tracked frames
+        self._cams = _cameras(rig)
+        self._T_pred = None
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
 
@@ -242,13 +242,13 @@ class StreamTracker:
         status = "tracking"
         if self.tracking:
             res = self._track(left, right, ts)
-            good = self._evaluate(res)
+            good = self._evaluate(res, self._T_pred)
             if good is None:
                 self.tracking = False
                 why = f"tracking lost ({self._lost_reason(res)})"
         if not self.tracking:
             res, assoc, msg = self._acquire(left, right)
-            good = self._evaluate(res) if res is not None else None
+            good = self._evaluate(res, assoc.T_des_cur) if res is not None else None
             if good is None:
                 self._hist.clear()
                 detail = msg or (f"association found the target but {self._lost_reason(res)}" if res is not None else "")
@@ -315,10 +315,9 @@ class StreamTracker:
         return T1 @ se3.exp(r * se3.log(se3.inverse(T0) @ T1))
 
     def _track(self, left, right, ts) -> StereoLines:
-        pred = None
-        if self.settings.prediction == "constant_velocity":
-            T = self._predict(ts)
-            pred = None if T is None else self._segments_at(T)
+        T = self._predict(ts)
+        self._T_pred = T
+        pred = None if T is None or self.settings.prediction == "none" else self._segments_at(T)
         try:
             return self.tracker.update(left, right, predicted_lines=pred)
         except GeometryError:  # a predicted end point behind a camera: the last segments
@@ -328,8 +327,14 @@ class StreamTracker:
         self._hist.append((ts, T))
         del self._hist[:-2]
 
-    def _evaluate(self, res: StereoLines):
-        """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines."""
+    def _evaluate(self, res: StereoLines, T_start=None):
+        """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines.
+
+        The pose starts from ``T_start`` (the prediction, or the association's pose), else from
+        the linear pose from lines; it is refined on the image residuals when
+        ``refine_pose`` is set; then each line is checked against it by its Plücker residual
+        (angle, moment distance; the association's tolerances): the worst outlier is dropped
+        and the pose computed again from the others (linear start), twice at most."""
         s = self.settings
         tv, tw = self.target.v, self.target.w
         valid = ~res.lost
@@ -339,30 +344,41 @@ class StreamTracker:
         v = np.where(valid[:, None], res.v * sg, 0.0)
         w = np.where(valid[:, None], res.w * sg, 0.0)
         dropped = []
-        for _ in range(2):
-            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
-            if not est.valid:
-                return None
-            Rv = v @ est.R.T
+        T = None if T_start is None else np.asarray(T_start, float)
+        for attempt in range(3):
+            if T is None or not s.refine_pose:
+                est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
+                if not est.valid:
+                    return None
+                T = se3.make(est.R, est.t)
+            if s.refine_pose:
+                T = self._refine(res, valid, T)
+            R, t = T[:3, :3], T[:3, 3]
+            Rv = v @ R.T
             ang = np.degrees(np.arccos(np.clip(dot(Rv, tv), -1.0, 1.0)))
-            dist = norm(tw - (w @ est.R.T + cross(est.t, Rv)))
+            dist = norm(tw - (w @ R.T + cross(t, Rv)))
             bad = valid & ((ang / s.angle_tol_deg) ** 2 + (dist / s.distance_tol_m) ** 2 >= 1.0)
             if not bad.any():
                 break
-            if valid.sum() - bad.sum() < 2:
+            if attempt == 2 or valid.sum() - 1 < 2:
                 return None
             # drop the worst line only (one bad line drags the pose of the others), then re-check
             worst = int(np.argmax(np.where(bad, ang / s.angle_tol_deg + dist / s.distance_tol_m, -1.0)))
             valid = valid.copy()
             valid[worst] = False
             dropped.append(int(res.ids[worst]))
-        else:
-            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
-        if int(valid[self.law_lines].sum()) < min(self.need_lines, len(self.law_lines)) or valid.sum() < 2:
+            T = None
+        if int(valid[self.law_lines].sum()) < min(self.need_lines, len(self.law_lines)) or not self._spread_ok(valid):
             return None
-        if not self._spread_ok(valid):
-            return None
-        return valid, v, w, se3.make(est.R, est.t), dropped
+        return valid, v, w, T, dropped
+
+    def _refine(self, res: StereoLines, valid, T0) -> np.ndarray:
+        """Gauss–Newton on the image residuals of the good lines (:func:`stream_pose.refine_pose`)."""
+        k = np.flatnonzero(valid)
+        fl, fr = (ImageLineFit(**tracked_fits(q.select(k))) for q in (res.quality_left, res.quality_right))
+        T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
+                              iterations=self.settings.refine_iterations, cameras=self._cams)
+        return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _spread_ok(self, valid) -> bool:
         vv = self.target.v[valid]
@@ -384,9 +400,8 @@ class StreamTracker:
         lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
         fl = fr = None
         if self.law.needs_fits:
-            fl, fr = fits_from_measurement(res.quality_left.select(k)), fits_from_measurement(res.quality_right.select(k))
-            fl = ImageLineFit(*(np.asarray(getattr(fl, f))[None] for f in fl.__dataclass_fields__))
-            fr = ImageLineFit(*(np.asarray(getattr(fr, f))[None] for f in fr.__dataclass_fields__))
+            fl, fr = (ImageLineFit(**{key: val[None] for key, val in tracked_fits(q.select(k)).items()})
+                      for q in (res.quality_left, res.quality_right))
         obs = Observation(v=(v[k] + nan)[None], w=(w[k] + nan)[None], valid=ok[None],
                           conditioning=np.where(ok, res.conditioning[k], 0.0)[None],
                           l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr)

@@ -45,17 +45,29 @@ def _stereo_match():
     return stereo_match if hasattr(stereo_match, "detect_stereo_lines") else None
 
 
-def detect_start(tracker: StereoLineTracker, calib, left, right) -> StereoLines:
+def detect_start(tracker: StereoLineTracker, calib, left, right, smooth_sigma_px: float = 1.0) -> StereoLines:
     """(Re)start ``tracker`` on every stereo line of a frame (no model): detection + stereo matching.
 
     With :func:`stereovs.vision.stereo_match.detect_stereo_lines` available, its matched pairs
     seed the tracker (their polarities kept); otherwise :meth:`StereoLineTracker.initialise`
     detects and matches the segments itself. The lines are oriented with the brighter side
-    on the positive side of the left image line.
+    on the positive side of the left image line. ``smooth_sigma_px`` > 0: the detection runs on
+    copies smoothed by a Gaussian of that σ (LSD breaks noisy edges into pieces), then the
+    lines are measured again by the sub-pixel tracker in the images as given.
     """
+    if smooth_sigma_px > 0:
+        import cv2
+
+        ks = 2 * int(np.ceil(3 * smooth_sigma_px)) + 1
+        sl, sr = (cv2.GaussianBlur(grey(im), (ks, ks), smooth_sigma_px) for im in (left, right))
+        res = detect_start(tracker, calib, sl, sr, 0.0)
+        return tracker.update(left, right) if len(res) else res
     sm = _stereo_match()
     if sm is not None:
-        found = sm.detect_stereo_lines(calib, left, right)
+        W, H = tracker.rig.left.width, tracker.rig.left.height
+        settings = sm.StereoMatchSettings.for_image(W, H, min_length_px=tracker.min_length, max_lines=tracker.max_lines,
+                                                    detector=tracker.detector)
+        found = sm.detect_stereo_lines(calib, left, right, settings)
         seg_l = np.asarray(found.seg_left, float).reshape(-1, 2, 2)
         if len(seg_l) == 0:
             return tracker.initialise(left, right, model_image_segments=(np.zeros((0, 2, 2)), np.zeros((0, 2, 2))))
@@ -122,6 +134,7 @@ def teach(frames: Iterable, calibration, *, max_frames: int | None = DEFAULT_MAX
     if keep.sum() < 2:
         raise ConfigError(f"teach: {int(keep.sum())} line(s) tracked in at least half of {n_good} frame(s) with "
                           f"conditioning ≥ {min_conditioning:g}; a target needs at least 2")
+    keep &= ~_duplicates(np.array(ll), np.array(lr), np.array(segl), rig, keep)
     mean_l = _mean_lines(np.array(ll)[:, keep])
     mean_r = _mean_lines(np.array(lr)[:, keep])
     rec = rig.reconstruct(mean_l, mean_r, min_conditioning=0.0)
@@ -151,6 +164,26 @@ def teach(frames: Iterable, calibration, *, max_frames: int | None = DEFAULT_MAX
         calibration=str(getattr(calibration, "source", "") or ""), source=str(source),
         extra={"skipped_frames": skipped} if skipped else {},
     )
+
+
+def _duplicates(ll, lr, segl, rig, keep, max_angle_deg: float = 2.0, max_distance_m: float = 0.01) -> np.ndarray:
+    """Lines ``(n,)`` lying on a longer kept line (angle and moment distance within the bounds):
+    the pieces of one edge broken by the detector."""
+    dup = np.zeros(ll.shape[1], bool)
+    k = np.flatnonzero(keep)
+    if len(k) < 2:
+        return dup
+    rec = rig.reconstruct(_mean_lines(ll[:, k]), _mean_lines(lr[:, k]), min_conditioning=0.0)
+    seg = np.nanmean(segl[:, k], axis=0)
+    length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1)
+    c = rec.v @ rec.v.T
+    d = np.linalg.norm(rec.w[:, None] - np.where(c < 0, -1.0, 1.0)[..., None] * rec.w[None], axis=-1)
+    same = (np.abs(c) >= np.cos(np.radians(max_angle_deg))) & (d <= max_distance_m)
+    np.fill_diagonal(same, False)
+    i = np.arange(len(k))
+    longer = (length[None, :] > length[:, None]) | ((length[None, :] == length[:, None]) & (i[None] < i[:, None]))
+    dup[k] = np.any(same & longer, axis=1)
+    return dup
 
 
 def _mean_lines(L) -> np.ndarray:

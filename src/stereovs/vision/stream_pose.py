@@ -1,0 +1,123 @@
+"""Pose of the rig from tracked edges: Gauss–Newton on the image residuals, analytic Jacobian.
+
+The linear pose from lines (:func:`stereovs.geometry.pose.estimate`, §3.1.1) weighs the
+errors of the reconstructed 3D lines, which are strongly anisotropic (depth). The
+maximum-likelihood pose under isotropic image noise minimises the distances of the tracked
+edge points to the taught lines re-projected at the pose, in both cameras — the cost of
+:func:`stereovs.geometry.pose_refine.refine`, which uses Levenberg–Marquardt with a
+finite-difference Jacobian. For the stream loop (one pose per frame, a few lines, a start
+within a fraction of a degree) :func:`refine_pose` runs plain Gauss–Newton with the analytic
+Jacobian instead:
+
+* each line's inlier points in each image are summarised by two virtual points with weight
+  ``count/2`` (:meth:`ImageLineFit.virtual_points`: the same sum of squared distances to any
+  line), so the residual vector has 4 entries per line: ``r = √(count/2) · l(T)·(x, y, 1)``
+  with ``l`` the projected line normalised to ``a² + b² = 1``;
+* the pose is ``T = T_des_cur`` with the right perturbation ``T ← T · exp(δ)``, ``δ = (V, Ω)``
+  (a body twist of the current rig frame). The taught lines seen from the current frame move
+  as a static line seen from a moving rig (``docs/conventions.md``): ``dv = [v]× Ω``,
+  ``dw = [w]× Ω + [v]× V``; in camera ``c`` (``X_c = R_c X + t_c``) ``w_c = R_c w + t_c × R_c v``,
+  the image line ``m = K⁻ᵀ w_c`` (eq. 2.1) and ``r = m·p / |m_ab|``, whose derivative is
+  ``dr = dm·p / |m_ab| − (m·p)(m_ab·dm_ab) / |m_ab|³``;
+* the step solves ``(JᵀJ) δ = −Jᵀ r``; an iteration that does not lower the cost is refused
+  and the loop stops (the linear start is then kept).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.geometry import se3, so3
+from stereovs.geometry.image_lines import ImageLineFit
+from stereovs.geometry.stereo import StereoRig
+
+__all__ = ["residuals", "jacobian", "refine_pose"]
+
+
+def _lines_current(T, v_ref, w_ref):
+    """The reference lines in the current frame: ``v = Rᵀ v*``, ``w = Rᵀ (w* − t × v*)`` (eq. 3.3–3.4 inverted)."""
+    R, t = T[:3, :3], T[:3, 3]
+    return v_ref @ R, (w_ref - np.cross(t, v_ref)) @ R
+
+
+def _cameras(rig: StereoRig):
+    """``A (2, 3, 3) = K⁻ᵀ R_c`` and ``B (2, 3, 3) = K⁻ᵀ [t_c]× R_c``: the image line of ``(v, w)`` in
+    camera ``c`` is ``m = A_c w + B_c v`` (eq. 2.1 with ``w_c = R_c w + t_c × R_c v``)."""
+    A, B = [], []
+    for cam in rig.cameras:
+        KiT = np.linalg.inv(cam.K).T
+        A.append(KiT @ cam.R)
+        B.append(KiT @ so3.skew(cam.t) @ cam.R)
+    return np.stack(A), np.stack(B)
+
+
+def _points(fits_left: ImageLineFit, fits_right: ImageLineFit):
+    """Homogeneous virtual points ``(2, n, 2, 3)`` and their weights ``(2, n)`` (cameras, lines)."""
+    P = np.stack([fits_left.virtual_points(), fits_right.virtual_points()])
+    P = np.concatenate([P, np.ones(P.shape[:-1] + (1,))], -1)
+    sw = np.sqrt(np.stack([fits_left.count, fits_right.count]) / 2.0)
+    return P, sw
+
+
+def _evaluate(T, v_ref, w_ref, AB, P, sw, with_jacobian: bool = True):
+    """Residuals ``(4 n,)`` and (optionally) their Jacobian ``(4 n, 6)``, both cameras at once."""
+    A, B = AB
+    v, w = _lines_current(T, v_ref, w_ref)
+    m = np.einsum("cij,nj->cni", A, w) + np.einsum("cij,nj->cni", B, v)  # (2, n, 3)
+    nn = np.hypot(m[..., 0], m[..., 1])  # (2, n)
+    mp = np.einsum("cnk,cnpk->cnp", m, P)  # (2, n, 2)
+    scale = sw / nn
+    r = (mp * scale[..., None]).reshape(-1)
+    if not with_jacobian:
+        return r, None
+    Sv, Sw = so3.skew(v), so3.skew(w)  # (n, 3, 3)
+    # dm/dV = A [v]×, dm/dΩ = A [w]× + B [v]×   (dv = [v]× Ω, dw = [v]× V + [w]× Ω)
+    dm = np.concatenate([A[:, None] @ Sv[None], A[:, None] @ Sw[None] + B[:, None] @ Sv[None]], -1)  # (2, n, 3, 6)
+    dmp = np.einsum("cnpk,cnkj->cnpj", P, dm)  # (2, n, 2, 6)
+    dn = (m[..., 0, None] * dm[..., 0, :] + m[..., 1, None] * dm[..., 1, :]) / nn[..., None]  # (2, n, 6)
+    J = (dmp - (mp / nn[..., None])[..., None] * dn[:, :, None, :]) * scale[..., None, None]
+    return r, J.reshape(-1, 6)
+
+
+def residuals(T, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_right: ImageLineFit) -> np.ndarray:
+    """Weighted image residuals ``(4 n,)`` (px; order: camera, line, virtual point) at ``T = T_des_cur``."""
+    return _evaluate(T, v_ref, w_ref, _cameras(rig), *_points(fits_left, fits_right), with_jacobian=False)[0]
+
+
+def jacobian(T, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_right: ImageLineFit) -> np.ndarray:
+    """Analytic Jacobian ``(4 n, 6)`` of :func:`residuals` for ``T ← T · exp(δ)``, ``δ = (V, Ω)``."""
+    return _evaluate(T, v_ref, w_ref, _cameras(rig), *_points(fits_left, fits_right))[1]
+
+
+def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_right: ImageLineFit,
+                iterations: int = 3, tol: float = 1e-10, cameras=None) -> tuple[np.ndarray, float, int]:
+    """Refine ``T0 = T_des_cur`` (4×4) on the image residuals of the lines ``v_ref, w_ref (n, 3)``
+    (desired frame) against their fits in the current view (batch shape ``(n,)``).
+
+    Returns ``(T, rms_px, iterations_used)``: the refined pose, the RMS distance of the points
+    to the re-projected lines (px), the Gauss–Newton steps accepted. Lines must have finite
+    fits (select the good ones before calling). ``cameras``: the rig's constant matrices
+    (``_cameras(rig)``) when the caller keeps them.
+    """
+    AB = _cameras(rig) if cameras is None else cameras
+    P, sw = _points(fits_left, fits_right)
+    T = np.asarray(T0, float)
+    r, J = _evaluate(T, v_ref, w_ref, AB, P, sw)
+    cost = float(r @ r)
+    used = 0
+    for _ in range(int(iterations)):
+        try:
+            delta = -np.linalg.solve(J.T @ J, J.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        Tn = T @ se3.exp(delta)
+        rn, Jn = _evaluate(Tn, v_ref, w_ref, AB, P, sw)
+        cn = float(rn @ rn)
+        if not (np.isfinite(cn) and cn <= cost):
+            break
+        T, r, J, cost = Tn, rn, Jn, cn
+        used += 1
+        if float(np.max(np.abs(delta))) < tol:
+            break
+    npts = float(np.sum(sw**2) * 2.0)
+    return T, float(np.sqrt(cost / max(npts, 1.0))), used
