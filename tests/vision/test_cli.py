@@ -62,3 +62,78 @@ def test_detect_errors_exit_2(files, capsys, args, pattern):
     import re
 
     assert re.search(pattern, capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf"])
+def test_detect_refuses_bad_translation_scale(files, capsys, value):
+    d, _ = files
+    code = main(["detect", str(d / "left.png"), str(d / "right.png"), "--calib", str(d / "calib.yml"),
+                 f"--translation-scale={value}"])
+    assert code == 2 and "--translation-scale must be a finite number > 0" in capsys.readouterr().err
+
+
+def test_detect_16_bit_with_hot_pixel(files, capsys, tmp_path):
+    """Robust percentile scaling: one hot pixel does not turn the 16-bit image black."""
+    d, _ = files
+    for name in ("left", "right"):
+        img = cv2.imread(str(d / f"{name}.png"), cv2.IMREAD_GRAYSCALE).astype(np.uint16) * 40
+        img[3, 4] = 65535
+        cv2.imwrite(str(tmp_path / f"{name}16.png"), img)
+    assert cv2.imread(str(tmp_path / "left16.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
+    code = main(["detect", str(tmp_path / "left16.png"), str(tmp_path / "right16.png"), "--calib", str(d / "calib.yml"),
+                 "--json", "--min-length", "60"])
+    assert code == 0 and len(json.loads(capsys.readouterr().out)["lines"]) == 3
+
+
+def test_detect_no_line_gives_a_hint(files, capsys, tmp_path):
+    d, _ = files
+    cv2.imwrite(str(tmp_path / "flat.png"), np.full((400, 600), 100, np.uint8))
+    code = main(["detect", str(tmp_path / "flat.png"), str(tmp_path / "flat.png"), "--calib", str(d / "calib.yml")])
+    cap = capsys.readouterr()
+    assert code == 0 and cap.out.startswith("0 stereo line(s)")
+    assert "hint: no line segment" in cap.err
+    # swapped images: segments found but no pair reconstructs in front of both cameras
+    code = main(["detect", str(d / "right.png"), str(d / "left.png"), "--calib", str(d / "calib.yml")])
+    cap = capsys.readouterr()
+    assert code == 0 and "hint:" in cap.err and "no line segment" not in cap.err
+
+
+def _png_header(path, width, height):
+    """A PNG with only its signature and header chunk (no pixel data): its size is readable, it cannot be decoded."""
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    chunk = lambda t, b: struct.pack(">I", len(b)) + t + b + struct.pack(">I", zlib.crc32(t + b) & 0xFFFFFFFF)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+
+
+def test_detect_refuses_a_huge_image_from_its_header(files, capsys, tmp_path):
+    d, _ = files
+    _png_header(tmp_path / "huge.png", 20000, 20000)
+    code = main(["detect", str(tmp_path / "huge.png"), str(d / "right.png"), "--calib", str(d / "calib.yml")])
+    err = capsys.readouterr().err
+    assert code == 2 and "huge.png: image is 20000×20000" in err and "limit" in err
+    # a size mismatch is also found from the headers, before decoding
+    _png_header(tmp_path / "other.png", 640, 480)
+    assert main(["detect", str(tmp_path / "other.png"), str(tmp_path / "other.png"), "--calib", str(d / "calib.yml")]) == 2
+    assert "calibration" in capsys.readouterr().err
+
+
+def test_detect_overlay(files, capsys, tmp_path):
+    d, _ = files
+    out = tmp_path / "overlay.png"
+    code = main(["detect", str(d / "left.png"), str(d / "right.png"), "--calib", str(d / "calib.yml"), "--json",
+                 "--min-length", "60", "--overlay", str(out)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and len(res["lines"]) == 3
+    img = cv2.imread(str(out))
+    assert img.shape[1] == 1200 and img.shape[0] > 400
+    # the lines are drawn in colour over the grey images, in both halves
+    colour = np.ptp(img[:400].astype(int), axis=2) > 40
+    assert colour[:, :600].sum() > 300 and colour[:, 600:].sum() > 300
+    for ln in res["lines"]:
+        assert ln["depth_std_m"] > 0 and 0.9 < ln["depth_m"] < 1.2
+    assert main(["detect", str(d / "left.png"), str(d / "right.png"), "--calib", str(d / "calib.yml"),
+                 "--overlay", str(tmp_path / "nodir" / "o.png")]) == 2
+    assert "--overlay" in capsys.readouterr().err

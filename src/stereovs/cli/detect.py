@@ -37,11 +37,15 @@ def _header_size(p: Path) -> tuple[int, int] | None:
         from PIL import Image
     except ImportError:  # pragma: no cover - Pillow ships with matplotlib
         return None
+    limit = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # the size is checked here, against MAX_PIXELS, without Pillow's own bomb error
     try:
         with Image.open(p) as im:
             return tuple(int(v) for v in im.size)
     except Exception:  # not a format Pillow knows (OpenCV may still read it)
         return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
 
 
 def _check_sizes(names, sizes, expected, source) -> None:
