@@ -1,0 +1,71 @@
+"""The documents are true by construction: every ```python block of README.md, CONTRIBUTING.md
+and docs/**/*.md runs as is, and every ```toml block parses (a scenario block also loads).
+
+A python block runs alone in a fresh interpreter (no state shared with other blocks), in an
+empty temporary folder, with a timeout; it passes when the interpreter exits 0. A toml block
+that has a top-level ``law`` is a scenario and goes through :func:`stereovs.sim.scenario.from_dict`
+(every check a scenario file gets).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from stereovs.sim import scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", *sorted((ROOT / "docs").rglob("*.md"))]
+FENCE = re.compile(r"^```([A-Za-z0-9_+-]*)[^\n]*\n(.*?)^```[ \t]*$", re.S | re.M)
+TIMEOUT_S = 240
+
+
+def blocks(lang: str):
+    """``(id, code)`` of every fenced block in language ``lang`` (id = ``path:line``)."""
+    out = []
+    for path in DOCS:
+        if not path.is_file():
+            continue
+        text = path.read_text(encoding="utf-8")
+        for m in FENCE.finditer(text):
+            if m.group(1).lower() == lang:
+                line = text.count("\n", 0, m.start()) + 1
+                out.append(pytest.param(m.group(2), id=f"{path.relative_to(ROOT)}:{line}"))
+    return out
+
+
+def test_the_fence_reader_finds_the_blocks():
+    """The reader sees the README's library example and the simulator's scenario file (so that
+    an empty parametrisation cannot pass for a green one)."""
+    ids = {p.id for p in blocks("python")} | {p.id for p in blocks("toml")}
+    assert any(i.startswith("README.md:") for i in ids)
+    assert any(i.startswith("docs/simulator.md:") for i in ids)
+    sample = "text\n```python\nprint(1)\n```\n```toml\na = 1\n```\n"
+    assert [(m.group(1), m.group(2)) for m in FENCE.finditer(sample)] == [("python", "print(1)\n"), ("toml", "a = 1\n")]
+
+
+@pytest.mark.parametrize("code", blocks("python"))
+def test_python_block_runs(code, tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT / "src"))
+    (tmp_path / "snippet.py").write_text(code, encoding="utf-8")
+    try:
+        res = subprocess.run([sys.executable, "snippet.py"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                             timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:  # subprocess.run kills the child before raising
+        pytest.fail(f"the block did not finish within {TIMEOUT_S} s")
+    assert res.returncode == 0, f"exit {res.returncode}\n--- stdout\n{res.stdout[-3000:]}\n--- stderr\n{res.stderr[-3000:]}"
+
+
+@pytest.mark.parametrize("code", blocks("toml"))
+def test_toml_block_parses(code):
+    data = tomllib.loads(code)
+    assert isinstance(data, dict) and data
+    if "law" in data:  # a scenario: every check of a scenario file
+        sc = scenario.from_dict(data, source="<doc block>")
+        assert sc.law == data["law"]
