@@ -438,8 +438,15 @@ def test_coplanar_moments_are_singular_for_the_decoupled_law():
     v, w = lines.from_point_direction(feet, np.array(dirs))
     np.testing.assert_allclose(np.cross(v, w)[:, 1], 0.0, atol=1e-15)
     obs = _observation(v, w)
-    law = SVSDecoupled(_target(v, w), THESIS, Gains())
+    law = SVSDecoupled(_target(v, w), THESIS, Gains(), {"truncate_below": 0.0})  # the thesis
     _check_singular(law.step(obs, law.initial_state(1))[0])
+    # by default the rank-deficient direction (y) is dropped: a minimum-norm translation
+    T = se3.inverse(se3.make(np.eye(3), [0.02, -0.03, 0.05]))
+    vm, wm = lines.transform(T[:3, :3], T[:3, 3], v, w)
+    law = SVSDecoupled(_target(vm, wm), THESIS, Gains())
+    out = law.step(obs, law.initial_state(1))[0]
+    assert not out.singular[0] and np.linalg.norm(out.twist[0, :3]) > 1e-4
+    assert abs(out.twist[0, 1]) < 1e-9 * np.linalg.norm(out.twist[0, :3])
     law = SVSSequential(_target(v, w), THESIS, Gains())  # needs only two non-parallel directions
     assert not law.step(obs, law.initial_state(1))[0].singular[0]
 

@@ -58,11 +58,18 @@ class SVSDecoupled(ControlLaw):
             float, 1e-4, "singular when σ_min/σ_max of the stacked [v_i]× or of H = [−u_iᵀ] is below this"
         ),
         **ROBUST_OPTIONS,
+        "truncate_below": OptionSpec(
+            float, 1e-3,
+            "translation: drop the singular values of H below this × σ_max (minimum-norm step) instead of "
+            "stopping the run as singular (0: the thesis, singular at rank_tolerance)",
+        ),
     }
 
     def setup(self) -> None:
         if not (0.0 < self.opts["rank_tolerance"] < 1.0):
             raise ConfigError(f"law {self.name!r}: option 'rank_tolerance' must be in (0, 1)")
+        if not (0.0 <= self.opts["truncate_below"] < 1.0):
+            raise ConfigError(f"law {self.name!r}: option 'truncate_below' must be in [0, 1), got {self.opts['truncate_below']!r}")
         check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, s_v_des = desired_state(self, self.geom)
@@ -79,10 +86,14 @@ class SVSDecoupled(ControlLaw):
         # a line masked near the singular configuration leaves H rank-deficient for a while: the
         # translation then moves only in the directions the other lines observe (minimum norm)
         masked = np.any(masked_lines, axis=1)
-        singular = (direction_rank(v, ok) <= tol) | ((svs.rank_ratio(H) <= tol) & ~masked) | ~np.any(ok, axis=1)
+        cut = self.opts["truncate_below"]
+        truncating = masked | (cut > 0)
+        # fewer than three lines (not masked) cannot fix the translation: singular as in the thesis
+        few = (np.sum(ok, axis=1) < 3) & ~masked
+        singular = (direction_rank(v, ok) <= tol) | ((svs.rank_ratio(H) <= tol) & ~truncating) | few | ~np.any(ok, axis=1)
         HO = stack(svs.rotation_interaction(so, g), ok)
         W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular)
-        V = -self.gains.translation * svs.least_squares(H, e, singular, rcond=tol)
+        V = -self.gains.translation * svs.least_squares(H, e, singular, rcond=max(tol, cut))
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
         out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)
