@@ -221,3 +221,20 @@ def test_folder_source_on_recording(small_recording):
     assert [f.ok for f in frames] == (~truth.flagged).tolist()
     assert frames[4].left is None and "dropped" in frames[4].error
     assert frames[6].right is None and "000006.png" in frames[6].error and "corrupt" in frames[6].error
+
+
+def test_damaged_mcap(small_recording, tmp_path):
+    root, truth = small_recording
+    data = bytearray((root / truth.files["mcap"]).read_bytes())
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ConfigError, match="cut.mcap: cannot read as a ROS 2 bag or MCAP file"):
+        s.open_source(cut)
+    # bytes overwritten in the middle: the frames before are good, then one flagged frame ends the stream
+    mid = tmp_path / "mid.mcap"
+    i = len(data) // 2
+    data[i : i + len(data) // 10] = b"\xff" * (len(data) // 10)
+    mid.write_bytes(bytes(data))
+    frames = _frames(s.open_source(mid))
+    assert 2 <= len(frames) < 10 and "mid.mcap: the bag cannot be read further" in frames[-1].error
+    assert not frames[-1].ok and all(f.ok for f in frames[:2])

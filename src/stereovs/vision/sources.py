@@ -431,7 +431,8 @@ class BagSource(_Base):
     ``left`` is the left one, else the first in sorted order). Frames pair the left and right
     messages whose ``header.stamp`` differ by at most ``sync_tolerance_s`` (merge in stamp
     order); a message without a partner is a flagged frame (the other side dropped).
-    ``time_s`` is the stamp in seconds. :meth:`calibration` reads the ``camera_info`` topics
+    ``time_s`` is the stamp in seconds (NaN for a message that cannot be deserialised; a bag
+    that cannot be read further ends with one flagged frame). :meth:`calibration` reads the ``camera_info`` topics
     next to the image topics (``<namespace>/camera_info``) when both exist.
     """
 
@@ -491,7 +492,15 @@ class BagSource(_Base):
         if self._reader is None:
             raise ConfigError(f"{self.name}: source is closed")
         conns = [c for c in self._reader.connections if c.topic in topics]
-        for conn, _t, raw in self._reader.messages(connections=conns):
+        it = self._reader.messages(connections=conns)
+        while True:
+            try:
+                conn, _t, raw = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # a damaged chunk or database: one flagged frame, then the end
+                yield None, None, f"{self.path}: the bag cannot be read further ({type(exc).__name__}: {exc})"
+                return
             try:
                 msg = self._reader.deserialize(raw, conn.msgtype)
             except Exception as exc:  # a corrupt message: flagged by the caller
@@ -542,9 +551,12 @@ class BagSource(_Base):
                     yield emit(m, None) if side == 0 else emit(None, m)
 
         for topic, msg, err in self._messages({self.left_topic, self.right_topic}):
-            if msg is None:
+            if msg is None:  # time unknown: NaN
+                yield from drain(final=topic is None)
                 yield StereoFrame(index, float("nan"), None, None, err)
                 index += 1
+                if topic is None:  # the bag cannot be read further
+                    return
                 continue
             queues[topic].append(msg)
             yield from drain()
