@@ -85,6 +85,8 @@ class StereoMatchSettings:
     max_side_disagreement: float = 0.4
     align: bool = True
     align_half_width_px: float = 3.0
+    align_samples: int = 16
+    align_iterations: int = 3
     depth_range_m: tuple[float, float] = (0.05, 100.0)
     pixel_noise_px: float = 0.5
     max_rel_depth_std: float = 0.05
@@ -339,11 +341,24 @@ def merge_collinear(segments, *, max_angle_deg: float = 2.0, max_distance: float
     L = np.linalg.norm(u, axis=-1)
     u = u / L[:, None]
     lines = fit.line_through(S[:, 0], S[:, 1])
-    cos = u @ u.T
-    cand = np.triu(cos >= np.cos(np.radians(max_angle_deg)), 1)
-    i, j = np.nonzero(cand)
+    # pairs of similar orientation: a sweep over the sorted angles (no N × N matrix)
+    th = np.arctan2(u[:, 1], u[:, 0])
+    tol = np.radians(max_angle_deg)
+    th2 = np.concatenate([th, th + 2 * np.pi])  # wrap-around at ±π
+    idx2 = np.concatenate([np.arange(N), np.arange(N)])
+    order = np.argsort(th2, kind="stable")
+    ts, ids = th2[order], idx2[order]
+    hi = np.searchsorted(ts, ts + tol, side="right")
+    cnt = hi - np.arange(len(ts)) - 1
+    a = np.repeat(np.arange(len(ts)), cnt)
+    b = a + 1 + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    i, j = ids[a], ids[b]
+    keep = i != j
+    i, j = np.minimum(i[keep], j[keep]), np.maximum(i[keep], j[keep])
     if len(i) == 0:
         return S
+    pair = np.unique(i * N + j)
+    i, j = pair // N, pair % N
     dij = np.abs(np.einsum("kpc,kc->kp", S[j], lines[i, :2]) + lines[i, 2:3]).max(-1)
     dji = np.abs(np.einsum("kpc,kc->kp", S[i], lines[j, :2]) + lines[j, 2:3]).max(-1)
     si = np.einsum("kpc,kc->kp", S[i], u[i])  # abscissae along segment i
@@ -415,8 +430,8 @@ def epipolar_coordinate(rig: StereoRig, cam, px) -> np.ndarray:
     return np.arctan2(d @ u2, d @ u1)
 
 
-def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
-    """Candidate pairs ``(i, j, hamming, geometric cost)`` passing every gate."""
+def _candidates(rig, F, SL, SR, s: StereoMatchSettings):
+    """Geometric candidate pairs ``(i, j, geometric cost)``: oriented angle, epipolar overlap, depth."""
     ul = SL[:, 1] - SL[:, 0]
     ur = SR[:, 1] - SR[:, 0]
     ul = ul / np.linalg.norm(ul, axis=-1, keepdims=True)
@@ -430,11 +445,8 @@ def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
     gate = (cos >= np.cos(np.radians(s.max_angle_deg))) & (inter >= s.min_overlap * shorter) & (inter > 0)
     i, j = np.nonzero(gate)
     if len(i) == 0:
-        return i, j, np.zeros(0), np.zeros(0)
+        return i, j, np.zeros(0)
     ov = inter[i, j] / np.maximum(shorter[i, j], 1e-12)
-    ham = hamming_pairs(DL, DR, i, j)
-    keep = ham <= s.max_hamming
-    i, j, ham, ov = i[keep], j[keep], ham[keep], ov[keep]
     # disparity consistency: both ends of the common part in front of both cameras, in range
     ll = fit.line_through(SL[i, 0], SL[i, 1])
     lr = fit.line_through(SR[j, 0], SR[j, 1])
@@ -447,7 +459,7 @@ def _candidates(rig, F, SL, SR, DL, DR, s: StereoMatchSettings):
         ok &= np.all((z >= s.depth_range_m[0]) & (z <= s.depth_range_m[1]), axis=-1)
     ang = np.degrees(np.arccos(np.clip(cos[i, j], -1, 1)))
     geo = (1.0 - ov) + ang / s.max_angle_deg
-    return i[ok], j[ok], ham[ok], geo[ok]
+    return i[ok], j[ok], geo[ok]
 
 
 def second_best(i, cost, n) -> np.ndarray:
@@ -545,13 +557,19 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     rawR, SR = _segments(gr, lenses[1], s)
     counts = dict(segments_left=len(SL), segments_right=len(SR), min_length_px=s.min_length_px,
                   max_rel_depth_std=s.max_rel_depth_std)
-    DL, DR = lbd_descriptors(gl, rawL), lbd_descriptors(gr, rawR)
     F = rig.fundamental_matrix()
     if len(SL) and len(SR):
-        i, j, ham, geo = _candidates(rig, F, SL, SR, DL, DR, s)
+        i, j, geo = _candidates(rig, F, SL, SR, s)
     else:
         i = j = np.zeros(0, int)
-        ham = geo = np.zeros(0)
+        geo = np.zeros(0)
+    # LBD descriptors of the segments that have a geometric candidate only (each is independent)
+    DL, DR = np.zeros((len(SL), 32), np.uint8), np.zeros((len(SR), 32), np.uint8)
+    ui, uj = np.unique(i), np.unique(j)
+    DL[ui], DR[uj] = lbd_descriptors(gl, rawL[ui]), lbd_descriptors(gr, rawR[uj])
+    ham = hamming_pairs(DL, DR, i, j)
+    keep = ham <= s.max_hamming
+    i, j, ham, geo = i[keep], j[keep], ham[keep], geo[keep]
     counts["candidates"] = len(i)
     c = ham + 1e-3 * geo
     keep = mutual_best(i, j, c, len(SL), len(SR))
@@ -575,7 +593,8 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     if s.align and n:
         side_w = (dis <= np.maximum(s.max_side_disagreement, 0.3)).astype(float)
         side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
-        a = edge_refine.align_pairs(F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px)
+        a = edge_refine.align_pairs(F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
+                                    n_samples=s.align_samples, iterations=s.align_iterations)
         segR = np.where(a.ok[:, None, None], a.segments, segR)
         lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
         common = _clip_to_epipolar(F, segL, segR)

@@ -1,0 +1,157 @@
+"""Stereo line matching on a real pair and a rendered one: our matcher against two baselines.
+
+``run(repeats=5) -> dict``; ``python benchmarks/bench_stereo_match.py`` prints it as JSON.
+One thread (``cv2.setNumThreads(1)``); every matcher runs in this process on the same images.
+
+Pairs:
+
+* ``motorcycle``: the Middlebury 2014 *Motorcycle* pair shipped by scikit-image
+  (``skimage.data.stereo_motorcycle()``, 741×500, down-sampled ×4, ground-truth disparity;
+  calibration from its docstring: f = 994.978 px, principal point (311.193, 254.877),
+  doffs = 31.086 px, baseline 193.001 mm; ``Z = f·B/(d + doffs)``, ``x_right = x_left − d``).
+* ``rendered``: the thesis triangle and a rectangle (two planar polygons at 1.0 and 1.3 m) rendered
+  exactly (:mod:`stereovs.vision.render`, blur σ 0.8 px, noise σ 2) in a 600×400 rig with a
+  0.2 m baseline; ground-truth depth from the polygons' planes (NaN outside them).
+
+Matchers:
+
+* ``ours``: :func:`stereovs.vision.stereo_match.detect_stereo_lines` at its defaults;
+* ``lbd_mutual_best``: the front end of line-based SLAM systems — LSD (OpenCV's default
+  scale 0.8, same minimum length), LBD descriptors, epipolar overlap, angle and depth gates,
+  mutual best Hamming match, plane intersection; no merge, no alignment, no side check, no
+  conditioning gate (the same building blocks, switched off through the settings);
+* ``naive``: LSD in both images, epipolar overlap ≥ 0.5, oriented angle ≤ 10°, depth gate,
+  mutual nearest angle, plane intersection (no descriptor).
+
+Figures per matcher and pair: ``lines``, ``median_rel_depth_error`` and ``share_within_5pct``
+(issue 12's metric: :func:`stereovs.vision.ground_truth.line_depth_errors`, 32 points along
+each 3D segment projected into the left image against the true depth, a line's error the
+median over its points), ``ms_per_pair`` (median of ``repeats`` runs, both images, from the
+raw colour images to the 3D lines) and ``ms_ratio_to_lbd_mutual_best``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import cv2
+import numpy as np
+
+from stereovs.geometry.camera import Camera, intrinsics
+from stereovs.geometry.stereo import StereoRig
+from stereovs.vision import associate, detect as det, fit, ground_truth as gt, render as r, stereo_match as sm
+
+MOTORCYCLE = dict(f_px=994.978, cx=311.193, cy=254.877, doffs_px=31.086, baseline_m=0.193001)
+
+
+def motorcycle():
+    """``(calibration, left BGR, right BGR, depth (H, W) m)`` of the scikit-image Middlebury pair."""
+    from skimage import data
+
+    left, right, disp = data.stereo_motorcycle()
+    calib = gt.rectified_calibration(**MOTORCYCLE, width=left.shape[1], height=left.shape[0], source="motorcycle")
+    depth = gt.depth_from_disparity(disp, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"])
+    return calib, left[..., ::-1].copy(), right[..., ::-1].copy(), depth
+
+
+def rendered():
+    """``(rig, left, right, depth)`` of two planar polygons rendered exactly, depth from their planes."""
+    K = intrinsics(1200.0, 1200.0, 300.0, 200.0)
+    rig = StereoRig(Camera(K, np.eye(3), np.zeros(3), 600, 400, "left"),
+                    Camera(K, np.eye(3), np.array([-0.2, 0.0, 0.0]), 600, 400, "right"))
+    tri = r.thesis_scene().transformed(t=[0.06, 0.0, 0.0])
+    rect = r.thesis_scene(r.rectangle(0.12, 0.09, rotation_deg=25.0), depth=1.3, tilt_deg=-15.0).transformed(t=[0.22, 0.02, 0.0])
+    scene = [rect, tri]  # painted in order: the triangle in front
+    L, R = r.render_stereo(rig, scene, rng=0, noise_sigma=2.0, blur_sigma=0.8)
+    depth = np.full((400, 600), np.nan)
+    ys, xs = np.mgrid[0:400, 0:600]
+    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(K).T  # z = 1
+    for obj in scene:  # later polygons are in front
+        P = obj.polygons[0]
+        n = np.cross(P[1] - P[0], P[2] - P[0])
+        z = (n @ P[0]) / (rays @ n)
+        px = P @ K.T
+        px = px[:, :2] / px[:, 2:3]
+        cov = r.coverage(px, 600, 400)
+        depth = np.where(cov > 0.0, z, depth)
+    return rig, L.image, R.image, depth
+
+
+def lbd_mutual_best(calib, left, right, min_length_px):
+    """The SLAM-style baseline (see the module doc) through the matcher with its extra stages off."""
+    s = sm.StereoMatchSettings(min_length_px=min_length_px, lsd_scale=det.LSD_SCALE, merge=False, align=False,
+                               refine=False, max_side_disagreement=np.inf, max_hamming=256, max_rel_depth_std=1e12)
+    return sm.detect_stereo_lines(calib, left, right, s).endpoints
+
+
+def naive(calib, left, right, min_length_px):
+    """LSD both images, epipolar overlap, angle and depth gates, mutual nearest angle, plane intersection."""
+    rig, lenses = sm.rig_and_lenses(calib)
+    segs = []
+    for img in (left, right):
+        d = det.detect(img, "lsd", min_length=min_length_px, refine=False)
+        segs.append(d.endpoints)
+    SL, SR = segs
+    if len(SL) == 0 or len(SR) == 0:
+        return np.zeros((0, 2, 3))
+    pl = np.sort(sm.epipolar_coordinate(rig, rig.left, SL), -1)
+    pr = np.sort(sm.epipolar_coordinate(rig, rig.right, SR), -1)
+    inter = np.minimum(pl[:, None, 1], pr[None, :, 1]) - np.maximum(pl[:, None, 0], pr[None, :, 0])
+    shorter = np.minimum((pl[:, 1] - pl[:, 0])[:, None], (pr[:, 1] - pr[:, 0])[None, :])
+    ul = (SL[:, 1] - SL[:, 0]) / np.linalg.norm(SL[:, 1] - SL[:, 0], axis=-1, keepdims=True)
+    ur = (SR[:, 1] - SR[:, 0]) / np.linalg.norm(SR[:, 1] - SR[:, 0], axis=-1, keepdims=True)
+    cos = ul @ ur.T
+    i, j = np.nonzero((inter >= 0.5 * shorter) & (inter > 0) & (cos >= np.cos(np.radians(10.0))))
+    ll = fit.line_through(SL[i, 0], SL[i, 1])
+    lr = fit.line_through(SR[j, 0], SR[j, 1])
+    rec = rig.reconstruct(ll, lr)
+    X = associate.endpoints_3d(rig, rec.v, rec.w, SL[i])
+    z = np.stack([c.to_camera(X)[..., 2] for c in rig.cameras])
+    ok = rec.valid & np.all((z > 0.05) & (z < 100.0), axis=(0, 2))
+    i, j, X = i[ok], j[ok], X[ok]
+    keep = sm.mutual_best(i, j, -cos[i, j], len(SL), len(SR))
+    return X[keep]
+
+
+def _ours(calib, left, right, min_length_px):
+    return sm.detect_stereo_lines(calib, left, right).endpoints
+
+
+def _evaluate(name, fn, calib, left, right, depth, min_length_px, repeats):
+    cam = calib.rig.left if hasattr(calib, "rig") else calib.left
+    X = fn(calib, left, right, min_length_px)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(calib, left, right, min_length_px)
+        ts.append(time.perf_counter() - t)
+    s = gt.summary(gt.line_depth_errors(cam, X, depth))
+    return {"lines": s["lines"], "evaluated": s["evaluated"], "median_rel_depth_error": s["median_rel_depth_error"],
+            "share_within_5pct": s["share_within"], "ms_per_pair": float(np.median(ts) * 1e3)}
+
+
+def run(repeats: int = 5) -> dict:
+    cv2.setNumThreads(1)
+    out: dict = {}
+    for pair, (calib, left, right, depth) in (("motorcycle", motorcycle()), ("rendered", rendered())):
+        W, H = left.shape[1], left.shape[0]
+        min_len = sm.StereoMatchSettings.for_image(W, H).min_length_px
+        res = {name: _evaluate(name, fn, calib, left, right, depth, min_len, repeats)
+               for name, fn in (("ours", _ours), ("lbd_mutual_best", lbd_mutual_best), ("naive", naive))}
+        base = res["lbd_mutual_best"]["ms_per_pair"]
+        for v in res.values():
+            v["ms_ratio_to_lbd_mutual_best"] = v["ms_per_pair"] / base
+        res["image_size"] = [W, H]
+        res["min_length_px"] = min_len
+        out[pair] = res
+    m = out["motorcycle"]
+    out["stereo_match_motorcycle_lines"] = m["ours"]["lines"]
+    out["stereo_match_motorcycle_median_rel_depth_error"] = m["ours"]["median_rel_depth_error"]
+    out["stereo_match_motorcycle_share_within_5pct"] = m["ours"]["share_within_5pct"]
+    out["stereo_match_ms_ratio_to_lbd_mutual_best"] = m["ours"]["ms_ratio_to_lbd_mutual_best"]
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=1))
