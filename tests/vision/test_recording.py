@@ -147,3 +147,21 @@ def test_record_cli_and_codec_cost(tmp_path, capsys):
     assert "--occlude: expected LINE:FIRST-LAST" in capsys.readouterr().err
     assert main(["record", str(tmp_path / "x"), "--frames", "4", "--drop", "9"]) == 2
     assert "'dropped_frame' = 9" in capsys.readouterr().err
+
+
+def test_mujoco_renderer_shows_the_same_truth():
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = rec.RecordingConfig(n_frames=4, renderer="mujoco", gain_end=0.8, noise_sigma=1.0)
+    g = rec.generate(cfg)
+    soft = rec.generate(rec.RecordingConfig(n_frames=4, gain_end=0.8, noise_sigma=1.0))
+    assert g.left.shape == soft.left.shape == (4, 400, 600) and g.taught_left.shape == (3, 400, 600)
+    assert abs(float(np.median(g.left[0][:5, :5])) - 90) < 4  # MuJoCo's grey table, not the software background (40)
+    frames = [src.StereoFrame(k, k / 30, g.left[k], g.right[k]) for k in range(4)]
+    acc = rec.line_accuracy(frames, g.truth)
+    # the same geometry: every edge found within MuJoCo's rasterisation error (no anti-aliasing)
+    assert acc["frames"] == 4 and acc["lost"] == 0 and acc["offset_px_rms"] < 0.12 and acc["offset_px_max"] < 0.3
+    assert np.array_equal(g.truth.T_desired_current, soft.truth.T_desired_current)
+    with pytest.raises(ConfigError, match="'renderer'.*no textured background"):
+        rec.RecordingConfig(renderer="mujoco", texture=True)

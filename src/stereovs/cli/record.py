@@ -2,6 +2,7 @@
 
 ``stereovs record OUT [--frames N] [--disturbed] [--texture] [--gain-end G] [--noise S]
 [--blur S] [--motion-blur N] [--occlude LINE:FIRST-LAST] [--drop K] [--corrupt K] [--seed S]
+[--renderer software|mujoco]
 [--formats folder,video,bag,mcap] [--codec ffv1|mjpg] [--check]`` renders the approach of
 :mod:`stereovs.vision.recording` and writes it to ``OUT`` (image folder, videos, ROS 2 bag,
 MCAP, calibration files, ``truth.json``). ``--disturbed`` switches every disturbance on (the
@@ -32,7 +33,7 @@ def _occlusion(text: str | None):
 def _config(args):
     from stereovs.vision.recording import RecordingConfig
 
-    changes = {"n_frames": args.frames, "seed": args.seed}
+    changes = {"n_frames": args.frames, "seed": args.seed, "renderer": args.renderer}
     for key, value in (("texture", args.texture or None), ("gain_end", args.gain_end), ("noise_sigma", args.noise),
                        ("blur_sigma", args.blur), ("motion_blur_substeps", args.motion_blur),
                        ("dropped_frame", args.drop), ("corrupt_frame", args.corrupt)):
@@ -95,6 +96,8 @@ def register(sub) -> None:
     p.add_argument("--drop", type=int, help="frame whose left image is missing")
     p.add_argument("--corrupt", type=int, help="frame whose right image is corrupt")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--renderer", default="software", choices=("software", "mujoco"),
+                   help="software: exact area coverage (default); mujoco: the MuJoCo scene (MUJOCO_GL=egl)")
     p.add_argument("--formats", default="folder,video,bag,mcap", help="comma-separated subset of folder,video,bag,mcap")
     p.add_argument("--codec", default="ffv1", choices=("ffv1", "mjpg"), help="video codec (ffv1: lossless .mkv; mjpg: .avi)")
     p.add_argument("--check", action="store_true", help="read every format back and print its line accuracy")

@@ -34,6 +34,12 @@ that edge; ``dropped_frame``: the left image is missing (no file, no message; a 
 in the videos, which cannot skip a frame); ``corrupt_frame``: the right image is broken (a
 truncated PNG, an Image message whose data is too short; a black frame in the videos).
 
+Renderer: ``renderer = "software"`` (default, exact area coverage) or ``"mujoco"``: the MuJoCo
+scene of :mod:`stereovs.robot.mujoco_scene` with free cameras (needs ``MUJOCO_GL=egl`` or
+``osmesa``; the triangle on a dark plate on a grey table; no texture, no occluder; lighting,
+noise, blur and motion blur are applied to its images as to the software ones). The truth is
+the same geometry in both cases.
+
 Files (:meth:`Recording.write`)
 -------------------------------
 ``left/``, ``right/`` (PNG, ``000000.png`` …), ``taught/left``, ``taught/right`` (the desired
@@ -122,6 +128,7 @@ class RecordingConfig:
     corrupt_frame: int | None = None
     taught_frames: int = 3
     seed: int = 0
+    renderer: str = "software"
 
     def __post_init__(self):
         def bad(key, why):
@@ -157,6 +164,10 @@ class RecordingConfig:
             bad("occluded_frames", f"frame indices must be in [0, {self.n_frames})")
         if int(self.taught_frames) < 1:
             bad("taught_frames", "must be ≥ 1")
+        if self.renderer not in ("software", "mujoco"):
+            bad("renderer", "must be 'software' (exact area coverage) or 'mujoco'")
+        if self.renderer == "mujoco" and (self.texture or self.occluded_line is not None):
+            bad("renderer", "the MuJoCo scene has no textured background and no occluder (use renderer 'software')")
 
     @classmethod
     def disturbed(cls, **changes) -> "RecordingConfig":
@@ -254,20 +265,55 @@ def _compose(cfg, cam, T_des_cur, tri, occ, tex, gain_k, occluded):
     return img * gain_k, cov
 
 
-def _frame_images(cfg, rig, k, tri, occ, tex, rng):
-    """The two uint8 images of frame ``k`` (fractional ``k`` allowed) and the object's views at ``k``."""
+class _MujocoPair:
+    """The triangle rendered by MuJoCo (:class:`stereovs.robot.mujoco_scene.MujocoStereoRenderer`,
+    free cameras, the "polygon" look: the triangle on a dark plate on a grey table). The
+    MuJoCo scene uses the thesis rig (origin midway): ``T_mid_obj = T_left_mid⁻¹ T_left_obj``."""
+
+    def __init__(self, cfg, tri):
+        from stereovs.robot import mujoco_scene as ms
+        from stereovs.sim import scenario
+
+        P = tri.polygons[0]
+        lines = [[P[i].tolist(), P[(i + 1) % 3].tolist()] for i in range(3)]
+        pose = {"translation": [0.0, 0.0, float(cfg.depth_m)]}
+        sc = scenario.from_dict({"law": "pbvs-euclidean", "object": {"lines": lines}, "initial": pose, "desired": pose,
+                                 "measurement": {"mode": "mujoco", "object_style": "polygon", "arm": False}},
+                                source="recording (MuJoCo scene)")
+        look = ms.Look(style="polygon", foreground_grey=cfg.foreground, background_grey=cfg.background, blur_px=0.0)
+        self.renderer = ms.MujocoStereoRenderer(sc, look=look)
+        self.segments = sc.object.segments
+        self.cfg = cfg
+
+    def __call__(self, T_des_cur):
+        T_left_obj = se3.inverse(T_des_cur) @ _T_desired_object(self.cfg)
+        T_obj_mid = se3.inverse(se3.inverse(T_LEFT_MID) @ T_left_obj)
+        return [im.astype(float) for im in self.renderer.render(T_obj_mid, self.segments, 0)]
+
+    def close(self):
+        self.renderer.close()
+
+
+def _frame_images(cfg, rig, k, tri, occ, tex, rng, mj=None):
+    """The two uint8 images of frame ``k`` (fractional ``k`` allowed) and the object's views at
+    ``k``; ``mj`` a :class:`_MujocoPair` renders the images instead of the software renderer."""
     m = int(cfg.motion_blur_substeps)
     taus = [k] if m == 1 else k + cfg.shutter * (np.arange(m) / (m - 1) - 0.5)
     taus = np.clip(taus, 0, cfg.n_frames - 1)
     gain = 1.0 + (cfg.gain_end - 1.0) * (k / (cfg.n_frames - 1))
     occluded = occ is not None and int(round(k)) in cfg.occluded_frames
     out, views = [], []
-    for cam in rig.cameras:
-        acc = 0.0
-        for tau in taus:
-            img, _ = _compose(cfg, cam, poses(cfg, tau), tri, occ, tex, gain, occluded)
-            acc = acc + img
-        acc = acc / len(taus)
+    if mj is not None:
+        sums = [sum(imgs) / len(taus) for imgs in zip(*(mj(poses(cfg, tau)) for tau in taus))]
+    for i, cam in enumerate(rig.cameras):
+        if mj is not None:
+            acc = sums[i] * gain
+        else:
+            acc = 0.0
+            for tau in taus:
+                img, _ = _compose(cfg, cam, poses(cfg, tau), tri, occ, tex, gain, occluded)
+                acc = acc + img
+            acc = acc / len(taus)
         _, view = _compose(cfg, cam, poses(cfg, k), tri, occ, None, gain, False)
         if cfg.blur_sigma > 0:
             ks = 2 * int(np.ceil(4.0 * cfg.blur_sigma)) + 1
@@ -373,15 +419,20 @@ def generate(config: RecordingConfig | None = None) -> Recording:
     tex = _texture(cfg, np.random.default_rng([cfg.seed, 1])) if cfg.texture else None
     n = cfg.n_frames
     L, R, views, occl = [], [], [], []
-    for k in range(n):
-        (l, r), vw, _, o = _frame_images(cfg, rig, k, tri, occ, tex, rng)
-        L.append(l)
-        R.append(r)
-        views.append(vw)
-        occl.append(o)
-    _check_visible(cfg, views)
-    still = replace(cfg, motion_blur_substeps=1, gain_end=1.0, occluded_line=None, occluded_frames=())
-    taught = [_frame_images(still, rig, n - 1, tri, None, tex, rng)[0] for _ in range(cfg.taught_frames)]
+    mj = _MujocoPair(cfg, tri) if cfg.renderer == "mujoco" else None
+    try:
+        for k in range(n):
+            (l, r), vw, _, o = _frame_images(cfg, rig, k, tri, occ, tex, rng, mj)
+            L.append(l)
+            R.append(r)
+            views.append(vw)
+            occl.append(o)
+        _check_visible(cfg, views)
+        still = replace(cfg, motion_blur_substeps=1, gain_end=1.0, occluded_line=None, occluded_frames=())
+        taught = [_frame_images(still, rig, n - 1, tri, None, tex, rng, mj)[0] for _ in range(cfg.taught_frames)]
+    finally:
+        if mj is not None:
+            mj.close()
     T = poses(cfg, np.arange(n))
     edges = np.array([vw[0].edges3d for vw in views])  # (n, 3, 2, 3) in the current rig frame
     v, w = plucker.from_points(edges[:, :, 0], edges[:, :, 1])
