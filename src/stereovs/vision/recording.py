@@ -80,6 +80,7 @@ __all__ = [
     "LEFT_TOPIC",
     "RIGHT_TOPIC",
     "line_accuracy",
+    "poses",
 ]
 
 #: The thesis rig frame (origin midway) seen from the left-camera rig frame: ``X_left = X_mid + (0.1, 0, 0)``.
