@@ -238,3 +238,79 @@ def test_damaged_mcap(small_recording, tmp_path):
     frames = _frames(s.open_source(mid))
     assert 2 <= len(frames) < 10 and "mid.mcap: the bag cannot be read further" in frames[-1].error
     assert not frames[-1].ok and all(f.ok for f in frames[:2])
+
+
+# --------------------------------------------------------------------------------------------
+# pairing invariant and the ROS image decoder
+# --------------------------------------------------------------------------------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(n=st.integers(2, 12), missing=st.lists(st.tuples(st.integers(0, 11), st.booleans()), max_size=6))
+def test_folder_pairing_flags_exactly_the_missing_images(tmp_path_factory, n, missing):
+    root = _folder(tmp_path_factory.mktemp("pair"), n)
+    gone = {(k, left) for k, left in missing if k < n}
+    for k, left in gone:
+        (root / ("left" if left else "right") / f"{k:04d}.png").unlink()
+    both = {k for k in range(n) if (k, True) in gone and (k, False) in gone}
+    n_left, n_right = n - sum(lf for _, lf in gone), n - sum(not lf for _, lf in gone)
+    common = n - len({k for k, _ in gone})
+    if min(n_left, n_right) == 0:
+        with pytest.raises(ConfigError, match="no image files"):
+            s.FolderSource(root)
+        return
+    if 2 * common < max(n_left, n_right):  # too few shared names: by position, equal counts only
+        if n_left != n_right:
+            with pytest.raises(ConfigError, match=f"left/ has {n_left} images and right/ has {n_right}"):
+                s.FolderSource(root)
+        else:
+            assert s.FolderSource(root).paired_by == "position"
+        return
+    frames = _frames(s.FolderSource(root))
+    kept = [k for k in range(n) if k not in both]  # a frame missing on both sides is not known to the folder
+    assert len(frames) == len(kept) and [f.index for f in frames] == list(range(len(kept)))
+    for f, k in zip(frames, kept):
+        assert (f.left is None) == ((k, True) in gone) and (f.right is None) == ((k, False) in gone)
+        assert f.ok == ((k, True) not in gone and (k, False) not in gone)
+        if f.left is not None:
+            assert np.array_equal(f.left, _img(k))
+
+
+class _Msg:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_image_from_ros_encodings():
+    rng = np.random.default_rng(1)
+    g8 = rng.integers(0, 256, (5, 7), dtype=np.uint8)
+    pad = np.zeros((5, 3), np.uint8)
+    # row padding (step > width) is skipped
+    m = _Msg(encoding="mono8", height=5, width=7, step=10, is_bigendian=0, data=np.hstack([g8, pad]).ravel())
+    assert np.array_equal(s.image_from_ros(m), g8)
+    g16 = rng.integers(0, 65536, (5, 7), dtype=np.uint16)
+    for big, dt in ((0, "<u2"), (1, ">u2")):
+        m = _Msg(encoding="mono16", height=5, width=7, step=14, is_bigendian=big,
+                 data=np.frombuffer(g16.astype(dt).tobytes(), np.uint8))
+        out = s.image_from_ros(m)
+        assert out.dtype == np.uint16 and np.array_equal(out, g16)
+    bgr = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    for enc, arr in (("bgr8", bgr), ("rgb8", bgr[..., ::-1]), ("bgra8", np.dstack([bgr, g8])),
+                     ("rgba8", np.dstack([bgr[..., ::-1], g8]))):
+        m = _Msg(encoding=enc, height=5, width=7, step=7 * arr.shape[2], is_bigendian=0, data=np.ascontiguousarray(arr).ravel())
+        assert np.array_equal(s.image_from_ros(m), bgr), enc
+    raw = rng.integers(0, 256, (6, 8), dtype=np.uint8)
+    m = _Msg(encoding="bayer_rggb8", height=6, width=8, step=8, is_bigendian=0, data=raw.ravel())
+    assert np.array_equal(s.image_from_ros(m), cv2.cvtColor(raw, cv2.COLOR_BayerBG2BGR))
+    ok, png = cv2.imencode(".png", g8)
+    assert np.array_equal(s.image_from_ros(_Msg(format="png", data=png.ravel())), g8)
+    from stereovs.errors import StereovsError
+
+    with pytest.raises(StereovsError, match="unsupported image encoding 'yuv422'"):
+        s.image_from_ros(_Msg(encoding="yuv422", height=5, width=7, step=14, is_bigendian=0, data=np.zeros(70, np.uint8)))
+    with pytest.raises(StereovsError, match="does not fit its 34 bytes"):
+        s.image_from_ros(_Msg(encoding="mono8", height=5, width=7, step=7, is_bigendian=0, data=np.zeros(34, np.uint8)))
+    with pytest.raises(StereovsError, match="cannot decode the compressed image"):
+        s.image_from_ros(_Msg(format="jpeg", data=np.zeros(10, np.uint8)))
