@@ -203,9 +203,9 @@ def test_the_osmesa_backend_renders_the_same_images(tmp_path):
 
 # --- scenario keys ------------------------------------------------------------------------
 @pytest.mark.parametrize("extra,needle", [
-    (["measurement.gl='vulkan'"], r"measurement\.gl: must be one of egl, osmesa"),
+    (["measurement.gl='vulkan'"], r"measurement\.gl: must be one of 'egl', 'osmesa' \(got 'vulkan'\)"),
     (["measurement.arm=1"], r"measurement\.arm: must be true or false"),
-    (["measurement.numslices=4"], r"measurement\.numslices: must be an integer in 16\.\.256"),
+    (["measurement.numslices=4"], r"measurement\.numslices: must be ≥ 16 \(got 4\)"),
     (["measurement.table_grey=300"], r"measurement\.table_grey"),
     (["measurement.blur=1"], r"measurement\.blur: unknown key for mode 'images'"),
 ])

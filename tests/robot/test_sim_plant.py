@@ -133,15 +133,15 @@ def test_a_given_object_placement_solves_start_and_goal_by_ik():
 
 @pytest.mark.parametrize("robot,needle", [
     ({"model": "viper650", "speed": 1}, r"robot\.speed: unknown key"),
-    ({"model": "viper650", "speed_fraction": 1.5}, r"robot\.speed_fraction: must be in \(0, 1\]"),
+    ({"model": "viper650", "speed_fraction": 1.5}, r"robot\.speed_fraction: must be ≤ 1 \(got 1\.5\)"),
     ({"model": "viper650", "q_initial_deg": [0, 90, 0, 0, 0, 0]}, r"robot\.q_initial_deg: joint 2 = 90° is outside"),
     ({"model": "viper650", "q_desired_deg": [0, 0, 0]}, r"robot\.q_desired_deg: must be a list of 6"),
     ({"model": "viper650", "workspace_min_m": [0, 0, 0]}, r"robot\.workspace_max_m: a box workspace needs both"),
     ({"model": "viper650", "workspace_min_m": [0, 0, 0], "workspace_max_m": [1, -1, 1]}, r"robot\.workspace_max_m: must exceed workspace_min_m"),
     ({"model": "viper650", "object_rotation_deg": [0, 0, 10]}, r"robot\.object_rotation_deg: needs object_translation_m"),
     ({"model": "viper650", "stop_at_joint_limit": 1}, r"robot\.stop_at_joint_limit: must be true or false"),
-    ({"model": "viper650", "min_lines": 0}, r"robot\.min_lines: must be an integer ≥ 1"),
-    ({"model": "viper650", "max_linear_speed_m_s": -0.25}, r"robot\.max_linear_speed_m_s: must be a positive number"),
+    ({"model": "viper650", "min_lines": 0}, r"robot\.min_lines: must be ≥ 1 \(got 0\)"),
+    ({"model": "viper650", "max_linear_speed_m_s": -0.25}, r"robot\.max_linear_speed_m_s: must be > 0 \(got -0\.25\)"),
     ({"model": "viper650", "q_desired_deg": [0, -90, 180, 0, 0, 0]}, r"robot\.q_desired_deg: .*near a singularity"),
 ])
 def test_robot_table_errors_name_the_file_and_key(robot, needle):

@@ -54,6 +54,7 @@ from stereovs.geometry.stereo import StereoRig
 from stereovs.robot.dh import DHRobot, dh_matrix
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.sim import ports
+from stereovs.tables import TableReader
 from stereovs.vision.image_settings import settings_from_table
 from stereovs.vision.in_the_loop import ImageMeasurer
 
@@ -92,27 +93,13 @@ SCENE_KEYS = tuple(f.name for f in fields(SceneSpec))
 
 
 def parse_scene(table: dict, source: str) -> SceneSpec:
-    """The MuJoCo keys of ``[measurement]`` (the other keys are the image measurer's)."""
-
-    def fail(key, why):
-        raise ConfigError(f"{source}: measurement.{key}: {why}")
-
-    vals = {"gl": (os.environ.get("MUJOCO_GL") or "egl").lower()}
-    if "gl" in table:
-        vals["gl"] = table["gl"]
-    if vals["gl"] not in GL_BACKENDS:
-        fail("gl", f"must be one of {', '.join(GL_BACKENDS)}, got {vals['gl']!r}")
-    if "arm" in table:
-        if not isinstance(table["arm"], bool):
-            fail("arm", f"must be true or false, got {table['arm']!r}")
-        vals["arm"] = table["arm"]
-    for key, lo, hi in (("table_grey", 0, 255), ("numslices", 16, 256)):
-        if key in table:
-            v = table[key]
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                fail(key, f"must be an integer in {lo}..{hi}, got {v!r}")
-            vals[key] = v
-    return SceneSpec(**vals)
+    """The MuJoCo keys of ``[measurement]`` (the other keys are the image measurer's), through
+    :class:`stereovs.tables.TableReader`; ``gl`` defaults to ``$MUJOCO_GL`` (checked too)."""
+    rd = TableReader(source, "measurement.")
+    gl = table["gl"] if "gl" in table else (os.environ.get("MUJOCO_GL") or "egl").lower()
+    return SceneSpec(gl=rd.choice({"gl": gl}, "gl", choices=GL_BACKENDS), arm=rd.boolean(table, "arm", default=True),
+                     table_grey=rd.integer(table, "table_grey", default=90, min=0, max=255),
+                     numslices=rd.integer(table, "numslices", default=128, min=16, max=256))
 
 
 @dataclass(frozen=True)

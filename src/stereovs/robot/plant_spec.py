@@ -13,12 +13,12 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
 from stereovs.robot.control import RateControlConfig
 from stereovs.robot.dh import DHRobot, default_rig_mount
 from stereovs.robot.models import viper650, viper850
 from stereovs.robot.safety_config import STOP_ORDER, BoxWorkspace, SafetyConfig, SphereWorkspace
+from stereovs.tables import TableReader
 
 #: arm models of the ``[robot] model`` key
 MODELS = {"viper650": viper650, "viper850": viper850}
@@ -152,73 +152,49 @@ ROBOT_KEYS = tuple(f.name for f in fields(RobotSpec))
 
 
 def parse_spec(table: dict, source: str) -> RobotSpec:
-    """Validate a ``[robot]`` table into a :class:`RobotSpec`; ConfigError ``"<source>: robot.<key>: …"``."""
-
-    def fail(key, why):
-        raise ConfigError(f"{source}: robot.{key}: {why}")
-
-    unknown = sorted(set(table) - set(ROBOT_KEYS))
-    if unknown:
-        fail(unknown[0], f"unknown key; allowed in [robot]: {', '.join(sorted(ROBOT_KEYS))}")
-    model = table.get("model", "viper650")
-    if model not in MODELS:
-        fail("model", f"this plant drives {', '.join(MODELS)}, got {model!r}")
-
-    def number(key, v, cond, what):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not cond(v):
-            fail(key, f"must be {what}, got {v!r}")
-        return float(v)
-
-    def vector(key, v, n):
-        if not isinstance(v, (list, tuple)) or len(v) != n or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v):
-            fail(key, f"must be a list of {n} finite numbers, got {v!r}")
-        return tuple(float(x) for x in v)
-
+    """Validate a ``[robot]`` table into a :class:`RobotSpec` through :class:`stereovs.tables.TableReader`;
+    ConfigError ``"<source>: robot.<key>: …"``. Angles within ±360°, distances within ±100 m,
+    speeds and accelerations ≤ 1e3 (SI units), joints outside the arm's limits refused."""
+    rd = TableReader(source, "robot.")
+    rd.check_keys(table, ROBOT_KEYS, "robot")
+    model = rd.choice(table, "model", default="viper650", choices=tuple(MODELS))
     vals: dict = {"model": model}
     for key in ("q_initial_deg", "q_desired_deg"):
         if key in table:
-            vals[key] = vector(key, table[key], 6)
+            vals[key] = rd.vector(table, key, n=6, min=-360.0, max=360.0)
     for key in _VEC3:
         if key in table:
-            vals[key] = vector(key, table[key], 3)
+            bound = 360.0 if key.endswith("_deg") else 100.0
+            vals[key] = rd.vector(table, key, n=3, min=-bound, max=bound)
     for key in _POSITIVE_OR_NONE:
         if key in table:
-            vals[key] = number(key, table[key], lambda v: v > 0, "a positive number")
+            vals[key] = rd.number(table, key, min=0.0, min_open=True, max=1e3)
     if "rig_offset_m" in table:
-        vals["rig_offset_m"] = number("rig_offset_m", table["rig_offset_m"], lambda v: abs(v) < 1.0,
-                                      "a number of metres below 1 in magnitude")
+        vals["rig_offset_m"] = rd.number(table, "rig_offset_m", min=-1.0, max=1.0, min_open=True, max_open=True)
     if "speed_fraction" in table:
-        vals["speed_fraction"] = number("speed_fraction", table["speed_fraction"], lambda v: 0 < v <= 1,
-                                        "in (0, 1]")
-    for key in ("sigma_threshold",):
-        if key in table:
-            vals[key] = number(key, table[key], lambda v: v > 0, "a positive number")
+        vals["speed_fraction"] = rd.number(table, "speed_fraction", min=0.0, max=1.0, min_open=True)
+    if "sigma_threshold" in table:
+        vals["sigma_threshold"] = rd.number(table, "sigma_threshold", min=0.0, min_open=True, max=1e3)
     for key in ("max_damping", "joint_margin_deg"):
         if key in table:
-            vals[key] = number(key, table[key], lambda v: v >= 0, "a number ≥ 0")
+            vals[key] = rd.number(table, key, min=0.0, max=1e3)
     if "stop_at_joint_limit" in table:
-        if not isinstance(table["stop_at_joint_limit"], bool):
-            fail("stop_at_joint_limit", f"must be true or false, got {table['stop_at_joint_limit']!r}")
-        vals["stop_at_joint_limit"] = table["stop_at_joint_limit"]
+        vals["stop_at_joint_limit"] = rd.boolean(table, "stop_at_joint_limit")
     if "min_lines" in table:
-        v = table["min_lines"]
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            fail("min_lines", f"must be an integer ≥ 1, got {v!r}")
-        vals["min_lines"] = v
+        vals["min_lines"] = rd.integer(table, "min_lines", min=1, max=10_000)
     if "object_rotation_deg" in vals and "object_translation_m" not in vals:
-        fail("object_rotation_deg", "needs object_translation_m too (the object placement in the robot world)")
+        rd.fail("robot.object_rotation_deg", "needs object_translation_m too (the object placement in the robot world)")
     if ("workspace_min_m" in vals) != ("workspace_max_m" in vals):
-        fail("workspace_min_m" if "workspace_max_m" in vals else "workspace_max_m",
-             "a box workspace needs both workspace_min_m and workspace_max_m")
+        rd.fail("robot.workspace_min_m" if "workspace_max_m" in vals else "robot.workspace_max_m",
+                "a box workspace needs both workspace_min_m and workspace_max_m")
     if ("workspace_center_m" in vals) != ("workspace_radius_m" in vals):
-        fail("workspace_center_m" if "workspace_radius_m" in vals else "workspace_radius_m",
-             "a ball workspace needs both workspace_center_m and workspace_radius_m")
+        rd.fail("robot.workspace_center_m" if "workspace_radius_m" in vals else "robot.workspace_radius_m",
+                "a ball workspace needs both workspace_center_m and workspace_radius_m")
     if "workspace_min_m" in vals and "workspace_center_m" in vals:
-        fail("workspace_center_m", "give either a box (workspace_min_m/max_m) or a ball, not both")
+        rd.fail("robot.workspace_center_m", "give either a box (workspace_min_m/max_m) or a ball, not both")
     if "workspace_min_m" in vals and not all(a < b for a, b in zip(vals["workspace_min_m"], vals["workspace_max_m"])):
-        fail("workspace_max_m", f"must exceed workspace_min_m on every axis, got min {list(vals['workspace_min_m'])} "
-                                f"and max {list(vals['workspace_max_m'])}")
+        rd.fail("robot.workspace_max_m", f"must exceed workspace_min_m on every axis, got min {list(vals['workspace_min_m'])} "
+                                         f"and max {list(vals['workspace_max_m'])}")
     spec = RobotSpec(**vals)
     robot = spec.robot()
     lo, hi = np.degrees(robot.lower), np.degrees(robot.upper)
@@ -229,5 +205,5 @@ def parse_spec(table: dict, source: str) -> RobotSpec:
         bad = np.flatnonzero((q < lo) | (q > hi))
         if bad.size:
             j = int(bad[0])
-            fail(key, f"joint {j + 1} = {q[j]:g}° is outside the limits [{lo[j]:g}°, {hi[j]:g}°] of the {robot.name}")
+            rd.fail(f"robot.{key}", f"joint {j + 1} = {q[j]:g}° is outside the limits [{lo[j]:g}°, {hi[j]:g}°] of the {robot.name}")
     return spec

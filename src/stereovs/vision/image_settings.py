@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereovs.errors import ConfigError
+from stereovs.tables import TableReader
 from stereovs.vision.detect import DETECTORS
 from stereovs.vision.track import TrackConfig
 
-__all__ = ["ImageSettings", "settings_from_table", "STYLES", "INITIALISATIONS", "PREDICTIONS", "METHODS", "CHOICES"]
+__all__ = ["ImageSettings", "settings_from_table", "STYLES", "INITIALISATIONS", "PREDICTIONS", "METHODS", "CHOICES",
+           "BOUNDS"]
 
 STYLES = ("rods", "polygon")
 INITIALISATIONS = ("true_pose", "target")
@@ -79,61 +80,44 @@ CHOICES = {"object_style": STYLES, "render_method": METHODS, "detector": DETECTO
             "initialisation": INITIALISATIONS, "prediction": PREDICTIONS}
 
 
+#: bounds of the numeric keys: (min, max, min_open) — None = unbounded on that side
+BOUNDS = {
+    "rod_diameter_m": (0.0, 1.0, True), "foreground_grey": (0.0, 255.0, False), "background_grey": (0.0, 255.0, False),
+    "blur_px": (0.0, 5.0, False), "sensor_noise_grey": (0.0, 255.0, False), "supersample": (4, 16, False),
+    "init_max_distance_px": (0.0, 1e4, True), "max_motion_px": (0.0, 1e4, True), "max_frames_per_iteration": (1, 64, False),
+    "search_radius_px": (1.0, 1e3, False), "min_contrast_grey": (0.0, 255.0, False),
+}
+
+
 def settings_from_table(table: dict, sc) -> ImageSettings:
-    """Validate the ``[measurement]`` table into :class:`ImageSettings` (ConfigError naming the key)."""
-    src = getattr(sc, "source", "<scenario>")
-
-    def fail(key, why):
-        raise ConfigError(f"{src}: measurement.{key}: {why}")
-
+    """Validate the ``[measurement]`` table into :class:`ImageSettings` (ConfigError naming the
+    file and key, through :class:`stereovs.tables.TableReader`; bounds in :data:`BOUNDS`; the
+    blur is at most 5 px because the tracker's windows grow with it)."""
+    rd = TableReader(getattr(sc, "source", "<scenario>"), "measurement.")
     fields = {f.name: f for f in dataclasses.fields(ImageSettings)}
     if table.get("mode", "images") != "images":
-        fail("mode", f"must be 'images' for this measurer, got {table.get('mode')!r}")
-    unknown = sorted(set(table) - set(fields) - {"mode"})
+        rd.fail("measurement.mode", "must be 'images' for this measurer", table.get("mode"))
+    unknown = sorted(set(map(str, table)) - set(fields) - {"mode"})
     if unknown:
-        fail(unknown[0], f"unknown key for mode 'images'; allowed: {', '.join(['mode'] + sorted(fields))}")
+        rd.fail(f"measurement.{unknown[0]}", f"unknown key for mode 'images'; allowed: {', '.join(['mode'] + sorted(fields))}")
     vals = {}
     for key, f in fields.items():
-        if key not in table:
-            continue
-        val = table[key]
         default = f.default
+        lo, hi, lo_open = BOUNDS.get(key, (None, None, False))
         if isinstance(default, bool):
-            if not isinstance(val, bool):
-                fail(key, f"must be true or false, got {val!r}")
+            vals[key] = rd.boolean(table, key, default=default)
         elif isinstance(default, str):
-            if not isinstance(val, str) or val not in CHOICES[key]:
-                fail(key, f"must be one of {', '.join(repr(c) for c in CHOICES[key])}, got {val!r}")
+            vals[key] = rd.choice(table, key, default=default, choices=CHOICES[key])
         elif isinstance(default, int):
-            if isinstance(val, bool) or not isinstance(val, int):
-                fail(key, f"must be an integer, got {val!r}")
+            vals[key] = rd.integer(table, key, default=default, min=lo, max=hi, min_open=lo_open)
         else:
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-                fail(key, f"must be a finite number, got {val!r}")
-            val = float(val)
-        vals[key] = val
+            vals[key] = rd.number(table, key, default=default, min=lo, max=hi, min_open=lo_open)
     s = ImageSettings(**vals)
-    for key in ("foreground_grey", "background_grey"):
-        if not 0.0 <= getattr(s, key) <= 255.0:
-            fail(key, f"must be a grey level in [0, 255], got {getattr(s, key)!r}")
-    for key in ("rod_diameter_m", "init_max_distance_px", "max_motion_px"):
-        if not getattr(s, key) > 0:
-            fail(key, f"must be > 0, got {getattr(s, key)!r}")
-    for key in ("blur_px", "sensor_noise_grey", "min_contrast_grey"):
-        if not getattr(s, key) >= 0:
-            fail(key, f"must be ≥ 0, got {getattr(s, key)!r}")
-    if s.blur_px > 5.0:
-        fail("blur_px", f"must be ≤ 5 px (the tracker's windows grow with the blur), got {s.blur_px!r}")
-    if not s.search_radius_px >= 1.0:
-        fail("search_radius_px", f"must be ≥ 1 px, got {s.search_radius_px!r}")
-    if not 1 <= s.max_frames_per_iteration <= 64:
-        fail("max_frames_per_iteration", f"must be an integer in 1..64, got {s.max_frames_per_iteration!r}")
-    if s.supersample < 4:
-        fail("supersample", f"must be ≥ 4, got {s.supersample!r}")
     if s.contrast_grey < max(2.0 * s.min_contrast_grey, 1.0):
-        fail("foreground_grey", f"contrast |foreground − background| = {s.contrast_grey:g} grey levels is too low: "
-                                f"the tracker needs at least 2 × min_contrast_grey = {2.0 * s.min_contrast_grey:g}")
+        rd.fail("measurement.foreground_grey", f"contrast |foreground − background| = {s.contrast_grey:g} grey levels is "
+                                               f"too low: the tracker needs at least 2 × min_contrast_grey = "
+                                               f"{2.0 * s.min_contrast_grey:g}")
     if s.sensor_noise_grey > 0.25 * s.contrast_grey:
-        fail("sensor_noise_grey", f"σ = {s.sensor_noise_grey:g} is more than a quarter of the contrast "
-                                  f"({s.contrast_grey:g} grey levels): the edges would not be found")
+        rd.fail("measurement.sensor_noise_grey", f"σ = {s.sensor_noise_grey:g} is more than a quarter of the contrast "
+                                                 f"({s.contrast_grey:g} grey levels): the edges would not be found")
     return s
