@@ -294,3 +294,15 @@ def test_calib_convert_cli_round_trip(tmp_path, capsys):
     assert "missing.yml: calibration file not found" in capsys.readouterr().err
     assert main(["calib", "convert", str(src), "--out", str(tmp_path / "no" / "dir" / "x.yml"), "--format", "opencv"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_calib_convert_refuses_millimetres_and_applies_the_scale(tmp_path, capsys):
+    mm = tmp_path / "mm.yml"
+    c.write_opencv_stereo(mm, _rig([0.3, 0.1, 0.0], [-120.0, 0.5, 1.0], 1000.0, 1000.0, np.zeros(5)))
+    assert main(["calib", "convert", str(mm), "--out", str(tmp_path / "o"), "--format", "ros2"]) == 2
+    err = capsys.readouterr().err
+    assert "mm.yml: key 'T'" in err and "--translation-scale 0.001" in err and not (tmp_path / "o").exists()
+    assert main(["calib", "convert", str(mm), "--translation-scale", "0.001", "--out", str(tmp_path / "o"),
+                 "--format", "ros2"]) == 0
+    back = c.load_calibration(tmp_path / "o" / "left.yaml", tmp_path / "o" / "right.yaml")
+    assert np.allclose(back.rig.right.t, [-0.12, 0.0005, 0.001], atol=1e-12)
