@@ -27,7 +27,9 @@ Figures per matcher and pair: ``lines``, ``median_rel_depth_error`` and ``share_
 (issue 12's metric: :func:`stereovs.vision.ground_truth.line_depth_errors`, 32 points along
 each 3D segment projected into the left image against the true depth, a line's error the
 median over its points), ``ms_per_pair`` (median of ``repeats`` runs, both images, from the
-raw colour images to the 3D lines) and ``ms_ratio_to_lbd_mutual_best``.
+raw colour images to the 3D lines) and ``ms_ratio_to_lbd_mutual_best``; for ours also
+``depth_std``: the median of |depth error| / ``depth_std_m`` and the share of lines within one
+predicted standard deviation (a calibrated σ gives ≈ 0.67 and ≈ 0.68).
 """
 
 from __future__ import annotations
@@ -118,6 +120,17 @@ def _ours(calib, left, right, min_length_px):
     return sm.detect_stereo_lines(calib, left, right).endpoints
 
 
+def _sigma_calibration(calib, left, right, depth) -> dict:
+    """How well ``depth_std_m`` predicts the actual depth error of our lines."""
+    found = sm.detect_stereo_lines(calib, left, right)
+    cam = calib.rig.left if hasattr(calib, "rig") else calib.left
+    err = gt.line_depth_errors(cam, found.endpoints, depth) * found.endpoints[..., 2].mean(-1)
+    ratio = err / found.depth_std_m
+    ok = np.isfinite(ratio)
+    return {"median_abs_error_over_std": float(np.median(ratio[ok])) if ok.any() else float("nan"),
+            "share_within_1_std": float(np.mean(ratio[ok] <= 1.0)) if ok.any() else float("nan")}
+
+
 def _evaluate(name, fn, calib, left, right, depth, min_length_px, repeats):
     cam = calib.rig.left if hasattr(calib, "rig") else calib.left
     X = fn(calib, left, right, min_length_px)
@@ -142,6 +155,7 @@ def run(repeats: int = 5) -> dict:
         base = res["lbd_mutual_best"]["ms_per_pair"]
         for v in res.values():
             v["ms_ratio_to_lbd_mutual_best"] = v["ms_per_pair"] / base
+        res["ours"]["depth_std"] = _sigma_calibration(calib, left, right, depth)
         res["image_size"] = [W, H]
         res["min_length_px"] = min_len
         out[pair] = res

@@ -154,13 +154,17 @@ def _sample(img, pts) -> np.ndarray:
 class PairAlignment:
     """Result of :func:`align_pairs` for ``n`` pairs: the refined right ``segments (n, 2, 2)``
     and ``lines (n, 3)``, ``ok (n,)``, the shift ``(n, 2)`` px along the epipolar lines at the
-    two ends, and the residual ``rms (n,)`` grey levels after the gain/offset fit."""
+    two ends, the residual ``rms (n,)`` grey levels after the gain/offset fit and ``shift_std
+    (n, 2)`` px, the standard deviation of the two shifts (Gauss–Newton covariance
+    ``rms² (JᵀWJ)⁻¹``, inflated by √(1/step) for the correlation of samples closer than 1 px),
+    projected on the right line's normal: the std of the line's offset at its two ends)."""
 
     segments: np.ndarray
     lines: np.ndarray
     ok: np.ndarray
     shift: np.ndarray
     rms: np.ndarray
+    shift_std: np.ndarray
 
 
 def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: float = 4.0, step: float = 0.5,
@@ -185,7 +189,7 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     n = len(SL)
     if n == 0:
         z = np.zeros(0)
-        return PairAlignment(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros((0, 2)), z)
+        return PairAlignment(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros((0, 2)), z, np.zeros((0, 2)))
     A_img = np.asarray(gray_left, np.float32)
     B_img = np.asarray(gray_right, np.float32)
     gx = cv2.Sobel(B_img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
@@ -237,6 +241,10 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
         res = y - np.matmul(J, sol[..., None])[..., 0]
         rms = np.sqrt((w * res**2).sum(-1) / np.maximum(w.sum(-1), 1e-12))
         good &= ok & (g > 0)
+    cov = np.full((n, 4, 4), np.nan)
+    cov[good] = np.linalg.inv(JtJ[good]) * (rms[good] ** 2)[:, None, None] / min(step, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shift_std = np.sqrt(np.stack([cov[:, 1, 1], cov[:, 2, 2]], -1)) / np.abs(g)[:, None]
     ok = good & (np.abs(d0) <= max_shift) & (np.abs(d1) <= max_shift)
     # refined right segment: the shifted correspondents of the two ends, extended to the old extent
     delta = d0[:, None] * (1.0 - t)[None] + d1[:, None] * t[None]
@@ -246,4 +254,7 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     new = np.where(ok[:, None] & np.all(np.isfinite(new), -1, keepdims=True), new, lr)
     dist = np.einsum("mkc,mc->mk", SR, new[:, :2]) + new[:, 2:3]
     segs = SR - dist[..., None] * new[:, None, :2]
-    return PairAlignment(segs, new, ok, np.stack([d0, d1], -1), rms)
+    # shift uncertainty perpendicular to the right line (the part that moves the line)
+    across = np.abs(np.einsum("ntc,nc->nt", e, new[:, :2])).mean(-1)
+    return PairAlignment(segs, new, ok, np.stack([d0, d1], -1), rms,
+                         np.where(ok[:, None], shift_std * across[:, None], np.nan))

@@ -55,6 +55,12 @@ __all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "lbd_d
            "depth_std", "rig_and_lenses", "epipolar_coordinate", "side_consistency", "mutual_best",
            "merge_collinear"]
 
+#: Model-error floor (px) added in quadrature to the alignment's own offset uncertainty for
+#: ``depth_std_m``: radiometric and geometric differences between the views that the noise-only
+#: covariance misses. Chosen on the Motorcycle pair so that about 2/3 of its lines are within
+#: one predicted standard deviation of the true depth (``benchmarks/bench_stereo_match.py``).
+MIN_SIGMA_PX = 0.08
+
 #: Default minimum segment length as a fraction of the image diagonal (≈ 14 px at 741×500).
 MIN_LENGTH_FRACTION = 0.016
 
@@ -598,6 +604,13 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         segR = np.where(a.ok[:, None, None], a.segments, segR)
         lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
         common = _clip_to_epipolar(F, segL, segR)
+        # noise of an aligned pair: the alignment's own uncertainty (offset of the right line at
+        # its ends) and a floor in quadrature; the left line's own error moves the 3D line along
+        # the left rays, not in depth
+        sig_a = np.where(np.isfinite(a.shift_std), a.shift_std, -np.inf).max(-1)
+        use = a.ok & np.isfinite(sig_a)
+        sig_r = np.where(use, np.hypot(sig_a, MIN_SIGMA_PX), sig_r)
+        sig_l = np.where(use, MIN_SIGMA_PX, sig_l)
         counts["aligned"] = int(np.count_nonzero(a.ok))
         aligned, arms = a.ok, a.rms
     std, z = depth_std(rig, ll, lr, common, sig_l, sig_r)
