@@ -9,8 +9,12 @@ Hypothesise and verify (a RANSAC without sampling: every hypothesis is tried, in
    than ``pair_angle_tol_deg`` are dropped before any pose is computed.
 2. **Pose per hypothesis.** ``T_des_cur = (R, t)`` from the two line correspondences by
    :func:`stereovs.geometry.pose.estimate` (Umeyama + least squares, §3.1.1), batched over
-   all hypotheses. Poses beyond the motion gate (rotation ``max_rotation_deg``, translation
-   ``max_translation_m``: how far the current view may be from the taught one) are rejected.
+   all hypotheses. Poses beyond the motion gate — how far the current view may be from the
+   taught one: a rotation of at most ``max_rotation_deg`` and a displacement of the target's
+   centre (``centre``, desired frame, e.g. the mean of the taught end points) of at most
+   ``max_translation_m`` between the two views — are rejected. (The centre's displacement,
+   unlike ``|t|``, does not depend on where the rig origin is: turning the rig by 20° about
+   an object 1 m away moves the origin by 0.35 m but not the object in the view.)
 3. **Verification on the full Plücker residual.** Every observed line is moved into the
    desired frame (``v' = R v``, ``w' = R w + t × R v``, eq. 3.3–3.4), with the sign that aligns
    it with the taught line, and compared with every taught line by its direction angle *and*
@@ -44,8 +48,8 @@ class Association:
 
     ``target_to_obs (n,)``: index of the observed line of each taught line (−1: none);
     ``sign (n,)``: ±1, multiply the observed ``(v, w)`` by it to orient it like the taught line;
-    ``R, t``: ``T_des_cur`` from all assigned lines; ``valid``: at least two non-parallel
-    lines assigned; ``n_matched``; ``score`` (MSAC score of the best hypothesis, lower is
+    ``R, t``: ``T_des_cur`` from all assigned lines; ``valid``: at least ``min_matched``
+    non-parallel lines assigned; ``n_matched``; ``score`` (MSAC score of the best hypothesis, lower is
     better) and ``runner_up_score`` (best hypothesis with a different assignment, inf if none);
     ``angle_residual_deg``, ``distance_residual_m (n,)`` of the assigned lines (NaN if none);
     ``n_hypotheses`` posed (after the angle test), ``n_gated`` inside the motion gate.
@@ -98,12 +102,15 @@ def _costs(R, t, v_t, w_t, v_o, w_o, angle_tol, dist_tol):
 
 def associate_lines(v_t, w_t, v_o, w_o, *, max_rotation_deg: float = 40.0, max_translation_m: float = 0.3,
                     angle_tol_deg: float = 3.0, distance_tol_m: float = 0.03, pair_angle_tol_deg: float = 6.0,
-                    min_pair_sine: float = 0.2) -> Association:
+                    min_pair_sine: float = 0.2, centre=None, min_matched: int = 3) -> Association:
     """Associate taught lines ``(v_t, w_t) (n, 3)`` (desired rig frame) with observed lines
     ``(v_o, w_o) (m, 3)`` (current rig frame, any orientation); see the module doc.
 
-    Never raises on degenerate input: with fewer than two usable lines on either side the
-    result has ``valid = False`` and no match.
+    ``min_matched``: the association is valid when at least that many taught lines (or all of
+    them, if fewer, and never fewer than two) are assigned: two lines alone cannot tell the
+    edges of a symmetric object apart (any two edges of an equilateral triangle map exactly
+    onto any other two). Never raises on degenerate input: with too few usable lines the
+    result has ``valid = False``.
     """
     v_t, w_t = np.asarray(v_t, float).reshape(-1, 3), np.asarray(w_t, float).reshape(-1, 3)
     v_o, w_o = np.asarray(v_o, float).reshape(-1, 3), np.asarray(w_o, float).reshape(-1, 3)
@@ -131,7 +138,9 @@ def associate_lines(v_t, w_t, v_o, w_o, *, max_rotation_deg: float = 40.0, max_t
     w_cur = np.stack([sk * w_o[K[q]], sl * w_o[L[q]]], 1)
     est = pose.estimate(v_ref, w_ref, v_cur, w_cur, sign_rule=False, residuals=False)
     theta = np.degrees(norm(so3.log(est.R)))
-    gate = est.valid & (theta <= max_rotation_deg) & (norm(est.t) <= max_translation_m)
+    c = np.zeros(3) if centre is None else np.asarray(centre, float)
+    shift = norm(np.einsum("hji,hj->hi", est.R, c - est.t) - c)  # |Rᵀ (c − t) − c|: the centre seen from the current view
+    gate = est.valid & (theta <= max_rotation_deg) & (shift <= max_translation_m)
     n_hyp = len(p)
     if not np.any(gate):
         return Association(**{**none.__dict__, "n_hypotheses": n_hyp})
@@ -154,7 +163,7 @@ def associate_lines(v_t, w_t, v_o, w_o, *, max_rotation_deg: float = 40.0, max_t
             break
         Rb, tb = e.R, e.t
     t2o, sign, ang, dist, ok = _assign(Rb, tb, v_t, w_t, v_o, w_o, angle_tol_deg, distance_tol_m)
-    valid = ok.sum() >= 2 and norm(cross(*_two_spread(v_t[ok]))) >= min_pair_sine
+    valid = ok.sum() >= max(2, min(int(min_matched), n)) and norm(cross(*_two_spread(v_t[ok]))) >= min_pair_sine
     out_idx = np.where(ok, obs_idx[np.where(ok, t2o, 0)], -1)
     return Association(out_idx, np.where(ok, sign, 1.0), Rb, tb, bool(valid), int(ok.sum()), float(score[best]), runner,
                        np.where(ok, ang, np.nan), np.where(ok, dist, np.nan), n_hyp, int(gate.sum()))

@@ -27,7 +27,11 @@ the law's target lines, signs aligned with the target (``v·v* > 0``, ``(a, b)·
 ``valid`` and ``conditioning``, and the line fits when the law reads them. Laws that take a
 fixed number of lines (``one-line-*``: 1, ``pbvs-two-lines``: 2) get the best-conditioned
 (and, for two, most perpendicular) taught lines; articulated laws are refused (a taught
-target is rigid). The unit of time of the screw is the second.
+target is rigid). The laws run in the frame midway between the optical centres with the rig
+frame's axes — the thesis's rig frame, whose origin the stereo-space laws need away from
+both centres — and their screw is moved to the rig frame (``V = V_mid + c × Ω``, ``c`` the
+midpoint in the rig frame: the left camera's for a loaded calibration). The unit of time of
+the screw is the second.
 
 Latency (``FrameResult.latency_ms``): the processing of one decoded stereo frame (grey
 conversion, tracking, reconstruction, pose, law), not the decoding.
@@ -36,7 +40,7 @@ conversion, tracking, reconstruction, pose, law), not the decoding.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -73,7 +77,7 @@ class StreamSettings:
     start-up/recovery detection; ``search_radius_px``, ``blur_sigma_px``: the tracker;
     ``min_conditioning``: lines closer to the baseline direction are invalid;
     ``max_rotation_deg``, ``max_translation_m``: how far from the taught view the association
-    looks; ``angle_tol_deg``, ``distance_tol_m``: its per-line Plücker residual tolerances (also
+    looks (rotation, displacement of the target's centre); ``angle_tol_deg``, ``distance_tol_m``: its per-line Plücker residual tolerances (also
     the tracking verification); ``max_detected_lines``: longest detected lines associated;
     ``prediction``: ``"constant_velocity"`` or ``"none"`` (the last segments);
     ``refine_pose``: refine ``T_des_cur`` on the image residuals (Gauss–Newton,
@@ -202,7 +206,15 @@ class StreamTracker:
         self.settings, self.rig, self.calibration, self.target = s, rig, calibration, target
         self.law_lines = choose_law_lines(target, law_cls.max_lines)
         gains = Gains() if s.gain is None else Gains(translation=float(s.gain), rotation=float(s.gain))
-        self.law = law_cls(target.control_target(self.law_lines), rig, gains, dict(s.law_options))
+        # the laws run in the frame midway between the optical centres (the thesis's rig frame;
+        # the stereo-space laws need the origin away from both centres), axes of the rig frame
+        self._c_mid = 0.5 * (rig.left.center + rig.right.center)
+        c = self._c_mid
+        self.law_rig = rig.replace(left=rig.left.replace(t=rig.left.t + rig.left.R @ c),
+                                   right=rig.right.replace(t=rig.right.t + rig.right.R @ c))
+        ct = target.control_target(self.law_lines)
+        ct = type(ct)(v=ct.v, w=ct.w - cross(c, ct.v), l_left=ct.l_left, l_right=ct.l_right)
+        self.law = law_cls(ct, self.law_rig, gains, dict(s.law_options))
         self.law_state = self.law.initial_state(1)
         self.need_lines = max(2, law_cls.min_lines)
         cfg = TrackConfig(search_radius=s.search_radius_px, blur_sigma=s.blur_sigma_px)
@@ -255,7 +267,6 @@ class StreamTracker:
                 return FrameResult(idx, ts, "lost", reason="; ".join(x for x in (why, detail) if x), association=assoc)
             status = "recovered" if self.ever_tracked else "tracking"
             self.tracking = self.ever_tracked = True
-            self._hist.clear()
         valid, v, w, T, dropped = good
         self._remember(ts, T)
         out = self._law(res, valid, v, w)
@@ -283,7 +294,8 @@ class StreamTracker:
             return None, None, f"{int(ok.sum())} stereo line(s) detected"
         a = associate_lines(self.target.v, self.target.w, found.v[ok], found.w[ok],
                             max_rotation_deg=s.max_rotation_deg, max_translation_m=s.max_translation_m,
-                            angle_tol_deg=s.angle_tol_deg, distance_tol_m=s.distance_tol_m)
+                            angle_tol_deg=s.angle_tol_deg, distance_tol_m=s.distance_tol_m,
+                            centre=self.target.endpoints.reshape(-1, 3).mean(0))
         self.association = a
         if not a.valid:
             return None, a, (f"association: {a.n_matched} taught line(s) matched among {int(ok.sum())} detected "
@@ -402,11 +414,15 @@ class StreamTracker:
         if self.law.needs_fits:
             fl, fr = (ImageLineFit(**{key: val[None] for key, val in tracked_fits(q.select(k)).items()})
                       for q in (res.quality_left, res.quality_right))
-        obs = Observation(v=(v[k] + nan)[None], w=(w[k] + nan)[None], valid=ok[None],
+        c = self._c_mid
+        obs = Observation(v=(v[k] + nan)[None], w=(w[k] - cross(c, v[k]) + nan)[None], valid=ok[None],
                           conditioning=np.where(ok, res.conditioning[k], 0.0)[None],
                           l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr)
         out, self.law_state = self.law.step(obs, self.law_state)
-        return out
+        # the screw of the midpoint frame in the rig frame: V = V_mid + c × Ω (same Ω)
+        tw = out.twist.copy()
+        tw[:, :3] += cross(c, tw[:, 3:])
+        return replace(out, twist=tw)
 
 
 def pose_columns(T) -> tuple[float, ...]:
