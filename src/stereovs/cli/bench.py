@@ -31,6 +31,9 @@ WELL_KNOWN = {
     "vision_track_update_ms_median": "vision",
     "vision_track_update_ms_p99": "vision",
     "vision_detect_ms_median": "vision",
+    "stereo_match_motorcycle_lines": "stereo_match",
+    "stereo_match_motorcycle_median_rel_depth_error": "stereo_match",
+    "stereo_match_ms_ratio_to_lbd_mutual_best": "stereo_match",
 }
 #: keyword arguments of ``run()`` for ``--quick`` (only those the function accepts are passed)
 QUICK = {
@@ -38,6 +41,7 @@ QUICK = {
     "robot": {"n_steps": 100, "batch": 50},
     "vision": {"seeds": 1, "updates": 20},
     "campaign": {"quick": True},
+    "stereo_match": {"repeats": 1},
 }
 ORDER = ("geometry", "robot", "vision", "campaign")
 
