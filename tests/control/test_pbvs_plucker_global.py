@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from stereovs.control import registry
 from stereovs.control.base import Gains, Observation
-from stereovs.control.pbvs_plucker_global import PBVSPluckerGlobal, global_tasks
+from stereovs.control.pbvs_plucker_global import PBVSPluckerGlobal, global_tasks, widest_pair
 from stereovs.errors import ConfigError
 from stereovs.geometry import plucker as lines
 from stereovs.geometry import se3, so3
@@ -101,11 +101,12 @@ def test_tasks_are_the_displacement_so_the_goal_is_the_only_equilibrium(rot, tr,
     np.testing.assert_allclose(Rh[0], R, atol=1e-9)
     np.testing.assert_allclose(tu[0], so3.log(R), atol=1e-9)
     np.testing.assert_allclose(x[0], R.T @ t, atol=1e-9)
-    # conditioning weights do not move the equilibrium
+    # conditioning weights and the virtual direction of the widest pair do not move the equilibrium
     c = rng.uniform(0.1, 1.0, (1, n))
-    _, tu2, _, x2, _, _ = global_tasks(v_c[None], w_c[None], v_d, w_d, c)
-    np.testing.assert_allclose(tu2[0], so3.log(R), atol=1e-9)
-    np.testing.assert_allclose(x2[0], R.T @ t, atol=1e-9)
+    for pair in (None, widest_pair(v_d)):
+        _, tu2, _, x2, _, _ = global_tasks(v_c[None], w_c[None], v_d, w_d, c, pair)
+        np.testing.assert_allclose(tu2[0], so3.log(R), atol=1e-9)
+        np.testing.assert_allclose(x2[0], R.T @ t, atol=1e-9)
 
 
 def test_reaches_the_goal_where_the_thesis_law_converges_elsewhere():

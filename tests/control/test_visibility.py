@@ -103,7 +103,7 @@ def test_the_layer_keeps_the_barrier_and_leaves_safe_screws_alone():
     # a strong pan (rotation about y) would push the points out of the images in one step
     pan = np.array([[0.0, 0.0, 0.0, 0.0, 0.3, 0.0]])
     out, infeasible = layer.apply(pan, obs, vis)
-    A, b, _ = layer.constraints(obs, vis)
+    A, b = layer.constraints(obs, vis)
     assert not infeasible[0]
     assert np.all(A[0] @ out[0] <= b[0] + 1e-9)
     assert np.any(A[0] @ pan[0] > b[0])

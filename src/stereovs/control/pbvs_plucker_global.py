@@ -65,9 +65,28 @@ def rotated_back(R, w_des) -> np.ndarray:
             + w_des[None, :, 2, None] * R[:, None, 2, :])
 
 
-def global_tasks(v, w, v_des, w_des, c):
+def widest_pair(v_des) -> tuple[int, int]:
+    """The two desired directions ``(i, j)`` with the largest ``|v*_i × v*_j|`` (for :func:`global_tasks`)."""
+    v_des = np.asarray(v_des, float)
+    n = v_des.shape[0]
+    best, pair = -1.0, (0, min(1, n - 1))
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = float(np.linalg.norm(np.cross(v_des[i], v_des[j])))
+            if s > best:
+                best, pair = s, (i, j)
+    return pair
+
+
+def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     """The law's tasks from current lines ``v, w (B, n, 3)``, desired ``v_des, w_des (n, 3)`` and
     weights ``c (B, n)``.
+
+    ``pair = (i, j)``: the Procrustes sums also get the direction ``v_i × v_j`` (normalised)
+    matched with ``v*_i × v*_j``, weight ``c_i c_j``. It is the image of the same rotation
+    (``R (a × b) = Ra × Rb``), so with consistent lines the solution is unchanged, but the sums
+    are then of full rank for coplanar directions (a planar object), where the rotation is found
+    by Newton's method instead of an SVD (:func:`~stereovs.geometry.pose.umeyama_rotation`).
 
     Returns ``(R̂ (B,3,3), θu (B,3), e_w (B,n,3), x (B,3), A (B,3,3), singular (B,))`` with
     ``x = H⁺ e_w`` (so that ``V = −λ x``) and ``A = HᵀH = Σ c (I − v vᵀ)``.
@@ -80,7 +99,19 @@ def global_tasks(v, w, v_des, w_des, c):
     # C = Σ c v* vᵀ, M = Σ c v vᵀ (sums over lines: einsum keeps each run's bits independent of the batch)
     C = np.einsum("ni,bnj->bij", v_des, cvv)
     M = np.einsum("bni,bnj->bij", cvv, v)
-    R = umeyama_rotation(C, M)
+    Cr, Mr = C, M
+    if pair is not None:
+        i, j = pair
+        a = cross(v[:, i], v[:, j])
+        na = norm(a)
+        keep = na > 1e-9
+        a_hat = a / np.where(keep, na, 1.0)[:, None]
+        ad = np.cross(v_des[i], v_des[j])
+        ad = ad / max(float(np.linalg.norm(ad)), 1e-300)
+        cw = np.where(keep, c[:, i] * c[:, j], 0.0)[:, None, None]  # weight c_i c_j on the unit direction
+        Cr = C + cw * (ad[None, :, None] * a_hat[:, None, :])
+        Mr = M + cw * (a_hat[:, :, None] * a_hat[:, None, :])
+    R = umeyama_rotation(Cr, Mr)
     tr = M[:, 0, 0] + M[:, 1, 1] + M[:, 2, 2]
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
@@ -109,9 +140,12 @@ class PBVSPluckerGlobal(ControlLaw):
         ),
     }
 
+    def setup(self) -> None:
+        self.pair = widest_pair(self.target.v)
+
     def step(self, obs: Observation, state):
         c = line_weights(obs, self.opts["weights"])
-        _, theta_u, _, x, _, singular = global_tasks(obs.v, obs.w, self.target.v, self.target.w, c)
+        _, theta_u, _, x, _, singular = global_tasks(obs.v, obs.w, self.target.v, self.target.w, c, self.pair)
         V = -self.gains.translation * x
         W = -self.gains.rotation * theta_u
         task = np.concatenate([x, theta_u], axis=-1)

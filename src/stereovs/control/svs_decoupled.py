@@ -60,8 +60,8 @@ class SVSDecoupled(ControlLaw):
         **ROBUST_OPTIONS,
         "truncate_below": OptionSpec(
             float, 1e-3,
-            "translation: drop the singular values of H below this × σ_max (minimum-norm step) instead of "
-            "stopping the run as singular (0: the thesis, singular at rank_tolerance)",
+            "translation: drop the singular values of H below this × σ_max (at most a tenth of σ_min/σ_max of H "
+            "at the goal; a minimum-norm step) instead of stopping the run as singular (0: the thesis, singular at rank_tolerance)",
         ),
     }
 
@@ -74,6 +74,9 @@ class SVSDecoupled(ControlLaw):
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, s_v_des = desired_state(self, self.geom)
         self.s_des = svs.half_squared_distance(s_v_des, self.geom)
+        # never truncate what the goal itself needs: at most a tenth of σ_min/σ_max of H at the goal
+        goal_ratio = float(svs.rank_ratio(svs.distance_interaction(self.s_omega_des, s_v_des, self.geom)[None])[0])
+        self.cut = min(self.opts["truncate_below"], 0.1 * goal_ratio)
 
     def step(self, obs: Observation, state):
         g = self.geom
@@ -86,7 +89,7 @@ class SVSDecoupled(ControlLaw):
         # a line masked near the singular configuration leaves H rank-deficient for a while: the
         # translation then moves only in the directions the other lines observe (minimum norm)
         masked = np.any(masked_lines, axis=1)
-        cut = self.opts["truncate_below"]
+        cut = self.cut
         truncating = masked | (cut > 0)
         # fewer than three lines (not masked) cannot fix the translation: singular as in the thesis
         few = (np.sum(ok, axis=1) < 3) & ~masked

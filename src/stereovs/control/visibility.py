@@ -44,7 +44,7 @@ import numpy as np
 
 from stereovs.errors import ConfigError
 from stereovs.geometry.stereo import StereoRig
-from stereovs.geometry.vec import cross, dot, norm
+from stereovs.geometry.vec import cross, dot, norm, rows_times
 
 #: keys of the scenario's ``[visibility]`` table
 KEYS = (
@@ -181,8 +181,58 @@ def hildreth(y0, A, b, sweeps: int):
     return y
 
 
+class _CameraTerms:
+    """What the image constraints of one camera need, for points ``X (B, q, 3)``: pixels
+    ``p0, p1 (B, q)``, depth ``Z``, the rows ``a_i = (K_i − p_i e₃ᵀ) R`` (``(B, q, 3)``), the
+    slack of the nearer border per axis ``s (B, q, 2)`` and its sign ``sg`` (``ṡ = sg ṗ``)."""
+
+    def __init__(self, X, cam, margin: float):
+        KR = cam.K @ cam.R
+        h = rows_times(X, KR.T) + cam.K @ cam.t
+        Z = h[..., 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p0, p1 = h[..., 0] / Z, h[..., 1] / Z
+        R2 = cam.R[2]
+        self.Z, self.p = Z, (p0, p1)
+        self.a = (KR[0] - p0[..., None] * R2, KR[1] - p1[..., None] * R2)
+        s = np.empty(Z.shape + (2,))
+        sg = np.empty(Z.shape + (2,))
+        for i, (pi, hi) in enumerate(((p0, cam.width - 1.0 - margin), (p1, cam.height - 1.0 - margin))):
+            lo_s, hi_s = pi - margin, hi - pi
+            use_lo = lo_s <= hi_s
+            s[..., i] = np.where(use_lo, lo_s, hi_s)
+            sg[..., i] = np.where(use_lo, 1.0, -1.0)
+        self.s, self.sg = s, sg
+
+    def sub(self, idx) -> "_CameraTerms":
+        """The terms of the runs ``idx``."""
+        out = object.__new__(_CameraTerms)
+        out.Z, out.p = self.Z[idx], (self.p[0][idx], self.p[1][idx])
+        out.a = (self.a[0][idx], self.a[1][idx])
+        out.s, out.sg = self.s[idx], self.sg[idx]
+        return out
+
+    def rates(self, Xdot):
+        """``ṗ (B, q, 2)`` for the point velocities ``Xdot (B, q, 3)`` (rig frame)."""
+        out = np.empty(self.Z.shape + (2,))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[..., 0] = dot(self.a[0], Xdot) / self.Z
+            out[..., 1] = dot(self.a[1], Xdot) / self.Z
+        return out
+
+
+def _point_velocities(X, tau):
+    """``Ẋ = −V + X × Ω`` ``(B, q, 3)`` of static points ``X (B, q, 3)`` for rig screws ``tau (B, 6)``."""
+    return cross(X, tau[:, None, 3:]) - tau[:, None, :3]
+
+
 class VisibilityLayer:
-    """The layer for one batch: ``apply(twist, obs, vis)`` returns the corrected screw and ``infeasible``."""
+    """The layer for one batch: ``apply(twist, obs, vis)`` returns the corrected screw and ``infeasible``.
+
+    Constraint rows are indexed ``(camera, point, axis)`` (image borders) then lines
+    (conditioning). Only the runs whose screw would break a constraint build rows and solve
+    the QP; every run's result depends on its own data only.
+    """
 
     def __init__(self, spec: VisibilitySpec, rig: StereoRig, dt: float):
         self.spec = spec
@@ -191,65 +241,105 @@ class VisibilityLayer:
         rho = spec.rotation_scale_m
         self.scale = np.array([1.0, 1.0, 1.0, rho, rho, rho])  # y = W^½ τ
 
+    def _terms(self, obs, vis):
+        X = endpoints_on_lines(np.asarray(vis.px_left, float), obs.v, obs.w, self.rig)
+        X = X.reshape(X.shape[0], -1, 3)
+        cams = [_CameraTerms(X, cam, self.spec.margin_px) for cam in self.rig.cameras]
+        cond = None
+        if self.spec.min_conditioning > 0:
+            c = line_conditioning(obs.v, obs.w, self.rig)
+            cond = (c - self.spec.min_conditioning, conditioning_rates(obs.v, obs.w, self.rig))
+        return X, cams, cond
+
+    def _slack_and_rate(self, X, cams, cond, tau):
+        """Barrier slack ``γ h (B, m)`` and the rate ``−dt ḣ (B, m)`` of every row under ``tau``."""
+        Xd = _point_velocities(X, tau)
+        b = [self.spec.barrier_gain * c.s.reshape(X.shape[0], -1) for c in cams]
+        r = [-self.dt * (c.sg * c.rates(Xd)).reshape(X.shape[0], -1) for c in cams]
+        if cond is not None:
+            b.append(self.spec.barrier_gain * cond[0])
+            r.append(-self.dt * np.einsum("bnj,bj->bn", cond[1], tau))
+        b, r = np.concatenate(b, axis=1), np.concatenate(r, axis=1)
+        ok = np.isfinite(b) & np.isfinite(r)  # lines not reconstructed, points behind: no rows
+        return np.where(ok, b, np.inf), np.where(ok, r, 0.0)
+
+    def _rows(self, X, cams, cond, rows):
+        """Screw rows ``A (b, k, 6)`` (``A τ = −dt ḣ``) of the selected rows ``rows (b, k)``."""
+        q = X.shape[1]
+        per_cam = 2 * q
+        k = rows.shape[1]
+        A = np.zeros(rows.shape + (6,))
+        for ci, c in enumerate(cams):
+            local = rows - ci * per_cam
+            m = (local >= 0) & (local < per_cam)
+            pt, ax = np.clip(local, 0, per_cam - 1) // 2, np.clip(local, 0, per_cam - 1) % 2
+            Xp = np.take_along_axis(X, pt[..., None], axis=1)
+            Z = np.take_along_axis(c.Z, pt, axis=1)
+            sg = np.take_along_axis(c.sg.reshape(X.shape[0], -1), np.clip(local, 0, per_cam - 1), axis=1)
+            a = np.where((ax == 0)[..., None], np.take_along_axis(c.a[0], pt[..., None], axis=1),
+                         np.take_along_axis(c.a[1], pt[..., None], axis=1))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                f = (-self.dt * sg / Z)[..., None]
+                blk = np.concatenate([-a * f, cross(a, Xp) * f], axis=-1)
+            A = np.where(m[..., None], blk, A)
+        if cond is not None:
+            local = rows - 2 * per_cam
+            m = local >= 0
+            g = np.take_along_axis(cond[1], np.clip(local, 0, cond[1].shape[1] - 1)[..., None], axis=1)
+            A = np.where(m[..., None], -self.dt * g, A)
+        return np.where(np.isfinite(A), A, 0.0)[:, :k]
+
     def constraints(self, obs, vis):
-        """``(A (B, m, 6), b (B, m), J_pts (B, q, 2, 6))``: all rows ``A τ ≤ b`` and the pixel rows."""
-        sp, rig, dt = self.spec, self.rig, self.dt
-        B = obs.v.shape[0]
-        X = endpoints_on_lines(np.asarray(vis.px_left, float), obs.v, obs.w, rig)
-        A_parts, b_parts, J_parts = [], [], []
-        for cam, (p, J) in zip(rig.cameras, pixel_rates(X, rig)):
-            s, G = image_constraints(p, J, cam.width, cam.height, sp.margin_px)
-            A_parts.append(-dt * G.reshape(B, -1, 6))
-            b_parts.append(sp.barrier_gain * s.reshape(B, -1))
-            J_parts.append(J.reshape(B, -1, 2, 6))
-        if sp.min_conditioning > 0:
-            c = line_conditioning(obs.v, obs.w, rig)
-            A_parts.append(-dt * conditioning_rates(obs.v, obs.w, rig))
-            b_parts.append(sp.barrier_gain * (c - sp.min_conditioning))
-        A = np.concatenate(A_parts, axis=1)
-        b = np.concatenate(b_parts, axis=1)
-        bad = ~(np.all(np.isfinite(A), axis=-1) & np.isfinite(b))  # lines not reconstructed: no rows
-        return np.where(bad[..., None], 0.0, A), np.where(bad, np.inf, b), np.concatenate(J_parts, axis=1)
+        """All rows ``A τ ≤ b``: ``(A (B, m, 6), b (B, m))`` (for tests and diagnostics)."""
+        X, cams, cond = self._terms(obs, vis)
+        b, _ = self._slack_and_rate(X, cams, cond, np.zeros((X.shape[0], 6)))
+        rows = np.broadcast_to(np.arange(b.shape[1]), b.shape)
+        return self._rows(X, cams, cond, rows), b
+
+    def _step_factor(self, X, cams, tau) -> np.ndarray:
+        """Scale ``≤ 1`` so that no end point is predicted to move more than ``max_step_px``."""
+        Xd = _point_velocities(X, tau)
+        d = np.zeros(X.shape[0])
+        for c in cams:
+            m = c.rates(Xd) * self.dt
+            dd = np.sqrt(m[..., 0] ** 2 + m[..., 1] ** 2)
+            d = np.maximum(d, np.max(np.where(np.isfinite(dd), dd, 0.0), axis=1))
+        lim = self.spec.max_step_px
+        return np.where(d > lim, lim / np.maximum(d, 1e-300), 1.0)
 
     def apply(self, twist, obs, vis):
-        sp, dt = self.spec, self.dt
-        twist = np.asarray(twist, float)
-        A, b, J = self.constraints(obs, vis)
-        tau = twist.copy()
+        sp = self.spec
+        tau = np.array(twist, dtype=float)
+        X, cams, cond = self._terms(obs, vis)
         if sp.max_step_px > 0:  # trust region of the law's own step
-            tau *= self._step_factor(J, tau)[:, None]
-        slack = b - np.einsum("bmj,bj->bm", A, tau)
-        need = np.any(slack < 0, axis=1)
+            tau *= self._step_factor(X, cams, tau)[:, None]
+        b, rate = self._slack_and_rate(X, cams, cond, tau)
+        need = np.any(rate > b, axis=1)
         infeasible = np.zeros(tau.shape[0], bool)
         if need.any():
             idx = np.flatnonzero(need)
-            An, bn, sn = A[idx], b[idx], slack[idx]
-            k = min(sp.candidates, An.shape[1])
-            sel = np.argsort(sn, axis=1, kind="stable")[:, :k]
-            Ak = np.take_along_axis(An, sel[..., None], axis=1) / self.scale
+            Xn, tn = X[idx], tau[idx]
+            cn = [c.sub(idx) for c in cams]
+            condn = None if cond is None else (cond[0][idx], cond[1][idx])
+            bn, rn = b[idx], rate[idx]
+            k = min(sp.candidates, bn.shape[1])
+            sel = np.argsort(bn - rn, axis=1, kind="stable")[:, :k]
+            Ak = self._rows(Xn, cn, condn, sel) / self.scale
             bk = np.take_along_axis(bn, sel, axis=1)
-            y = hildreth(tau[idx] * self.scale, Ak, bk, sp.sweeps)
-            t_new = y / self.scale
-            # guard: keep every constraint with h ≥ 0 (those not among the candidates too)
-            rate = np.einsum("bmj,bj->bm", An, t_new)
+            bk = np.where(np.isfinite(bk), bk, 1e300)
+            t_new = hildreth(tn * self.scale, Ak, bk, sp.sweeps) / self.scale
+            # guard: keep every row with h ≥ 0 (those not among the candidates too)
+            _, r_new = self._slack_and_rate(Xn, cn, condn, t_new)
             with np.errstate(invalid="ignore", divide="ignore"):
-                lim = np.where((rate > bn) & (bn >= 0), bn / rate, 1.0)
-            t_new *= np.clip(np.min(lim, axis=1), 0.0, 1.0)[:, None]
-            viol = np.einsum("bmj,bj->bm", An, t_new) - bn
-            tol = 1e-6 * (np.abs(bn) + 1.0)
-            infeasible[idx] = np.any(np.where(np.isfinite(bn), viol > tol, False), axis=1)
+                lim = np.where((r_new > bn) & (bn >= 0), bn / r_new, 1.0)
+            f = np.clip(np.min(lim, axis=1), 0.0, 1.0)
+            t_new *= f[:, None]
+            viol = r_new * f[:, None] - bn
+            infeasible[idx] = np.any(viol > 1e-6 * (np.abs(bn) + 1.0), axis=1)
             tau[idx] = t_new
         if sp.max_step_px > 0:
-            tau *= self._step_factor(J, tau)[:, None]
+            tau *= self._step_factor(X, cams, tau)[:, None]
         return tau, infeasible
-
-    def _step_factor(self, J, tau) -> np.ndarray:
-        """Scale ``≤ 1`` so that no end point is predicted to move more than ``max_step_px``."""
-        m = np.einsum("bqij,bj->bqi", J, tau) * self.dt
-        d = np.sqrt(m[..., 0] ** 2 + m[..., 1] ** 2)
-        d = np.max(np.where(np.isfinite(d), d, 0.0), axis=1)
-        lim = self.spec.max_step_px
-        return np.where(d > lim, lim / np.maximum(d, 1e-300), 1.0)
 
 
 def make_layer(spec: VisibilitySpec | None, rig: StereoRig, dt: float) -> VisibilityLayer | None:
