@@ -1,0 +1,248 @@
+"""Geometric and photometric checks of stereo line pairs (batched), for :mod:`stereovs.vision.stereo_match`.
+
+* :func:`epipolar_coordinate`: the epipolar-plane angle of pixels (equal for corresponding
+  points of the two images, any rig);
+* :func:`clip_to_epipolar`: the part of each left segment inside its right segment's band;
+* :func:`depth_std`: first-order depth standard deviation of reconstructed lines;
+* :func:`side_consistency`: photometric agreement of the two sides of a matched line;
+* :func:`mutual_best`, :func:`second_best`: left–right check and ratio test on pair costs;
+* :func:`merge_collinear`: the pieces of one edge joined into one segment.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from stereovs.geometry.stereo import StereoRig
+from stereovs.vision import associate, fit
+
+__all__ = ["epipolar_coordinate", "clip_to_epipolar", "depth_std", "side_consistency", "mutual_best", "second_best",
+           "merge_collinear"]
+
+
+def clip_to_epipolar(F, seg_left, seg_right) -> np.ndarray:
+    """The part of each left segment inside the epipolar band of its right segment, ``(n, 2, 2)``."""
+    SL = np.asarray(seg_left, float)
+    SR = np.asarray(seg_right, float)
+    h = np.concatenate([SR, np.ones(SR.shape[:-1] + (1,))], -1)
+    ep = h @ F.T  # epipolar lines in the left image of the right end points: F x_r
+    p0 = SL[..., 0, :]
+    d = SL[..., 1, :] - p0
+    num = np.einsum("...kc,...c->...k", ep[..., :2], p0) + ep[..., 2]
+    den = np.einsum("...kc,...c->...k", ep[..., :2], d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -num / den
+    lo = np.clip(np.nanmin(t, -1), 0.0, 1.0)
+    hi = np.clip(np.nanmax(t, -1), 0.0, 1.0)
+    bad = ~np.isfinite(t).all(-1)
+    lo = np.where(bad, 0.0, lo)
+    hi = np.where(bad, 1.0, hi)
+    return np.stack([p0 + lo[..., None] * d, p0 + hi[..., None] * d], axis=-2)
+
+
+def depth_std(rig: StereoRig, l_left, l_right, seg_left, sigma_left, sigma_right) -> tuple[np.ndarray, np.ndarray]:
+    """``(depth_std_m, depth_m)`` ``(n,)``: first-order depth standard deviation of each 3D line.
+
+    Each image line's offset is moved by its σ (px) and the line reconstructed again; the
+    depth change of the two 3D end points (left end rays ∩ 3D line) is the sensitivity. The
+    two images' contributions add in quadrature; the larger of the two end points is
+    returned, with the mean end-point depth (left camera).
+    """
+    ll = np.asarray(l_left, float)
+    lr = np.asarray(l_right, float)
+    A = associate.ray_matrix(rig.left)
+    C = rig.left.center
+
+    def ends_depth(a, b):
+        rec = rig.reconstruct(a, b, 0.0)
+        X = associate._endpoints_3d(A, C, rec.v, rec.w, seg_left)
+        return rig.left.to_camera(X)[..., 2]
+
+    z0 = ends_depth(ll, lr)
+    dz = np.zeros_like(z0)
+    for k, s in ((0, sigma_left), (1, sigma_right)):
+        s = np.broadcast_to(np.asarray(s, float), ll.shape[:1])
+        e = np.zeros_like(ll)
+        e[:, 2] = 1e-3
+        z1 = ends_depth(ll + e, lr) if k == 0 else ends_depth(ll, lr + e)
+        dz = dz + ((z1 - z0) / 1e-3 * s[:, None]) ** 2
+    std = np.sqrt(dz).max(-1)
+    return np.where(np.isfinite(std), std, np.inf), z0.mean(-1)
+
+
+
+def epipolar_coordinate(rig: StereoRig, cam, px) -> np.ndarray:
+    """Epipolar-plane angle ``φ (...)`` (radians) of pixels ``px (..., 2)`` of camera ``cam`` of ``rig``.
+
+    Every epipolar plane contains the baseline; ``φ`` is the angle of the plane around it
+    (0 for the plane through the left optical axis). Corresponding points of the two images
+    have equal ``φ`` whatever the rig (rectified or not), so the epipolar overlap of two
+    segments is the overlap of their ``φ`` intervals.
+    """
+    b = rig.right.center - rig.left.center
+    b = b / np.linalg.norm(b)
+    z = rig.left.R.T @ np.array([0.0, 0.0, 1.0])
+    u1 = z - (z @ b) * b
+    u1 /= np.linalg.norm(u1)
+    u2 = np.cross(b, u1)
+    A = associate.ray_matrix(cam)
+    d = np.asarray(px, float) @ A[:2] + A[2]
+    return np.arctan2(d @ u2, d @ u1)
+
+
+def second_best(i, cost, n) -> np.ndarray:
+    """For each pair ``k``, the smallest ``cost`` among the *other* pairs sharing its ``i[k]`` (inf if none)."""
+    best = np.full(n, np.inf)
+    np.minimum.at(best, i, cost)
+    is_best = cost <= best[i]
+    # second smallest per group: the minimum after masking one best per group
+    order = np.lexsort((cost, i))
+    first = np.ones(len(i), bool)
+    first[1:] = i[order][1:] != i[order][:-1]
+    second = np.full(n, np.inf)
+    np.minimum.at(second, i[order][~first], cost[order][~first])
+    return np.where(is_best, second[i], best[i])
+
+
+def _bilinear(img, pts) -> np.ndarray:
+    """``img`` sampled at ``pts (..., 2)`` (bilinear, border replicated) as float32."""
+    P = np.asarray(pts, np.float32)
+    n = int(np.prod(P.shape[:-1]))
+    cols = 1024
+    flat = np.zeros((-(-n // cols) * cols, 2), np.float32)  # remap maps must stay below 32767 rows
+    flat[:n] = P.reshape(-1, 2)
+    flat = flat.reshape(-1, cols, 2)
+    out = cv2.remap(img, np.ascontiguousarray(flat[..., 0]), np.ascontiguousarray(flat[..., 1]), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1)[:n].astype(np.float32).reshape(P.shape[:-1])
+
+
+def side_consistency(F, gl, gr, seg_left, l_left, l_right, offsets=(1.5, 2.5, 3.5), n_samples: int = 16):
+    """Photometric disagreement ``(n, 2)`` of the two sides of each matched line (−, + side).
+
+    Points along the left segment are mapped to the right line through their epipolar
+    lines; both images are sampled at ``offsets`` px on each side along the line normals.
+    The disagreement of a side is the median absolute grey-level difference over its
+    samples, over the edge contrast (median |+side − −side| in the left image). A side that
+    disagrees is an occlusion (the two cameras see different backgrounds) or a view-dependent
+    edge (specularity, silhouette of a curved surface): the line's depth is not that of a
+    3D edge.
+    """
+    n = len(seg_left)
+    if n == 0:
+        return np.zeros((0, 2))
+    t = (np.arange(n_samples) + 0.5) / n_samples
+    P = seg_left[:, :1] + t[None, :, None] * (seg_left[:, 1:] - seg_left[:, :1])  # (n, T, 2)
+    h = np.concatenate([P, np.ones(P.shape[:-1] + (1,))], -1)
+    ep = h @ F  # epipolar lines in the right image
+    X = np.cross(ep, np.asarray(l_right, float)[:, None, :])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Q = X[..., :2] / X[..., 2:3]
+    o = np.concatenate([-np.asarray(offsets), np.asarray(offsets)])
+    nl = np.asarray(l_left, float)[:, None, None, :2]
+    nr = np.asarray(l_right, float)[:, None, None, :2]
+    A = _bilinear(gl, P[:, :, None] + o[None, None, :, None] * nl)  # (n, T, 2K)
+    B = _bilinear(gr, np.nan_to_num(Q, nan=-1e4)[:, :, None] + o[None, None, :, None] * nr)
+    k = len(offsets)
+    diff = np.abs(A - B)
+    contrast = np.abs(np.median(A[..., k:], axis=(1, 2)) - np.median(A[..., :k], axis=(1, 2)))
+    dis = np.stack([np.median(diff[..., :k], axis=(1, 2)), np.median(diff[..., k:], axis=(1, 2))], -1)
+    bad = ~np.all(np.isfinite(Q), axis=(1, 2))
+    out = dis / np.maximum(contrast, 1.0)[:, None]
+    return np.where(bad[:, None], np.inf, out)
+
+
+def mutual_best(i, j, cost, nL, nR) -> np.ndarray:
+    """Mask of the pairs ``(i, j)`` that are each other's smallest ``cost`` (ties: first)."""
+    if len(i) == 0:
+        return np.zeros(0, bool)
+    order = np.lexsort((cost,))
+    best_l = np.full(nL, -1)
+    best_r = np.full(nR, -1)
+    # first occurrence in cost order = best
+    oi = order[::-1]
+    best_l[i[oi]] = oi
+    best_r[j[oi]] = oi
+    k = np.arange(len(i))
+    return (best_l[i] == k) & (best_r[j] == k)
+
+
+def merge_collinear(segments, *, max_angle_deg: float = 2.0, max_distance: float = 1.0, max_gap: float = 4.0) -> np.ndarray:
+    """Merge the oriented segments ``(N, 2, 2)`` that lie on one edge (pieces of one detection).
+
+    Two segments are joined when their orientations differ by at most ``max_angle_deg``,
+    every end point of each lies within ``max_distance`` px of the other's line, and the gap
+    between them along the line is at most ``max_gap`` px; the groups (connected components,
+    :func:`scipy.sparse.csgraph.connected_components`) become one segment: the TLS line of
+    their end points weighted by length, from the first to the last projected end point.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    S = np.asarray(segments, float).reshape(-1, 2, 2)
+    N = len(S)
+    if N < 2:
+        return S
+    u = S[:, 1] - S[:, 0]
+    L = np.linalg.norm(u, axis=-1)
+    u = u / L[:, None]
+    lines = fit.line_through(S[:, 0], S[:, 1])
+    # pairs of similar orientation: a sweep over the sorted angles (no N × N matrix)
+    th = np.arctan2(u[:, 1], u[:, 0])
+    tol = np.radians(max_angle_deg)
+    th2 = np.concatenate([th, th + 2 * np.pi])  # wrap-around at ±π
+    idx2 = np.concatenate([np.arange(N), np.arange(N)])
+    order = np.argsort(th2, kind="stable")
+    ts, ids = th2[order], idx2[order]
+    hi = np.searchsorted(ts, ts + tol, side="right")
+    cnt = hi - np.arange(len(ts)) - 1
+    a = np.repeat(np.arange(len(ts)), cnt)
+    b = a + 1 + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    i, j = ids[a], ids[b]
+    keep = i != j
+    i, j = np.minimum(i[keep], j[keep]), np.maximum(i[keep], j[keep])
+    if len(i) == 0:
+        return S
+    pair = np.unique(i * N + j)
+    i, j = pair // N, pair % N
+    dij = np.abs(np.einsum("kpc,kc->kp", S[j], lines[i, :2]) + lines[i, 2:3]).max(-1)
+    dji = np.abs(np.einsum("kpc,kc->kp", S[i], lines[j, :2]) + lines[j, 2:3]).max(-1)
+    si = np.einsum("kpc,kc->kp", S[i], u[i])  # abscissae along segment i
+    sj = np.einsum("kpc,kc->kp", S[j], u[i])
+    gap = np.maximum(sj.min(-1) - si.max(-1), si.min(-1) - sj.max(-1))
+    ok = (dij <= max_distance) & (dji <= max_distance) & (gap <= max_gap)
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return S
+    n_comp, lab = connected_components(coo_matrix((np.ones(len(i)), (i, j)), shape=(N, N)), directed=False)
+    if n_comp == N:
+        return S
+    # per group of ≥ 2 members: length-weighted TLS through the end points, oriented like its longest member
+    size = np.bincount(lab, minlength=n_comp)
+    single = size[lab] == 1
+    multi = np.flatnonzero(~single)
+    g_ids, g_lab = np.unique(lab[multi], return_inverse=True)
+    G, K = len(g_ids), int(size[g_ids].max())
+    order = np.argsort(g_lab, kind="stable")
+    members = multi[order]
+    rank = np.arange(len(members)) - np.searchsorted(g_lab[order], g_lab[order])
+    pts = np.zeros((G, K, 2, 2))
+    wts = np.zeros((G, K, 2))
+    pts[g_lab[order], rank] = S[members]
+    wts[g_lab[order], rank] = L[members, None]
+    gline, _, _ = fit.fit_tls(pts.reshape(G, 2 * K, 2), wts.reshape(G, 2 * K))
+    longest = np.full(G, -1)
+    by_len = np.argsort(L[members])
+    longest[g_lab[order][by_len]] = members[by_len]
+    gline = fit.orient_lines(gline, lines[longest])
+    d = np.stack([gline[:, 1], -gline[:, 0]], -1)
+    t = np.einsum("gnpc,gc->gnp", pts, d).reshape(G, -1)
+    w = wts.reshape(G, -1) > 0
+    t0 = np.where(w, t, np.inf).min(-1)
+    t1 = np.where(w, t, -np.inf).max(-1)
+    foot = -gline[:, 2:3] * gline[:, :2]
+    out = np.stack([foot + t0[:, None] * d, foot + t1[:, None] * d], 1)
+    flip = np.einsum("gc,gc->g", out[:, 1] - out[:, 0], u[longest]) < 0
+    out = np.where(flip[:, None, None], out[:, ::-1], out)
+    return np.concatenate([S[single], out])
