@@ -69,3 +69,25 @@ def test_toml_block_parses(code):
     if "law" in data:  # a scenario: every check of a scenario file
         sc = scenario.from_dict(data, source="<doc block>")
         assert sc.law == data["law"]
+
+
+IMAGE_ROW = re.compile(r"^\| `(images_\w+)` .*\| ([0-9.]+)° \| ([0-9.]+) mm \|$", re.M)
+
+
+def _digits(x: float, like: str) -> str:
+    """``x`` printed with as many significant digits as the document's ``like``."""
+    sig = len(like.replace(".", "").lstrip("0"))
+    return f"{float(f'{x:.{sig}g}'):.{max(len(like.split('.')[1]) if '.' in like else 0, 0)}f}"
+
+
+def test_the_image_mode_figures_of_docs_vision_are_measured():
+    """The final errors quoted for the built-in image scenarios are what a run gives now."""
+    from stereovs.sim import engine
+
+    rows = IMAGE_ROW.findall((ROOT / "docs" / "vision.md").read_text(encoding="utf-8"))
+    assert {r[0] for r in rows} == {"images_euclidean", "images_plucker"}, rows
+    for name, rot, tr in rows:
+        res = engine.simulate(scenario.load(name), record=False)
+        assert res.status[0] == "converged" and res.reached_goal[0], name
+        got = (_digits(res.final_rotation_error_deg[0], rot), _digits(res.final_translation_error_m[0] * 1e3, tr))
+        assert got == (rot, tr), (name, got)
