@@ -8,10 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
-import uuid
 from pathlib import Path
 
 import pytest
@@ -20,81 +17,18 @@ from stereovs.campaign import runner, spec
 from stereovs.campaign.runner import RunOptions
 
 from tests.campaign.helpers import SMALL, toml_text
+from tests.reliability import procs
+from tests.reliability.procs import chunks_on_disk, marked, stop, wait_for, wait_gone, workers_of
 
 #: 40 chunks of 2 short runs: a fault always lands mid-campaign (Linux: processes are counted in /proc)
 CAMPAIGN = {**SMALL, "runs": 40, "chunk_runs": 2, "overrides": {"iterations": 60}}
 
 
-def marked(mark: str) -> list[int]:
-    """PIDs of live processes whose environment holds ``STEREOVS_FAULT_MARK=<mark>``."""
-    needle = f"STEREOVS_FAULT_MARK={mark}".encode()
-    pids = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            if needle not in (d / "environ").read_bytes().split(b"\0"):
-                continue
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            pids.append(int(d.name))
-    return pids
-
-
-def wait_gone(mark: str, timeout_s: float = 15.0) -> list[int]:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        left = marked(mark)
-        if not left:
-            return []
-        time.sleep(0.1)
-    return marked(mark)
-
-
-def children(pid: int) -> list[int]:
-    try:
-        return [int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
-
-
-def cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-def start(tmp_path, out: Path, *extra: str) -> tuple[subprocess.Popen, str]:
+def start(tmp_path, out: Path, *extra: str):
     f = tmp_path / "camp.toml"
     if not f.exists():
         f.write_text(toml_text(CAMPAIGN), encoding="utf-8")
-    mark = uuid.uuid4().hex
-    env = {**os.environ, "STEREOVS_FAULT_MARK": mark}
-    cmd = [sys.executable, "-m", "stereovs", "campaign", str(f), "--out", str(out), "--workers", "2", "--quiet",
-           "--no-plots", *extra]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), mark
-
-
-def wait_for(cond, proc, timeout_s=120.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        if cond():
-            return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(0.02)
-    return False
-
-
-def chunks_on_disk(out: Path) -> int:
-    return len(list((out / "chunks").glob("*/runs-*.npz")))
-
-
-def workers_of(proc) -> list[int]:
-    return [c for c in children(proc.pid) if "spawn_main" in cmdline(c)]
+    return procs.start(["campaign", str(f), "--out", str(out), "--workers", "2", "--quiet", "--no-plots", *extra])
 
 
 @pytest.fixture(scope="module")
@@ -111,17 +45,6 @@ def resume(tmp_path, out: Path) -> bytes:
     assert res.complete and res.chunks_resumed >= 1
     assert not list(out.glob("**/.*.tmp")), "temporary files left behind"
     return (out / "runs.csv").read_bytes()
-
-
-def stop(proc, sig) -> tuple[int, str]:
-    try:
-        proc.send_signal(sig)
-        rc = proc.wait(30)
-        return rc, proc.stderr.read().decode()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
 
 
 def test_faults_leave_no_process_and_lose_no_run(tmp_path, reference):

@@ -34,6 +34,9 @@ WELL_KNOWN = {
     "stereo_match_motorcycle_lines": "stereo_match",
     "stereo_match_motorcycle_median_rel_depth_error": "stereo_match",
     "stereo_match_ms_ratio_to_lbd_mutual_best": "stereo_match",
+    "stream_track_ms_median": "stream",
+    "stream_track_ms_p99": "stream",
+    "stream_fps": "stream",
 }
 #: keyword arguments of ``run()`` for ``--quick`` (only those the function accepts are passed)
 QUICK = {
@@ -42,8 +45,9 @@ QUICK = {
     "vision": {"seeds": 1, "updates": 20},
     "campaign": {"quick": True},
     "stereo_match": {"repeats": 1},
+    "stream": {"frames": 20, "accuracy_table": False},
 }
-ORDER = ("geometry", "robot", "vision", "campaign")
+ORDER = ("geometry", "robot", "vision", "stream", "campaign")
 
 
 def register(sub) -> None:
@@ -172,10 +176,7 @@ def run_bench(args) -> int:
     if args.out:  # checked before the benchmarks run
         from stereovs.cli import outdir
 
-        target = Path(args.out)
-        outdir.prepare(target.parent if str(target.parent) else ".", "--out")
-        if target.is_dir():
-            raise ConfigError(f"--out {target}: is a folder; give a file name such as bench.json")
+        target = outdir.check_file(args.out, "--out")
     res = gather(quick=args.quick, only=args.only, folder=args.benchmarks,
                  log=None if args.json else (lambda m: print(m, file=sys.stderr)))
     text = jsonio.dumps(res, indent=2)

@@ -98,7 +98,7 @@ def run_campaign_cmd(args) -> int:
     camp = spec.load(args.file, _flag_overrides(args))
     opts = runner.RunOptions(engine=args.engine, workers=args.workers, scheduler=args.scheduler,
                              progress=not args.quiet, overwrite=args.overwrite)
-    out = outdir.prepare(args.out or Path("out") / "campaigns" / camp.name, "--out", files=("summary.json", "runs.csv"))
+    out = outdir.prepare(Path("out") / "campaigns" / camp.name if args.out is None else args.out, "--out", files=("summary.json", "runs.csv"))
     try:
         result = runner.run_campaign(camp, out, opts, write_report=True, figures=not args.no_plots)
     except KeyboardInterrupt as exc:

@@ -64,6 +64,21 @@ def prepare(path: str | os.PathLike, flag: str = "--out", files: tuple[str, ...]
     return out
 
 
+def check_file(path: str | os.PathLike, flag: str = "--out") -> Path:
+    """Pre-flight of an output *file*: its folder as :func:`prepare` checks it, a name that
+    fits, and not an existing folder. Returns it as a Path."""
+    target = Path(path)
+    if str(path) == "" or target.name == "":
+        raise ConfigError(f"{flag}: must be a file path (got {str(path)!r})")
+    prepare(target.parent, flag)
+    limit = _name_max(target.parent)
+    if len(os.fsencode(target.name)) > limit:
+        raise ConfigError(f"{flag} {str(target)[:120]}…: the name is longer than {limit} bytes")
+    if target.is_dir():
+        raise ConfigError(f"{flag} {target}: is a folder; give a file name such as bench.json")
+    return target
+
+
 def _reason(exc: OSError) -> str:
     if exc.errno in (errno.EACCES, errno.EPERM):
         return "permission denied"

@@ -31,7 +31,7 @@ def run_simulate(args) -> int:
 
     sc = scenario.load(args.scenario, args.overrides)
     # the output folder is checked before the run, so a bad --out costs no simulation
-    out = outdir.prepare(args.out or Path("out") / sc.name, "--out", files=("summary.json", "trajectory.csv"))
+    out = outdir.prepare(Path("out") / sc.name if args.out is None else args.out, "--out", files=("summary.json", "trajectory.csv"))
     res = engine.simulate(sc)
     summary = outputs.write_run(out, sc, res, figures=not args.no_figures)
     print(jsonio.dumps({k: summary[k] for k in ("scenario", "law", "status", "reached_goal", "iterations",

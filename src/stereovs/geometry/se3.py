@@ -11,15 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.geometry import so3
-from stereovs.geometry.validate import as_array
+from stereovs.geometry.validate import as_array, check_broadcast
 from stereovs.geometry.vec import cross, dot, norm
 
 
 def make(R, t) -> np.ndarray:
     """Homogeneous 4×4 matrices from ``R (..., 3, 3)`` and ``t (..., 3)`` (broadcast)."""
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float)
-    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    R = as_array("R", R, (3, 3), finite=False)
+    t = as_array("t", t, (3,), finite=False)
+    shape = check_broadcast("se3.make", R=R.shape[:-2], t=t.shape[:-1])
     T = np.zeros(shape + (4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = t
@@ -29,7 +29,7 @@ def make(R, t) -> np.ndarray:
 
 def split(T) -> tuple[np.ndarray, np.ndarray]:
     """``(R, t)`` of ``(..., 4, 4)`` transforms (views, not copies)."""
-    T = np.asarray(T, dtype=float)
+    T = as_array("T", T, (4, 4), finite=False)
     return T[..., :3, :3], T[..., :3, 3]
 
 

@@ -41,7 +41,7 @@ def exp(rotvec) -> np.ndarray:
 
     Uses Taylor expansions below θ = 1e-4 so that it is accurate at and near zero.
     """
-    r = np.asarray(rotvec, dtype=float)
+    r = as_array("rotvec", rotvec, (3,), finite=False)  # NaN rows stay NaN (batch masks)
     a, b = _rodrigues_coeffs(dot(r, r))
     # I + a [r]× + b [r]×², entry by entry ([r]×² = r rᵀ − θ² I): no 3×3 products
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
