@@ -1,12 +1,13 @@
 # Two entry points that do all the set-up on a fresh machine:
 #   make demo   — build .venv, install stereovs, run the main job
-#   make test   — build .venv with the dev extras, run the whole test suite
+#   make test   — install the Debian packages the suite needs (when missing), build .venv
+#                 with the dev extras, run the whole test suite
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv bench clean
+.PHONY: demo test venv bench clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +20,11 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m stereovs reproduce --out out/reproduce
 
-test: $(STAMP)
+# Mesa (off-screen MuJoCo) and chromium (the HTML report in a browser); a no-op when present
+system-deps:
+	bash .ci/system-deps
+
+test: system-deps $(STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q
 
 bench: $(STAMP)
