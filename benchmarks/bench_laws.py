@@ -9,8 +9,10 @@ simulated through the campaign runner (:func:`stereovs.campaign.runner.run_campa
 engine, ``workers = 1``: chunks of ``chunk_runs`` runs in this process, so the plain and the
 layered law are timed in the same process, one after the other, best of ``repeats``):
 
-* ``pbvs-plucker-global`` and ``pbvs-euclidean``, each plain and with ``[visibility] enabled``;
-* ``svs-decoupled`` plain and with the layer.
+* ``pbvs-plucker-global`` and ``pbvs-euclidean``, each plain and with ``[visibility] enabled``.
+
+The runner's figure includes the rejection sampling of the starts (the same for both variants);
+``engine`` repeats the comparison on the batched engine alone (one batch of the same starts).
 
 ``visibility_run_steps_per_s`` is ``pbvs-plucker-global`` with the layer,
 ``visibility_plain_run_steps_per_s`` the same law without it, ``visibility_throughput_ratio``
@@ -37,7 +39,6 @@ SCENARIO = "triangle_plucker_global"
 CASES = (
     ("pbvs-plucker-global", False), ("pbvs-plucker-global", True),
     ("pbvs-euclidean", False), ("pbvs-euclidean", True),
-    ("svs-decoupled", False), ("svs-decoupled", True),
 )
 
 
@@ -66,18 +67,52 @@ def measure(law: str, layer: bool, runs: int, chunk_runs: int, repeats: int) -> 
             "outcomes": {str(o): int(c) for o, c in zip(oc, counts)}}
 
 
+def measure_engine(law: str, layer: bool, runs: int, repeats: int) -> dict:
+    """Run-steps per second of one batch of ``runs`` runs in :func:`stereovs.sim.engine.simulate` (no sampling)."""
+    from stereovs.campaign import sampling
+    from stereovs.sim import engine
+
+    over = {"iterations": 400}
+    if layer:
+        over["visibility"] = {"enabled": True}
+    camp = spec.from_dict({"laws": [law], "scenario": SCENARIO, "start": START, "runs": runs, "seed": 13,
+                           "overrides": over}, source="<bench laws>", name="bench_laws")
+    case = camp.cases[0]
+    sc = case.scenario()
+    st = sampling.sample_starts(sc, camp.start, case.rotation_center_m, camp.seed, np.arange(runs))
+    ids = np.flatnonzero(st.found)
+    T = st.T_rig_obj_initial[ids]
+    best, steps = np.inf, 0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = engine.simulate(sc, T, run_ids=ids, record=False)
+        best = min(best, time.perf_counter() - t)
+        steps = int(res.iterations.sum())
+    return {"law": law, "visibility": layer, "batch": int(ids.size), "run_steps": steps, "wall_s": best,
+            "run_steps_per_s": steps / best if best > 0 else float("nan")}
+
+
 def run(quick: bool = False) -> dict:
     runs, chunk, repeats = (16, 16, 1) if quick else (2000, 1000, 2)
     cases = {}
     for law, layer in CASES:
         cases[f"{law}{' + visibility' if layer else ''}"] = measure(law, layer, runs, chunk, repeats)
+    eng = {}
+    for law, layer in CASES:
+        eng[f"{law}{' + visibility' if layer else ''}"] = measure_engine(law, layer, min(runs, 1000), repeats)
+    e_on = eng["pbvs-plucker-global + visibility"]["run_steps_per_s"]
+    e_off = eng["pbvs-plucker-global"]["run_steps_per_s"]
     g_on = cases["pbvs-plucker-global + visibility"]["run_steps_per_s"]
     g_off = cases["pbvs-plucker-global"]["run_steps_per_s"]
     return {
         "visibility_run_steps_per_s": g_on,
         "visibility_plain_run_steps_per_s": g_off,
         "visibility_throughput_ratio": g_on / g_off if g_off else None,
+        "engine_visibility_run_steps_per_s": e_on,
+        "engine_plain_run_steps_per_s": e_off,
+        "engine_throughput_ratio": e_on / e_off if e_off else None,
         "cases": cases,
+        "engine": eng,
         "baseline": "the same law without [visibility], same starts, same runner, same process",
         "quick": quick,
         "cpus": os.cpu_count(),

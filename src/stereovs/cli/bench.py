@@ -37,6 +37,9 @@ WELL_KNOWN = {
     "stream_track_ms_median": "stream",
     "stream_track_ms_p99": "stream",
     "stream_fps": "stream",
+    "visibility_run_steps_per_s": "laws",
+    "visibility_plain_run_steps_per_s": "laws",
+    "visibility_throughput_ratio": "laws",
 }
 #: keyword arguments of ``run()`` for ``--quick`` (only those the function accepts are passed)
 QUICK = {
@@ -44,6 +47,7 @@ QUICK = {
     "robot": {"n_steps": 100, "batch": 50},
     "vision": {"seeds": 1, "updates": 20},
     "campaign": {"quick": True},
+    "laws": {"quick": True},
     "stereo_match": {"repeats": 1},
     "stream": {"frames": 20, "accuracy_table": False},
 }

@@ -14,6 +14,8 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/reproduce", help="output folder (default: out/reproduce)")
     p.add_argument("--only", action="append", default=[], metavar="NAME", help="run only these scenarios (repeatable)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-robust", action="store_true",
+                   help="skip the comparison of the thesis laws with their robust variants (skipped with --only too)")
     p.set_defaults(func=run)
 
 
@@ -43,8 +45,52 @@ def run(args) -> int:
         jsonio.dump(rows, f, indent=2)
     _write_markdown(out / "index.md", rows)
     _write_html(out / "index.html", rows)
+    if not (args.only or args.no_robust):
+        _robust_comparison(out)
     print(f"wrote {out}/index.md and {out}/index.html ({len(rows)} scenarios)")
     return 0
+
+
+#: the campaigns of the thesis-vs-robust comparison (docs/laws/visibility.md) and the runs per law here
+ROBUST_CAMPAIGNS = ("plucker_robust_visibility_triangle", "svs_robust_thesis", "svs_robust")
+ROBUST_RUNS = 100
+
+
+def _robust_comparison(out: Path) -> None:
+    """Each thesis law beside its robust variant on the same sampled starts (fewer runs than the
+    built-in campaigns): success with the Wilson 95 % interval and the outcome classes, appended to
+    ``index.md`` and written to ``robust.json``; the campaigns' own reports under ``robust/``."""
+    from stereovs.campaign import runner, spec, stats
+
+    rows = []
+    for name in ROBUST_CAMPAIGNS:
+        camp = spec.load(name, [f"runs={ROBUST_RUNS}", f"chunk_runs={ROBUST_RUNS}"])
+        res = runner.run_campaign(camp, out / "robust" / name, runner.RunOptions(workers=1, progress=False, overwrite=True),
+                                  figures=False)
+        for law, cols in res.columns.items():
+            oc = [o for o in cols["outcome"].astype(str) if o != "no_start"]
+            ok = sum(o == "converged_at_goal" for o in oc)
+            lo, hi = stats.wilson_interval(ok, len(oc))
+            opts = camp.case(law).scenario()
+            variant = "robust" if (law == "pbvs-plucker-global" or opts.visibility.enabled) else "thesis"
+            kinds = sorted(set(oc))
+            rows.append({"campaign": name, "law": law, "variant": variant, "runs": len(oc), "successes": ok,
+                         "success_rate": ok / len(oc) if oc else None, "success_ci95": [lo, hi],
+                         "outcomes": {k: oc.count(k) for k in kinds}})
+            print(f"{name:<36} {law:<20} {variant:<7} {ok}/{len(oc)} at goal  95 % CI [{lo:.3f}, {hi:.3f}]")
+    with open(out / "robust.json", "w") as f:
+        jsonio.dump(rows, f, indent=2)
+    lines = ["", "## Thesis laws beside their robust variants", "",
+             f"Campaigns {', '.join(ROBUST_CAMPAIGNS)} with {ROBUST_RUNS} runs per law (same starts for every law of a "
+             "campaign; svs_robust_thesis and svs_robust share theirs). Success = converged at the ground-truth goal; "
+             "Wilson 95 % interval.", "",
+             "| campaign | law | variant | success | 95 % CI | outcomes |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        oc = ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())
+        lines.append(f"| {r['campaign']} | {r['law']} | {r['variant']} | {r['successes']}/{r['runs']} | "
+                     f"[{r['success_ci95'][0]:.3f}, {r['success_ci95'][1]:.3f}] | {oc} |")
+    with open(out / "index.md", "a", encoding="utf-8") as f:
+        f.write("\n".join(lines) + "\n")
 
 
 HEAD = ["scenario", "thesis figure", "law", "thesis reports", "our status", "reached goal",
