@@ -161,6 +161,6 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--min-length", type=float, default=None,
                    help="minimum segment length (px; default 1.6 %% of the image diagonal, at least 10 px)")
-    p.add_argument("--detector", default="lsd", choices=DETECTORS)
+    p.add_argument("--detector", default=None, choices=DETECTORS, help="segment detector (default: the matcher's, fld)")
     p.add_argument("--overlay", default=None, metavar="OUT.png", help="write both images with the matched lines coloured by depth")
     p.set_defaults(func=_checked)

@@ -71,7 +71,8 @@ class StereoLineTracker:
 
     ``calibration``: a :class:`StereoCalibration` (lens distortion used) or a
     :class:`StereoRig` (no distortion). ``config``: :class:`TrackConfig`. ``detector``: one of
-    :data:`stereovs.vision.detect.DETECTORS` for start-up and recovery; ``min_length`` px
+    :data:`stereovs.vision.detect.DETECTORS` for recovery and model-based start-up (default
+    ``"lsd"``) and, when given, for the matcher (default: its own); ``min_length`` px
     (recovery and model-based start-up: 40 px when not given; the matcher: its image-size default);
     ``max_lines``: keep the longest stereo pairs at start-up; ``recover``: re-detect lost
     lines; ``recover_margin`` px: detection window around the prediction; ``recover_distance``
@@ -86,7 +87,7 @@ class StereoLineTracker:
         calibration: StereoCalibration | StereoRig,
         config: TrackConfig | None = None,
         *,
-        detector: str = "lsd",
+        detector: str | None = None,
         min_length: float | None = None,
         max_lines: int | None = None,
         recover: bool = True,
@@ -103,6 +104,8 @@ class StereoLineTracker:
             lenses = calibration.lenses
         else:
             raise GeometryError(f"StereoLineTracker: calibration must be a StereoCalibration or StereoRig, got {type(calibration).__name__}")
+        self._detector_given = detector is not None
+        detector = "lsd" if detector is None else detector
         if detector not in det.DETECTORS:
             raise GeometryError(f"StereoLineTracker: detector must be one of {det.DETECTORS}, got {detector!r}")
         self.rig = rig
@@ -166,7 +169,7 @@ class StereoLineTracker:
         Without a model: the stereo pairs of
         :func:`stereovs.vision.stereo_match.detect_stereo_lines` (LSD + LBD matching with
         ``match_settings``, default :meth:`StereoMatchSettings.for_image` with this tracker's
-        ``detector``, ``max_lines`` and, when given, ``min_length``) each become a tracked
+        ``max_lines`` and, when given, ``detector`` and ``min_length``) each become a tracked
         line, oriented with the brighter side positive. With ``model_segments (M, 2, 3)`` (the model at its predicted pose, rig
         frame) or ``model_image_segments = (left (M, 2, 2), right (M, 2, 2))`` (its predicted
         segments in each image, ideal pixels, e.g. the two silhouettes of a rod, which are not
@@ -206,7 +209,9 @@ class StereoLineTracker:
     def _match_settings(self) -> StereoMatchSettings:
         if self.match_settings is not None:
             return self.match_settings
-        over = dict(detector=self.detector, max_lines=self.max_lines)
+        over = dict(max_lines=self.max_lines)
+        if self._detector_given:
+            over["detector"] = self.detector
         if self._min_length_given:
             over["min_length_px"] = self.min_length
         return StereoMatchSettings.for_image(self.rig.left.width, self.rig.left.height, **over)

@@ -94,7 +94,7 @@ class StereoMatchSettings:
     """
 
     min_length_px: float = 14.0
-    detector: str = "lsd"
+    detector: str = "fld"
     merge: bool = True
     lsd_scale: float = 1.0
     min_overlap: float = 0.5
