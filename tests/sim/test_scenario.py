@@ -109,7 +109,10 @@ def test_cli_simulate_writes_outputs_and_exit_codes(tmp_path, capsys):
         assert key in s
     assert s["status"] == "converged" and s["reached_goal"] is True
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert header[:4] == ["iteration", "x_m", "y_m", "z_m"] and "translation_error_m" in header
+    assert header[:13] == ["iteration", "x_m", "y_m", "z_m", "rx_deg", "ry_deg", "rz_deg",
+                           "vx_m", "vy_m", "vz_m", "wx_deg", "wy_deg", "wz_deg"]  # units in the names
+    assert header[13:] == ["task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg",
+                           "translation_error_m"]
     assert (out / "servo.png").stat().st_size > 10_000
     bad = _write(tmp_path, GOOD.replace("iterations = 50", "iterations = 0"), "bad.toml")
     assert main(["simulate", str(bad), "--out", str(tmp_path / "x")]) == 2
@@ -117,7 +120,7 @@ def test_cli_simulate_writes_outputs_and_exit_codes(tmp_path, capsys):
     assert "bad.toml" in err and "iterations" in err
 
 
-def test_cli_reproduce_writes_an_index(tmp_path):
+def test_cli_reproduce_writes_an_index(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), "--only", "fig3_4_euclidean", "--only", "fig3_6_euclidean_calibration"]) == 0
     md = (out / "index.md").read_text()
@@ -125,3 +128,17 @@ def test_cli_reproduce_writes_an_index(tmp_path):
     assert (out / "index.html").read_text().count("<tr>") == 3
     rows = json.loads((out / "results.json").read_text())
     assert [r["reached_goal"] for r in rows] == [True, False]
+    # translation errors in millimetres, as in the campaign reports (summary.json keeps metres)
+    assert "final translation error (mm)" in md
+    fig3_6 = rows[1]["final_translation_error_m"]
+    stdout = capsys.readouterr().out
+    assert f"{rows[1]['final_rotation_error_deg']:.3g}° {fig3_6 * 1e3:.3g} mm" in stdout
+    # the "wrote" block names every file on disk, folder by folder
+    lines = stdout[stdout.index("wrote "):].splitlines()
+    on_disk = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert lines[0] == f"wrote {len(on_disk)} files in {out}/ (2 scenarios):"
+    listed = []
+    for line in lines[1:]:
+        folder, _, files = line.strip().rpartition("/ ")
+        listed += [f"{folder}/{f}" if folder else f for f in files.split(", ")]
+    assert sorted(listed) == on_disk and "fig3_6_euclidean_calibration/servo.png" in listed

@@ -1,9 +1,14 @@
 """``stereovs reproduce``: run every built-in scenario, write figures and an index (Markdown + HTML)
-with the thesis's reported outcome beside ours."""
+with the thesis's reported outcome beside ours.
+
+A progress bar with the ETA on stderr (when it is a terminal), one line per scenario on
+stdout, then the list of every file written. Translation errors are reported in millimetres
+(as in the campaign reports); ``summary.json`` and ``results.json`` keep SI units (``_m``)."""
 
 from __future__ import annotations
 
 import html
+import sys
 from pathlib import Path
 
 from stereovs import jsonio
@@ -28,26 +33,39 @@ def run(args) -> int:
 
     from stereovs.cli import outdir
 
+    from tqdm import tqdm
+
     out = outdir.prepare(args.out, "--out", files=("results.json", "index.md", "index.html"))
     names = args.only or scenario.builtin_names()
     rows = []
-    for name in names:
-        sc = scenario.load(name)
-        res = engine.simulate(sc)
-        s = outputs.write_run(out / name, sc, res, figures=not args.no_figures)
-        s["thesis_outcome"] = sc.meta.get("thesis_outcome", "")
-        s["description"] = sc.meta.get("description", "")
-        rows.append(s)
-        errs = (f"line {s['final_line_direction_error']:.3g} / {s['final_line_moment_error_m']:.3g} m" if s.get("goal") == "lines"
-                else f"{s['final_rotation_error_deg']:.3g}° {s['final_translation_error_m']:.3g} m")
-        print(f"{name:<36} {s['status']:<14} goal={str(s['reached_goal']):<5} {errs}  ({s['iterations']} it)")
+    written = {"": ["results.json", "index.md", "index.html"]}  # folder (relative to out) → files
+    with tqdm(names, desc="reproduce", unit="scenario", file=sys.stderr, disable=None, dynamic_ncols=True) as bar:
+        for name in bar:
+            bar.set_postfix_str(name)
+            sc = scenario.load(name)
+            res = engine.simulate(sc)
+            s = outputs.write_run(out / name, sc, res, figures=not args.no_figures)
+            s["thesis_outcome"] = sc.meta.get("thesis_outcome", "")
+            s["description"] = sc.meta.get("description", "")
+            rows.append(s)
+            written[f"{name}/"] = ["summary.json", "trajectory.csv", *s.get("figures", [])]
+            errs = (f"line {s['final_line_direction_error']:.3g} / {s['final_line_moment_error_m'] * 1e3:.3g} mm"
+                    if s.get("goal") == "lines"
+                    else f"{s['final_rotation_error_deg']:.3g}° {s['final_translation_error_m'] * 1e3:.3g} mm")
+            bar.write(f"{name:<36} {s['status']:<14} goal={str(s['reached_goal']):<5} {errs}  ({s['iterations']} it)",
+                      file=sys.stdout)
     with open(out / "results.json", "w") as f:
         jsonio.dump(rows, f, indent=2)
     _write_markdown(out / "index.md", rows)
     _write_html(out / "index.html", rows)
     if not (args.only or args.no_robust):
         _robust_comparison(out)
-    print(f"wrote {out}/index.md and {out}/index.html ({len(rows)} scenarios)")
+        written[""].append("robust.json")
+        for folder in sorted({p.parent for p in (out / "robust").rglob("*") if p.is_file()}):
+            written[f"{folder.relative_to(out)}/"] = sorted(p.name for p in folder.iterdir() if p.is_file())
+    print(f"wrote {sum(map(len, written.values()))} files in {out}/ ({len(rows)} scenarios):")
+    for folder, files in written.items():
+        print(f"  {folder + ' ' if folder else ''}{', '.join(files)}")
     return 0
 
 
@@ -94,15 +112,16 @@ def _robust_comparison(out: Path) -> None:
 
 
 HEAD = ["scenario", "thesis figure", "law", "thesis reports", "our status", "reached goal",
-        "final rotation error (deg)", "final translation error (m)", "iterations"]
+        "final rotation error (deg)", "final translation error (mm)", "iterations"]
 
 
 def _cells(r):
     if r.get("goal") == "lines":  # one-line laws: 4 DOF, the goal is the line (the 6-DOF pose is free)
         rot = f"line direction error {_fmt(r['final_line_direction_error'])} (rig pose free: {_fmt(r['final_rotation_error_deg'])}°)"
-        tr = f"line moment error {_fmt(r['final_line_moment_error_m'])} m (rig pose free: {_fmt(r['final_translation_error_m'])} m)"
+        tr = (f"line moment error {_fmt(r['final_line_moment_error_m'] * 1e3)} mm "
+              f"(rig pose free: {_fmt(r['final_translation_error_m'] * 1e3)} mm)")
     else:
-        rot, tr = _fmt(r["final_rotation_error_deg"]), _fmt(r["final_translation_error_m"])
+        rot, tr = _fmt(r["final_rotation_error_deg"]), _fmt(r["final_translation_error_m"] * 1e3)
     return [r["scenario"], r.get("figure") or "", r["law"], r["thesis_outcome"], r["status"], "yes" if r["reached_goal"] else "no",
             rot, tr, str(r["iterations"])]
 

@@ -2,8 +2,9 @@
 
 ``servo.png``: a) rotation velocity (deg per unit time), b) rotation error θ (deg, ground
 truth), c) rotation trajectory (θu components of the rig in the desired frame, deg),
-d) translation velocity, e) translation error (m, ground truth), f) translation trajectory
-(rig origin in the desired frame, 3D). ``tasks.png``: the law's task norms (log scale).
+d) translation velocity (m per unit time), e) translation error (mm, ground truth: errors
+are in millimetres in every report), f) translation trajectory (rig origin in the desired
+frame, m, 3D). ``tasks.png``: the law's task norms (log scale).
 ``joints.png`` for articulated objects: joint rates and angles.
 """
 
@@ -37,7 +38,7 @@ def plot_run(out: Path, sc, result, run: int = 0) -> list[Path]:
     title = f"{sc.name} — {sc.law}" + (f" (thesis Fig. {sc.meta['figure']})" if sc.meta.get("figure") else "")
     fig = plt.figure(figsize=(13, 7.5))
     fig.suptitle(f"{title}\nstatus {result.status[run]}, reached goal {bool(result.reached_goal[run])}, "
-                 f"final errors {result.final_rotation_error_deg[run]:.3g}° / {result.final_translation_error_m[run]:.3g} m")
+                 f"final errors {result.final_rotation_error_deg[run]:.3g}° / {result.final_translation_error_m[run] * 1e3:.3g} mm")
     lab = ["x", "y", "z"]
     ax = fig.add_subplot(2, 3, 1)
     for j in range(3):
@@ -58,8 +59,8 @@ def plot_run(out: Path, sc, result, run: int = 0) -> list[Path]:
     ax.set(title="d) translation velocity", xlabel="iteration", ylabel="m / unit time")
     ax.legend(fontsize=8)
     ax = fig.add_subplot(2, 3, 5)
-    ax.plot(it, h["translation_error_m"][:, run])
-    ax.set(title="e) translation error (ground truth)", xlabel="iteration", ylabel="m")
+    ax.plot(it, h["translation_error_m"][:, run] * 1e3)
+    ax.set(title="e) translation error (ground truth)", xlabel="iteration", ylabel="mm")
     ax = fig.add_subplot(2, 3, 6, projection="3d")
     ax.plot(pos[:, 0], pos[:, 1], pos[:, 2])
     ax.scatter(*pos[0], color="tab:red", label="start")

@@ -1,10 +1,12 @@
 """Writing a run: ``summary.json``, ``trajectory.csv`` and the figures.
 
-``trajectory.csv`` has one row per iteration: the rig pose in the object (world) frame
-(translation in metres, rotation vector in degrees), the commanded screw (V in m per unit
-time, Ω in deg per unit time), the task norms, the ground-truth errors against the desired
-pose, the object's joint angles and rates (degrees) for articulated objects, and the values
-a robot plant records (``robot_<key>`` columns, in the plant's units).
+``trajectory.csv`` has one row per iteration, every column's unit in its name: the rig pose
+in the object (world) frame (``x_m`` … translation in metres, ``rx_deg`` … rotation vector in
+degrees), the commanded screw (``vx_m`` … V in metres per unit time, ``wx_deg`` … Ω in degrees
+per unit time), the task norms (the law's units), the ground-truth errors against the desired
+pose (``rotation_error_deg``, ``translation_error_m``), the object's joint angles and rates
+(``joint1_deg``, ``joint1_rate_deg`` per unit time) for articulated objects, and the values a
+robot plant records (``robot_<key>`` columns, units in the plant's keys, e.g. ``robot_q_deg_1``).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def trajectory_rows(result: BatchResult, run: int = 0):
         extra_vals.append(a)
     extra_mat = np.concatenate(extra_vals, axis=1) if extra_vals else np.zeros((n_it, 0))
     header = (
-        ["iteration", "x_m", "y_m", "z_m", "rx_deg", "ry_deg", "rz_deg", "vx", "vy", "vz", "wx_deg", "wy_deg", "wz_deg",
+        ["iteration", "x_m", "y_m", "z_m", "rx_deg", "ry_deg", "rz_deg", "vx_m", "vy_m", "vz_m", "wx_deg", "wy_deg", "wz_deg",
          "task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg", "translation_error_m"]
         + [f"joint{i + 1}_deg" for i in range(k)] + [f"joint{i + 1}_rate_deg" for i in range(k)] + extra_cols
     )
