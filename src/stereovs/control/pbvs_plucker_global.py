@@ -65,6 +65,10 @@ def rotated_back(R, w_des) -> np.ndarray:
             + w_des[None, :, 2, None] * R[:, None, 2, :])
 
 
+#: weight of the virtual direction of :func:`global_tasks` relative to a line's
+PAIR_WEIGHT = 1e-3
+
+
 def widest_pair(v_des) -> tuple[int, int]:
     """The two desired directions ``(i, j)`` with the largest ``|v*_i × v*_j|`` (for :func:`global_tasks`)."""
     v_des = np.asarray(v_des, float)
@@ -83,10 +87,11 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     weights ``c (B, n)``.
 
     ``pair = (i, j)``: the Procrustes sums also get the direction ``v_i × v_j`` (normalised)
-    matched with ``v*_i × v*_j``, weight ``c_i c_j``. It is the image of the same rotation
-    (``R (a × b) = Ra × Rb``), so with consistent lines the solution is unchanged, but the sums
-    are then of full rank for coplanar directions (a planar object), where the rotation is found
-    by Newton's method instead of an SVD (:func:`~stereovs.geometry.pose.umeyama_rotation`).
+    matched with ``v*_i × v*_j``, weight ``PAIR_WEIGHT · c_i c_j``. It is the image of the same
+    rotation (``R (a × b) = Ra × Rb``), so with consistent lines the solution is unchanged, but the
+    sums are then of full rank for coplanar directions (a planar object), where the rotation is
+    found by Newton's method instead of an SVD (:func:`~stereovs.geometry.pose.umeyama_rotation`);
+    the small weight keeps its effect on noisy lines negligible.
 
     Returns ``(R̂ (B,3,3), θu (B,3), e_w (B,n,3), x (B,3), A (B,3,3), singular (B,))`` with
     ``x = H⁺ e_w`` (so that ``V = −λ x``) and ``A = HᵀH = Σ c (I − v vᵀ)``.
@@ -108,7 +113,7 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
         a_hat = a / np.where(keep, na, 1.0)[:, None]
         ad = np.cross(v_des[i], v_des[j])
         ad = ad / max(float(np.linalg.norm(ad)), 1e-300)
-        cw = np.where(keep, c[:, i] * c[:, j], 0.0)[:, None, None]  # weight c_i c_j on the unit direction
+        cw = np.where(keep, PAIR_WEIGHT * c[:, i] * c[:, j], 0.0)[:, None, None]
         Cr = C + cw * (ad[None, :, None] * a_hat[:, None, :])
         Mr = M + cw * (a_hat[:, :, None] * a_hat[:, None, :])
     R = umeyama_rotation(Cr, Mr)
