@@ -15,7 +15,9 @@ Pairs:
 
 Matchers:
 
-* ``ours``: :func:`stereovs.vision.stereo_match.detect_stereo_lines` at its defaults;
+* ``ours``: :func:`stereovs.vision.stereo_match.detect_stereo_lines` at its defaults
+  (FastLineDetector segments, merged, LBD, gates, mutual best, side check, photometric
+  alignment, noise-derived conditioning gate);
 * ``lbd_mutual_best``: the front end of line-based SLAM systems — LSD (OpenCV's default
   scale 0.8, same minimum length), LBD descriptors, epipolar overlap, angle and depth gates,
   mutual best Hamming match, plane intersection; no merge, no alignment, no side check, no
@@ -23,11 +25,18 @@ Matchers:
 * ``naive``: LSD in both images, epipolar overlap ≥ 0.5, oriented angle ≤ 10°, depth gate,
   mutual nearest angle, plane intersection (no descriptor).
 
+Also ``ours_with_edge_fit`` (``refine=True``: the gradient-centroid edge fit of both
+segments before the alignment; accuracy only) and, on Motorcycle, ``ours.diagnostics``
+(:func:`_diagnostics`: the error of our left lines with right lines from the true disparity,
+and our median disparity error in pixels).
+
 Figures per matcher and pair: ``lines``, ``median_rel_depth_error`` and ``share_within_5pct``
 (issue 12's metric: :func:`stereovs.vision.ground_truth.line_depth_errors`, 32 points along
 each 3D segment projected into the left image against the true depth, a line's error the
-median over its points), ``ms_per_pair`` (median of ``repeats`` runs, both images, from the
-raw colour images to the 3D lines) and ``ms_ratio_to_lbd_mutual_best``; for ours also
+median over its points), ``ms_per_pair`` (median CPU time of this process over ``repeats`` runs
+— one thread, so the time on one core whatever else loads the machine — both images, from the
+raw colour images to the 3D lines; the matchers take turns), ``wall_ms_per_pair`` and
+``ms_ratio_to_lbd_mutual_best`` (CPU times); for ours also
 ``depth_std``: the median of |depth error| / ``depth_std_m`` and the share of lines within one
 predicted standard deviation (a calibrated σ gives ≈ 0.67 and ≈ 0.68).
 """
@@ -48,13 +57,12 @@ MOTORCYCLE = dict(f_px=994.978, cx=311.193, cy=254.877, doffs_px=31.086, baselin
 
 
 def motorcycle():
-    """``(calibration, left BGR, right BGR, depth (H, W) m)`` of the scikit-image Middlebury pair."""
+    """``(calibration, left BGR, right BGR, depth (H, W) m, disparity)`` of the scikit-image Middlebury pair."""
     from skimage import data
 
     left, right, disp = data.stereo_motorcycle()
     calib = gt.rectified_calibration(**MOTORCYCLE, width=left.shape[1], height=left.shape[0], source="motorcycle")
-    depth = gt.depth_from_disparity(disp, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"])
-    return calib, left[..., ::-1].copy(), right[..., ::-1].copy(), depth
+    return calib, left[..., ::-1].copy(), right[..., ::-1].copy(), _depth(disp), disp
 
 
 def rendered():
@@ -82,7 +90,7 @@ def rendered():
 
 def lbd_mutual_best(calib, left, right, min_length_px):
     """The SLAM-style baseline (see the module doc) through the matcher with its extra stages off."""
-    s = sm.StereoMatchSettings(min_length_px=min_length_px, lsd_scale=det.LSD_SCALE, merge=False, align=False,
+    s = sm.StereoMatchSettings(min_length_px=min_length_px, detector="lsd", lsd_scale=det.LSD_SCALE, merge=False, align=False,
                                refine=False, max_side_disagreement=np.inf, max_hamming=256, max_rel_depth_std=1e12)
     return sm.detect_stereo_lines(calib, left, right, s).endpoints
 
@@ -120,6 +128,45 @@ def _ours(calib, left, right, min_length_px):
     return sm.detect_stereo_lines(calib, left, right).endpoints
 
 
+def _ours_edge_fit(calib, left, right, min_length_px):
+    return sm.detect_stereo_lines(calib, left, right, sm.StereoMatchSettings.for_image(
+        left.shape[1], left.shape[0], refine=True)).endpoints
+
+
+def _diagnostics(calib, left, right, disparity) -> dict:
+    """Rectified pairs only: where our error comes from.
+
+    ``oracle``: our left segments with right lines computed from the *true* disparity at their
+    points (the metric's floor for those lines); ``median_abs_disparity_error_px``: |x_left −
+    x_right(row) − d_true| at 20 points of each of our lines, median over points then lines.
+    """
+    found = sm.detect_stereo_lines(calib, left, right)
+    rig = calib.rig
+    S = found.seg_left
+    t = np.linspace(0.05, 0.95, 20)
+    P = S[:, :1] + t[None, :, None] * (S[:, 1:] - S[:, :1])
+    x = np.clip(np.rint(P[..., 0]).astype(int), 0, left.shape[1] - 1)
+    y = np.clip(np.rint(P[..., 1]).astype(int), 0, left.shape[0] - 1)
+    d = np.where(np.isfinite(disparity[y, x]), disparity[y, x], np.nan)
+    Pr = P - np.stack([d, np.zeros_like(d)], -1)
+    lines, _, _ = fit.fit_tls(Pr)
+    lines = fit.orient_lines(lines, found.l_right)
+    rec = rig.reconstruct(found.l_left, lines)
+    X = associate.endpoints_3d(rig, rec.v, rec.w, S)
+    oracle = gt.summary(gt.line_depth_errors(rig.left, np.where(rec.valid[:, None, None], X, np.nan), _depth(disparity)))
+    lr = found.l_right
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xr = -(lr[:, 1:2] * P[..., 1] + lr[:, 2:3]) / lr[:, 0:1]
+        de = np.nanmedian(np.abs(P[..., 0] - xr - d), axis=1)
+    return {"oracle_median_rel_depth_error": oracle["median_rel_depth_error"],
+            "oracle_share_within_5pct": oracle["share_within"],
+            "median_abs_disparity_error_px": float(np.nanmedian(de))}
+
+
+def _depth(disparity):
+    return gt.depth_from_disparity(disparity, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"])
+
+
 def _sigma_calibration(calib, left, right, depth) -> dict:
     """How well ``depth_std_m`` predicts the actual depth error of our lines."""
     found = sm.detect_stereo_lines(calib, left, right)
@@ -131,31 +178,44 @@ def _sigma_calibration(calib, left, right, depth) -> dict:
             "share_within_1_std": float(np.mean(ratio[ok] <= 1.0)) if ok.any() else float("nan")}
 
 
-def _evaluate(name, fn, calib, left, right, depth, min_length_px, repeats):
+def _evaluate(fn, calib, left, right, depth, min_length_px):
     cam = calib.rig.left if hasattr(calib, "rig") else calib.left
     X = fn(calib, left, right, min_length_px)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn(calib, left, right, min_length_px)
-        ts.append(time.perf_counter() - t)
     s = gt.summary(gt.line_depth_errors(cam, X, depth))
     return {"lines": s["lines"], "evaluated": s["evaluated"], "median_rel_depth_error": s["median_rel_depth_error"],
-            "share_within_5pct": s["share_within"], "ms_per_pair": float(np.median(ts) * 1e3)}
+            "share_within_5pct": s["share_within"]}
+
+
+def _timings(matchers, calib, left, right, min_length_px, repeats) -> dict:
+    """Median CPU and wall times (ms) per pair; the matchers take turns (a load change hits all alike)."""
+    cpu = {n: [] for n in matchers}
+    wall = {n: [] for n in matchers}
+    for _ in range(repeats):
+        for name, fn in matchers.items():
+            c, w = time.process_time(), time.perf_counter()
+            fn(calib, left, right, min_length_px)
+            cpu[name].append(time.process_time() - c)
+            wall[name].append(time.perf_counter() - w)
+    return {n: (float(np.median(cpu[n]) * 1e3), float(np.median(wall[n]) * 1e3)) for n in matchers}
 
 
 def run(repeats: int = 5) -> dict:
     cv2.setNumThreads(1)
     out: dict = {}
-    for pair, (calib, left, right, depth) in (("motorcycle", motorcycle()), ("rendered", rendered())):
+    for pair, (calib, left, right, depth, *disp) in (("motorcycle", motorcycle()), ("rendered", rendered())):
         W, H = left.shape[1], left.shape[0]
         min_len = sm.StereoMatchSettings.for_image(W, H).min_length_px
-        res = {name: _evaluate(name, fn, calib, left, right, depth, min_len, repeats)
-               for name, fn in (("ours", _ours), ("lbd_mutual_best", lbd_mutual_best), ("naive", naive))}
-        base = res["lbd_mutual_best"]["ms_per_pair"]
-        for v in res.values():
-            v["ms_ratio_to_lbd_mutual_best"] = v["ms_per_pair"] / base
+        matchers = {"ours": _ours, "lbd_mutual_best": lbd_mutual_best, "naive": naive}
+        res = {name: _evaluate(fn, calib, left, right, depth, min_len) for name, fn in matchers.items()}
+        times = _timings(matchers, calib, left, right, min_len, repeats)
+        for name, (cpu_ms, wall_ms) in times.items():
+            res[name]["ms_per_pair"] = cpu_ms
+            res[name]["wall_ms_per_pair"] = wall_ms
+            res[name]["ms_ratio_to_lbd_mutual_best"] = cpu_ms / times["lbd_mutual_best"][0]
         res["ours"]["depth_std"] = _sigma_calibration(calib, left, right, depth)
+        res["ours_with_edge_fit"] = _evaluate(_ours_edge_fit, calib, left, right, depth, min_len)
+        if disp:
+            res["ours"]["diagnostics"] = _diagnostics(calib, left, right, disp[0])
         res["image_size"] = [W, H]
         res["min_length_px"] = min_len
         out[pair] = res
