@@ -100,3 +100,15 @@ def test_a_second_campaign_into_a_locked_folder_fails_at_once(tmp_path, capsys):
             assert not (out / "chunks").exists() and not (out / "runs.csv").exists()
     rc = main(["campaign", str(tmp_path / "camp.toml"), "--out", str(out), "--workers", "1", "--quiet", "--no-plots", "--runs", "4"])
     assert rc == 0 and (out / "runs.csv").exists()
+
+
+def test_ctrl_c_on_simulate_is_one_line_and_exit_130(tmp_path):
+    out = tmp_path / "sim"
+    proc, mark = procs.start(["simulate", "fig3_4_euclidean", "--no-figures", "--out", str(out), "--set", "iterations=1000000",
+                              "--set", "gain=1e-9", "--set", "stop.settle_window=100000"])
+    assert wait_for(lambda: out.is_dir(), proc), proc.stderr.read().decode()  # --out is created before the run
+    time.sleep(0.3)
+    rc, err = stop(proc, signal.SIGINT)
+    assert rc == 130, err
+    assert err.strip() == "stereovs: interrupted"
+    assert wait_gone(mark) == []
