@@ -159,8 +159,8 @@ def accuracy() -> dict:
     with tempfile.TemporaryDirectory() as d:
         truth = rec.write(d)
         tgt = _taught(rec)
-        sources = {"folder": dict(path=d), "video (FFV1)": dict(left_video=str(Path(d) / truth.files["videos"]["left"]),
-                                                               right_video=str(Path(d) / truth.files["videos"]["right"])),
+        sources = {"folder": dict(path=d), "video (FFV1)": dict(left_video=str(Path(d) / truth.files["videos"][0]),
+                                                               right_video=str(Path(d) / truth.files["videos"][1])),
                    "ROS 2 bag": dict(path=str(Path(d) / truth.files["bag"]), left_topic=recording.LEFT_TOPIC,
                                      right_topic=recording.RIGHT_TOPIC),
                    "MCAP": dict(path=str(Path(d) / truth.files["mcap"]), left_topic=recording.LEFT_TOPIC,

@@ -162,7 +162,9 @@ def test_association_respects_the_motion_gate():
        ty=st.floats(-0.1, 0.1), tz=st.floats(-0.15, 0.15), seed=st.integers(0, 1000))
 def test_association_recovers_any_pose_inside_the_gate(rx, ry, rz, tx, ty, tz, seed):
     rng = np.random.default_rng(seed)
-    T = _rotation_about_centre((rx, ry, rz), (tx, ty, tz))
+    rot = np.array([rx, ry, rz])
+    rot *= min(1.0, 38.0 / max(np.linalg.norm(rot), 1e-9))  # inside the 40° gate
+    T = _rotation_about_centre(rot, (tx, ty, tz))
     v, w = _lines_seen_from(T, V_T, W_T)
     perm = rng.permutation(3)
     sign = rng.choice([-1.0, 1.0], 3)

@@ -90,14 +90,18 @@ def jacobian(T, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_righ
 
 
 def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_right: ImageLineFit,
-                iterations: int = 3, tol: float = 1e-10, cameras=None) -> tuple[np.ndarray, float, int]:
+                iterations: int = 3, tol: float = 1e-10, cameras=None, check_last: bool = True) -> tuple[np.ndarray, float, int]:
     """Refine ``T0 = T_des_cur`` (4×4) on the image residuals of the lines ``v_ref, w_ref (n, 3)``
     (desired frame) against their fits in the current view (batch shape ``(n,)``).
 
     Returns ``(T, rms_px, iterations_used)``: the refined pose, the RMS distance of the points
-    to the re-projected lines (px), the Gauss–Newton steps accepted. Lines must have finite
-    fits (select the good ones before calling). ``cameras``: the rig's constant matrices
-    (``_cameras(rig)``) when the caller keeps them.
+    to the re-projected lines (px) at the pose where the residuals were last evaluated, the
+    Gauss–Newton steps taken. Every step is checked (the cost must not grow, else the loop
+    stops at the previous pose) except, with ``check_last=False``, the last one, which is
+    then taken without evaluating the residuals again (one evaluation per step: the stream
+    loop, whose start is the prediction and whose lines are checked against the pose
+    afterwards). Lines must have finite fits (select the good ones before calling).
+    ``cameras``: the rig's constant matrices (``_cameras(rig)``) when the caller keeps them.
     """
     AB = _cameras(rig) if cameras is None else cameras
     P, sw = _points(fits_left, fits_right)
@@ -105,12 +109,19 @@ def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_
     r, J = _evaluate(T, v_ref, w_ref, AB, P, sw)
     cost = float(r @ r)
     used = 0
-    for _ in range(int(iterations)):
+    n_it = int(iterations)
+    for it in range(n_it):
         try:
             delta = -np.linalg.solve(J.T @ J, J.T @ r)
         except np.linalg.LinAlgError:
             break
+        if not np.all(np.isfinite(delta)):
+            break
         Tn = T @ se3.exp(delta)
+        if it == n_it - 1 and not check_last:
+            T = Tn
+            used += 1
+            break
         rn, Jn = _evaluate(Tn, v_ref, w_ref, AB, P, sw)
         cn = float(rn @ rn)
         if not (np.isfinite(cn) and cn <= cost):

@@ -100,7 +100,7 @@ class StreamSettings:
     max_detected_lines: int = 20
     prediction: str = "constant_velocity"
     refine_pose: bool = True
-    refine_iterations: int = 2
+    refine_iterations: int = 1
 
     def __post_init__(self):
         def positive(key, lo=0.0, hi=np.inf, closed=False):
@@ -387,9 +387,10 @@ class StreamTracker:
     def _refine(self, res: StereoLines, valid, T0) -> np.ndarray:
         """Gauss–Newton on the image residuals of the good lines (:func:`stream_pose.refine_pose`)."""
         k = np.flatnonzero(valid)
-        fl, fr = (ImageLineFit(**tracked_fits(q.select(k))) for q in (res.quality_left, res.quality_right))
+        fl, fr = (ImageLineFit(**{key: val[k] for key, val in tracked_fits(q).items()})
+                  for q in (res.quality_left, res.quality_right))
         T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
-                              iterations=self.settings.refine_iterations, cameras=self._cams)
+                              iterations=self.settings.refine_iterations, cameras=self._cams, check_last=False)
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _spread_ok(self, valid) -> bool:
@@ -412,7 +413,7 @@ class StreamTracker:
         lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
         fl = fr = None
         if self.law.needs_fits:
-            fl, fr = (ImageLineFit(**{key: val[None] for key, val in tracked_fits(q.select(k)).items()})
+            fl, fr = (ImageLineFit(**{key: val[k][None] for key, val in tracked_fits(q).items()})
                       for q in (res.quality_left, res.quality_right))
         c = self._c_mid
         obs = Observation(v=(v[k] + nan)[None], w=(w[k] - cross(c, v[k]) + nan)[None], valid=ok[None],
