@@ -23,18 +23,25 @@ brighter on the positive side of ``l ∝ p0 × p1``):
    segment is returned unchanged.
 
 Everything is one batch over segments × samples × profile offsets (fancy indexing).
+
+:func:`align_pairs` refines a matched *pair* instead: the right segment is moved onto the left
+one by a photometric Gauss–Newton fit with the image gradient (see its docstring).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from stereovs.errors import GeometryError
 from stereovs.vision import fit
 
-__all__ = ["EdgeFit", "refine_segments"]
+__all__ = ["EdgeFit", "refine_segments", "PairAlignment", "align_pairs"]
+
+#: Interpolation of :func:`align_pairs`'s image samples.
+_INTERP = cv2.INTER_CUBIC
 
 
 @dataclass(frozen=True)
@@ -136,16 +143,14 @@ def refine_segments(gray, segments, *, search: float = 2.0, window: int = 2, min
 
 
 def _sample(img, pts) -> np.ndarray:
-    """``img`` (float32) at ``pts (..., 2)``, bilinear, borders replicated."""
-    import cv2
-
+    """``img`` (float32) at ``pts (..., 2)``, bicubic, borders replicated."""
     P = np.asarray(pts, np.float32)
     n = int(np.prod(P.shape[:-1]))
     cols = 1024
     flat = np.zeros((-(-n // cols) * cols, 2), np.float32)  # remap maps must stay below 32767 rows
     flat[:n] = np.nan_to_num(P.reshape(-1, 2), nan=-1e4, posinf=-1e4, neginf=-1e4)
     flat = flat.reshape(-1, cols, 2)
-    out = cv2.remap(img, np.ascontiguousarray(flat[..., 0]), np.ascontiguousarray(flat[..., 1]), cv2.INTER_LINEAR,
+    out = cv2.remap(img, np.ascontiguousarray(flat[..., 0]), np.ascontiguousarray(flat[..., 1]), _INTERP,
                     borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(-1)[:n].reshape(P.shape[:-1])
 
@@ -172,18 +177,18 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     """Photometric sub-pixel alignment of each right segment on its left one (batched Gauss–Newton).
 
     The band of ``±half_width`` px across the left segment (``n_samples`` points along it,
-    offsets every ``step`` px along its normal) is compared with the band across the right
-    segment at the epipolar correspondents of the left points, each moved along its
-    epipolar line by ``δ(t) = δ0 (1 − t) + δ1 t`` (``t`` ∈ [0, 1] along the segment): a
-    disparity that varies linearly along the line, which moves and turns the right line.
-    Model ``A ≈ g·B(δ) + o`` (gain ``g`` and offset ``o`` absorb the two cameras' different
-    exposures); the four unknowns of each pair are solved by Gauss–Newton with the right
-    image's gradient along the epipolar line. ``side_weights (n, 2)`` (−, + side of the
-    left line, default 1) lets an occluded side be ignored. A pair whose shift exceeds
-    ``max_shift`` px or whose system is singular keeps its input segment (``ok`` False).
+    offsets ``o`` every ``step`` px along its normal) is compared with the band across the
+    right segment at the epipolar correspondents of the left points, each moved along its
+    epipolar line by ``δ(t, o) = δ0 (1 − t) + δ1 t + δn·o/half_width`` (``t`` ∈ [0, 1] along the
+    segment): a disparity that varies linearly along the line (which moves and turns the right
+    line) and across it (a slanted surface beside the edge). Model ``A ≈ g·B(δ) + c`` (gain
+    ``g`` and offset ``c`` absorb the two cameras' different exposures); the five unknowns of
+    each pair are solved by Gauss–Newton with the right image's gradient along the epipolar
+    line, the right image sampled bicubically (bilinear sampling pulls sub-pixel shifts
+    towards whole pixels). ``side_weights (n, 2)`` (−, + side of the left line, default 1)
+    lets an occluded side be ignored. A pair whose shift exceeds ``max_shift`` px or whose
+    system is singular keeps its input segment (``ok`` False).
     """
-    import cv2
-
     SL = np.asarray(seg_left, float).reshape(-1, 2, 2)
     SR = np.asarray(seg_right, float).reshape(-1, 2, 2)
     n = len(SL)
@@ -213,24 +218,26 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     Wt = np.broadcast_to(wo[:, None, :], A.shape)
     d0 = np.zeros(n)
     d1 = np.zeros(n)
+    dn = np.zeros(n)  # disparity change per px across the line (a slanted surface)
+    oo = o[None, None, :] / max(half_width, 1e-9)
     u0 = (1.0 - t)[None, :, None]
     u1 = t[None, :, None]
     good = np.all(np.isfinite(Q), axis=(1, 2))
     rms = np.full(n, np.nan)
     for _ in range(iterations):
-        delta = d0[:, None, None] * u0 + d1[:, None, None] * u1  # (n, T, 1)
+        delta = d0[:, None, None] * u0 + d1[:, None, None] * u1 + dn[:, None, None] * oo  # (n, T, O)
         QB = Q[:, :, None] + o[None, None, :, None] * lr[:, None, None, :2] + delta[..., None] * e[:, :, None]
         B = _sample(B_img, QB)
         G = _sample(gx, QB) * e[:, :, None, 0] + _sample(gy, QB) * e[:, :, None, 1]
         # linearised A ≈ g (B + G·δ) + o ≈ g B + (g G u0) d0' + (g G u1) d1' + o  → unknowns (g, g·Δd0, g·Δd1, o)
-        J = np.stack([B, G * u0, G * u1, np.ones_like(B)], -1).reshape(n, -1, 4)
+        J = np.stack([B, G * u0, G * u1, np.ones_like(B), G * oo], -1).reshape(n, -1, 5)
         w = Wt.reshape(n, -1)
         y = A.reshape(n, -1)
         Jw = J * w[..., None]
         JtJ = np.matmul(Jw.transpose(0, 2, 1), J)
         Jty = np.matmul(Jw.transpose(0, 2, 1), y[..., None])[..., 0]
         ok = good & (np.abs(np.linalg.det(JtJ)) > 1e-9)
-        sol = np.zeros((n, 4))
+        sol = np.zeros((n, 5))
         sol[ok] = np.linalg.solve(JtJ[ok], Jty[ok][..., None])[..., 0]
         g = sol[:, 0]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -238,10 +245,13 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
             inc1 = np.where(ok & (np.abs(g) > 1e-6), sol[:, 2] / g, 0.0)
         d0 = d0 + np.clip(inc0, -0.5, 0.5)
         d1 = d1 + np.clip(inc1, -0.5, 0.5)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            incn = np.where(ok & (np.abs(g) > 1e-6), sol[:, 4] / g, 0.0)
+        dn = dn + np.clip(incn, -0.1, 0.1)
         res = y - np.matmul(J, sol[..., None])[..., 0]
         rms = np.sqrt((w * res**2).sum(-1) / np.maximum(w.sum(-1), 1e-12))
         good &= ok & (g > 0)
-    cov = np.full((n, 4, 4), np.nan)
+    cov = np.full((n, JtJ.shape[-1], JtJ.shape[-1]), np.nan)
     cov[good] = np.linalg.inv(JtJ[good]) * (rms[good] ** 2)[:, None, None] / min(step, 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         shift_std = np.sqrt(np.stack([cov[:, 1, 1], cov[:, 2, 2]], -1)) / np.abs(g)[:, None]

@@ -103,7 +103,7 @@ class StereoMatchSettings:
     max_ratio: float = 1.0
     max_side_disagreement: float = 0.4
     align: bool = True
-    align_half_width_px: float = 3.0
+    align_half_width_px: float = 2.0
     align_samples: int = 16
     align_iterations: int = 3
     depth_range_m: tuple[float, float] = (0.05, 100.0)
