@@ -10,7 +10,8 @@ when its parent dies (``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux) and also wa
 parent's PID from a thread (every platform), so a SIGKILL of the campaign ends them too;
 ``close(abort=True)`` terminates and joins them. A worker that dies (killed, out of memory)
 breaks the pool: the pool is started again at most ``max_restarts`` times in all, never
-once per pending chunk; after that every chunk still to run fails with a clear error.
+once per pending chunk, and the chunks it held are resubmitted (:class:`WorkerDied`); after
+that every chunk still to run fails with a clear error.
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ import threading
 import time
 
 from stereovs.errors import ConfigError
+
+
+class WorkerDied(RuntimeError):
+    """A chunk lost because a worker process died (the pool broke): not the chunk's own failure,
+    so it is resubmitted without using up its retry while the pool may still be restarted."""
 
 
 class _Lazy:
@@ -162,7 +168,7 @@ class LocalPool:
         exc = fut.exception()
         if isinstance(exc, cf.process.BrokenProcessPool):
             self._restart(gen)
-            exc = RuntimeError(
+            exc = WorkerDied(
                 f"a worker process died ({exc}): out of memory, killed, or started from a script without the "
                 "`if __name__ == '__main__':` guard that the spawn start method needs"
             )

@@ -226,6 +226,10 @@ def _compute(spec, out, todo, options, result, fp) -> None:
                     result.chunks_computed += 1
                     result.run_steps_computed += int(cols["iterations"].sum())
                     prog.update(chunk.n)
+                elif isinstance(exc, engines.WorkerDied):  # lost with a broken pool; the restarts are bounded
+                    result.retried_chunks.append({"law": chunk.law, "start": chunk.start, "stop": chunk.stop,
+                                                  "attempt": attempt, "error": f"{type(exc).__name__}: {exc}"})
+                    pending[eng.submit(run_chunk, spec, chunk)] = (chunk, attempt)
                 elif attempt <= options.retries:
                     result.retried_chunks.append({"law": chunk.law, "start": chunk.start, "stop": chunk.stop,
                                                   "attempt": attempt, "error": f"{type(exc).__name__}: {exc}"})
