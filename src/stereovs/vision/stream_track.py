@@ -20,8 +20,9 @@ is verified against the pose of the others' (same direction/moment tolerances as
 association): a line that drifted onto another edge is dropped from the pose and the law.
 
 Prediction (``prediction = "constant_velocity"``): the next pose is the last one moved by the
-last frame-to-frame motion, scaled to the time step (``se3.exp(r · se3.log(Δ))``), and the
-taught 3D segments are projected at it. The law receives an
+last frame-to-frame motion ``Δ``, scaled to the time step (``se3.exp(r · se3.log(Δ))``;
+``Δ`` itself when the step is within 10 % of the last one), and the taught 3D segments are
+projected at it. The law receives an
 :class:`~stereovs.control.base.Observation` exactly as in the simulator: the tracked lines of
 the law's target lines, signs aligned with the target (``v·v* > 0``, ``(a, b)·(a*, b*) > 0``),
 ``valid`` and ``conditioning``, and the line fits when the law reads them. Laws that take a
@@ -324,7 +325,10 @@ class StreamTracker:
         if not (t1 > t0 and ts >= t1):
             return T1
         r = (ts - t1) / (t1 - t0)
-        return T1 @ se3.exp(r * se3.log(se3.inverse(T0) @ T1))
+        D = se3.inverse(T0) @ T1
+        if abs(r - 1.0) < 0.1:  # a regular frame interval: the last motion once more (no log/exp)
+            return T1 @ D
+        return T1 @ se3.exp(r * se3.log(D))
 
     def _track(self, left, right, ts) -> StereoLines:
         T = self._predict(ts)
