@@ -249,3 +249,37 @@ def test_ground_truth_helpers_round_trip():
     assert err[0] == pytest.approx(0.0, abs=1e-12) and err[1] == pytest.approx(0.1) and np.isnan(err[2])
     s = gt.summary(err)
     assert s["lines"] == 3 and s["evaluated"] == 2 and s["share_within"] == 0.5
+
+
+def test_lens_distortion_is_undone_before_matching(rendered):
+    """The rendered pair seen through a barrel-distorted lens (k1 = −0.5): with that
+    calibration the matcher finds the true 3D lines; ignoring the distortion does not."""
+    import cv2
+
+    from stereovs.vision.calibration import LensModel, StereoCalibration
+
+    rig, scene, L, R = rendered
+    dist = np.array([-0.5, 0.1, 0.0, 0.0, 0.0])
+    lenses = [LensModel(cam.K, dist) for cam in rig.cameras]
+    H, W = L.image.shape
+    ys, xs = np.mgrid[0:H, 0:W].astype(float)
+    raw = []
+    for lens, img in zip(lenses, (L.image, R.image)):
+        ideal_xy = lens.undistort(np.stack([xs, ys], -1)).astype(np.float32)  # where each raw pixel looks
+        raw.append(cv2.remap(img, np.ascontiguousarray(ideal_xy[..., 0]), np.ascontiguousarray(ideal_xy[..., 1]),
+                             cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+    calib = StereoCalibration(rig, lenses[0], lenses[1], "distorted")
+    found = sm.detect_stereo_lines(calib, raw[0], raw[1])
+    ref = sm.detect_stereo_lines(rig, L.image, R.image)
+    assert len(found) == len(ref) == 3
+    vg, wg = plucker.from_points(scene.edges[:, 0], scene.edges[:, 1])
+
+    def moment_errors(res):
+        k = [_closest(vg, v) for v in res.v]
+        return np.array([np.linalg.norm(np.sign(vg[k[i]] @ res.v[i]) * wg[k[i]] - res.w[i]) for i in range(len(res))])
+
+    for i in range(3):
+        assert abs(vg[_closest(vg, found.v[i])] @ found.v[i]) > np.cos(np.radians(0.5))
+    assert moment_errors(found).max() < 1.5e-3
+    ignored = sm.detect_stereo_lines(rig, raw[0], raw[1])
+    assert len(ignored) < 3 or moment_errors(ignored).max() > 3 * moment_errors(found).max()

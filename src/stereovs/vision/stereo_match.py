@@ -1,15 +1,18 @@
-"""Stereo line matching on real images: LSD segments, LBD descriptors, epipolar gates, 3D lines.
+"""Stereo line matching on real images: line segments, LBD descriptors, epipolar gates, 3D lines.
 
 :func:`detect_stereo_lines` is the one code path of ``stereovs detect``, of ``teach``, of the
 tracker's start-up (:meth:`stereovs.vision.pipeline.StereoLineTracker.initialise`) and of the
 stream engines' re-detection. Steps, all batched over segments or candidate pairs:
 
-1. **Segments.** LSD (:func:`stereovs.vision.detect.detect`, raw images, no resampling by
-   default) in both images, oriented with the brighter side on the positive side of
+0. **Lens distortion.** With distortion, both images are first undistorted into the ideal
+   pinhole images of the same ``K`` (:func:`ideal_image`); every stage below works on ideal
+   pixels.
+1. **Segments.** FastLineDetector by default (``detector``; any of
+   :data:`stereovs.vision.detect.DETECTORS`, :func:`stereovs.vision.detect.detect`) in both
+   images, oriented with the brighter side on the positive side of
    ``l ∝ p0 × p1`` (polarity +1); the pieces of one edge are merged
    (:func:`merge_collinear`); segments shorter than ``min_length_px`` (1.6 % of the image
-   diagonal by default) are dropped. End points are undistorted (ideal pixels) for all the
-   geometry.
+   diagonal by default) are dropped.
 2. **Geometric candidates** (left ``i``, right ``j``): oriented angle ≤ ``max_angle_deg``
    (orientation carries the polarity: a dark-to-bright edge never matches a bright-to-dark
    one), epipolar overlap ≥ ``min_overlap`` (overlap of the segments' epipolar-plane angle
@@ -17,7 +20,7 @@ stream engines' re-detection. Steps, all batched over segments or candidate pair
    consistency** along the common part: both of its ends reconstruct in front of both
    cameras within ``depth_range_m``.
 3. **Descriptors.** LBD binary descriptors (``cv2.line_descriptor.BinaryDescriptor``, OpenCV
-   contrib; 256 bits) of the segments that have a candidate, computed on the raw images from
+   contrib; 256 bits) of the segments that have a candidate, computed on the images from
    ``KeyLine`` objects built from the segments; Hamming distance ≤ ``max_hamming``
    (:func:`hamming_pairs`, a byte popcount table).
 4. **Assignment.** Left–right check and one-to-one assignment: a pair is kept when each
@@ -53,6 +56,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+import cv2
 import numpy as np
 
 from stereovs.errors import ConfigError, GeometryError
@@ -63,7 +67,7 @@ from stereovs.vision.lbd import hamming_pairs, lbd_descriptors
 from stereovs.vision.stereo_checks import (clip_to_epipolar, depth_std, epipolar_coordinate, merge_collinear,
                                            mutual_best, second_best, side_consistency)
 
-__all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "rig_and_lenses",
+__all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "rig_and_lenses", "ideal_image",
            # re-exported building blocks (modules lbd and stereo_checks)
            "lbd_descriptors", "hamming_pairs", "depth_std", "epipolar_coordinate", "clip_to_epipolar",
            "side_consistency", "mutual_best", "second_best", "merge_collinear"]
@@ -225,6 +229,19 @@ def rig_and_lenses(calibration) -> tuple[StereoRig, tuple[LensModel, LensModel]]
 # --------------------------------------------------------------------------------------------
 # the matcher
 # --------------------------------------------------------------------------------------------
+def ideal_image(gray, lens: LensModel) -> np.ndarray:
+    """``gray`` undistorted into the ideal pinhole image of the same ``K`` (bilinear; itself when no distortion)."""
+    if lens.is_identity:
+        return gray
+    H, W = gray.shape
+    K = np.asarray(lens.K, float)
+    if lens.model == "equidistant":
+        mx, my = cv2.fisheye.initUndistortRectifyMap(K, lens.dist[:4].reshape(4, 1), np.eye(3), K, (W, H), cv2.CV_32FC1)
+    else:
+        mx, my = cv2.initUndistortRectifyMap(K, lens.dist, None, K, (W, H), cv2.CV_32FC1)
+    return cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def _segments(gray, lens: LensModel, s: StereoMatchSettings):
     d = det.detect(gray, s.detector, min_length=min(s.min_length_px, 10.0), refine=False, lsd_scale=s.lsd_scale)
     raw = d.endpoints
@@ -281,6 +298,10 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         if g.shape != (H, W):
             raise GeometryError(f"detect_stereo_lines: the {name} image is {g.shape[1]}×{g.shape[0]} but the calibration is for {W}×{H}")
     s = settings or StereoMatchSettings.for_image(W, H)
+    if not all(lens.is_identity for lens in lenses):
+        # lens distortion: every stage runs on the ideal (undistorted) images
+        gl, gr = ideal_image(gl, lenses[0]), ideal_image(gr, lenses[1])
+        lenses = tuple(LensModel(lens.K, np.zeros(5)) for lens in lenses)
     rawL, SL = _segments(gl, lenses[0], s)
     rawR, SR = _segments(gr, lenses[1], s)
     counts = dict(segments_left=len(SL), segments_right=len(SR), min_length_px=s.min_length_px,
@@ -361,8 +382,7 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
 def _refine(gl, gr, lenses, rawL, rawR, segL, segR, s: StereoMatchSettings):
     """Sub-pixel re-measurement of both segments of each pair (:func:`edge_refine.refine_segments`).
 
-    The fit runs in the raw images; with lens distortion the refined end points are then
-    undistorted. A pair keeps its LSD segments unless both fits succeed.
+    A pair keeps its detected segments unless both fits succeed.
     """
     out = []
     for g, raw, lens in ((gl, rawL, lenses[0]), (gr, rawR, lenses[1])):
