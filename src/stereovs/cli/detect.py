@@ -18,13 +18,13 @@ size is checked from the file header (Pillow) before the image is decoded.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError, StereovsError
 
 #: Largest image accepted (pixels), checked from the header before decoding.
@@ -126,7 +126,7 @@ def run(args) -> int:
 
         write_overlay(args.overlay, draw_stereo_lines(left, right, found, calib.lenses))
     if args.json:
-        print(json.dumps({"frame": "left_camera", "units": "m", "image_size": [W, H],
+        print(jsonio.dumps({"frame": "left_camera", "units": "m", "image_size": [W, H],
                           "settings": {"min_length_px": settings.min_length_px, "detector": settings.detector},
                           "counts": {k: v for k, v in found.counts.items() if isinstance(v, int)}, "lines": lines}))
     else:

@@ -18,7 +18,9 @@ Anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -66,6 +68,10 @@ def _main(argv: list[str] | None) -> int:
         return _error(str(exc))
     except FileNotFoundError as exc:
         return _error(f"file not found: {exc.filename}")
+    except BrokenPipeError:  # stdout closed by the reader (`stereovs … | head`): not an error of ours
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as exc:
         from stereovs.cli.outdir import os_error_message
 

@@ -14,8 +14,8 @@ which measures what a codec costs; ``--json`` prints it as JSON.
 
 from __future__ import annotations
 
-import json
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError
 
 
@@ -72,7 +72,7 @@ def run(args) -> int:
         with make() as src:
             report[name] = rec.line_accuracy(src, truth)
     if args.json:
-        print(json.dumps(report, indent=1))
+        print(jsonio.dumps(report, indent=1))
     else:
         print(f"{'source':22s} {'frames':>6s} {'lines':>5s} {'lost':>4s} {'offset px med/RMS/max':>26s} {'angle deg med/RMS/max':>26s}")
         for name, a in report.items():

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from stereovs import jsonio
 
 
 def register(sub) -> None:
@@ -26,7 +27,6 @@ def register(sub) -> None:
 def run_simulate(args) -> int:
     from stereovs.sim import engine, outputs, scenario
 
-    from stereovs import jsonio
     from stereovs.cli import outdir
 
     sc = scenario.load(args.scenario, args.overrides)
@@ -50,7 +50,7 @@ def run_scenarios(args) -> int:
         meta = data.get("meta", {})
         rows.append({"name": name, "law": data.get("law"), "figure": meta.get("figure", ""), "title": meta.get("title", "")})
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(jsonio.dumps(rows, indent=2))
     else:
         w = max(len(r["name"]) for r in rows)
         for r in rows:

@@ -61,6 +61,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereovs import jsonio
 from stereovs.errors import ConfigError
 from stereovs.geometry import plucker, se3, so3
 from stereovs.geometry.camera import Camera, intrinsics
@@ -407,7 +408,7 @@ class Recording:
             if fmt in formats:
                 files[fmt] = _write_bag(out / fmt, self, fmt)
         truth = replace(self.truth, files=files)
-        (out / "truth.json").write_text(json.dumps(truth.to_json(), indent=1))
+        (out / "truth.json").write_text(jsonio.dumps(truth.to_json(), indent=1))  # strict JSON
         return truth
 
 
