@@ -7,7 +7,8 @@ sampler from the ranges of ``plucker_robust_visibility_triangle`` (the triangle 
 goal, rotation 10–45° about its centroid, translation 0–0.35 m, 600×400 images, noise-free) and
 simulated through the campaign runner (:func:`stereovs.campaign.runner.run_campaign`, local
 engine, ``workers = 1``: chunks of ``chunk_runs`` runs in this process, so the plain and the
-layered law are timed in the same process, one after the other, best of ``repeats``):
+layered law are timed in the same process; the cases are interleaved, best of ``repeats``
+rounds, every round reported in ``run_steps_per_s_each``):
 
 * ``pbvs-plucker-global`` and ``pbvs-euclidean``, each plain and with ``[visibility] enabled``.
 
@@ -93,13 +94,19 @@ def measure_engine(law: str, layer: bool, runs: int, repeats: int) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    runs, chunk, repeats = (16, 16, 1) if quick else (2000, 1000, 2)
-    cases = {}
-    for law, layer in CASES:
-        cases[f"{law}{' + visibility' if layer else ''}"] = measure(law, layer, runs, chunk, repeats)
-    eng = {}
-    for law, layer in CASES:
-        eng[f"{law}{' + visibility' if layer else ''}"] = measure_engine(law, layer, min(runs, 1000), repeats)
+    runs, chunk, repeats = (16, 16, 1) if quick else (2000, 1000, 3)
+    # the cases interleaved, best of `repeats` rounds each: the machine's speed drifts from minute to minute
+    cases, eng = {}, {}
+    for _ in range(repeats):
+        for law, layer in CASES:
+            key = f"{law}{' + visibility' if layer else ''}"
+            for store, fn in ((cases, lambda: measure(law, layer, runs, chunk, 1)),
+                              (eng, lambda: measure_engine(law, layer, min(runs, 1000), 1))):
+                new = fn()
+                old = store.get(key)
+                each = (old["run_steps_per_s_each"] if old else []) + [new["run_steps_per_s"]]
+                store[key] = new if old is None or new["run_steps_per_s"] > old["run_steps_per_s"] else old
+                store[key]["run_steps_per_s_each"] = each
     e_on = eng["pbvs-plucker-global + visibility"]["run_steps_per_s"]
     e_off = eng["pbvs-plucker-global"]["run_steps_per_s"]
     g_on = cases["pbvs-plucker-global + visibility"]["run_steps_per_s"]

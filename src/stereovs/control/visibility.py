@@ -99,7 +99,7 @@ def endpoints_on_lines(px_left, v, w, rig: StereoRig) -> np.ndarray:
     C = cam.center
     ph = np.concatenate([px_left, np.ones(px_left.shape[:-1] + (1,))], axis=-1)
     M = cam.R.T @ np.linalg.inv(cam.K)  # ray direction d = Rᵀ K⁻¹ p̃
-    d = ph[..., 0, None] * M[:, 0] + ph[..., 1, None] * M[:, 1] + ph[..., 2, None] * M[:, 2]
+    d = rows_times(ph, M.T)
     v = v[:, :, None, :]
     P0 = cross(v, w[:, :, None, :])  # foot of the perpendicular (unit v)
     w0 = P0 - C
@@ -183,21 +183,22 @@ def hildreth(y0, A, b, sweeps: int):
 
 class _CameraTerms:
     """What the image constraints of one camera need, for points ``X (B, q, 3)``: pixels
-    ``p0, p1 (B, q)``, depth ``Z``, the rows ``a_i = (K_i − p_i e₃ᵀ) R`` (``(B, q, 3)``), the
-    slack of the nearer border per axis ``s (B, q, 2)`` and its sign ``sg`` (``ṡ = sg ṗ``)."""
+    ``p0, p1 (B, q)``, depth ``Z``, the slack of the nearer border per axis ``s (B, q, 2)`` and its
+    sign ``sg`` (``ṡ = sg ṗ``). The rows ``a_i = (K_i − p_i e₃ᵀ) R`` are formed only for the rows
+    given to the QP (:meth:`rows_a`); the rates use ``a_i·Ẋ = (K R)_i·Ẋ − p_i (K R)_3·Ẋ``
+    (``K``'s last row is ``e₃ᵀ``), one BLAS product per camera."""
 
     def __init__(self, X, cam, margin: float):
         KR = cam.K @ cam.R
-        h = rows_times(X, KR.T) + cam.K @ cam.t
+        self.KR_T = KR.T.copy()
+        h = rows_times(X, self.KR_T) + cam.K @ cam.t
         Z = h[..., 2]
         with np.errstate(invalid="ignore", divide="ignore"):
-            p0, p1 = h[..., 0] / Z, h[..., 1] / Z
-        R2 = cam.R[2]
-        self.Z, self.p = Z, (p0, p1)
-        self.a = (KR[0] - p0[..., None] * R2, KR[1] - p1[..., None] * R2)
+            self.invZ = 1.0 / Z
+        self.Z, self.p = Z, (h[..., 0] * self.invZ, h[..., 1] * self.invZ)
         s = np.empty(Z.shape + (2,))
         sg = np.empty(Z.shape + (2,))
-        for i, (pi, hi) in enumerate(((p0, cam.width - 1.0 - margin), (p1, cam.height - 1.0 - margin))):
+        for i, (pi, hi) in enumerate(((self.p[0], cam.width - 1.0 - margin), (self.p[1], cam.height - 1.0 - margin))):
             lo_s, hi_s = pi - margin, hi - pi
             use_lo = lo_s <= hi_s
             s[..., i] = np.where(use_lo, lo_s, hi_s)
@@ -207,17 +208,25 @@ class _CameraTerms:
     def sub(self, idx) -> "_CameraTerms":
         """The terms of the runs ``idx``."""
         out = object.__new__(_CameraTerms)
-        out.Z, out.p = self.Z[idx], (self.p[0][idx], self.p[1][idx])
-        out.a = (self.a[0][idx], self.a[1][idx])
+        out.KR_T = self.KR_T
+        out.Z, out.invZ, out.p = self.Z[idx], self.invZ[idx], (self.p[0][idx], self.p[1][idx])
         out.s, out.sg = self.s[idx], self.sg[idx]
         return out
 
+    def rows_a(self, pt, ax):
+        """``a_i`` ``(b, k, 3)`` of the points ``pt (b, k)`` and axes ``ax (b, k)`` (0: u, 1: v)."""
+        KR = self.KR_T.T
+        p = np.where(ax == 0, np.take_along_axis(self.p[0], pt, axis=1), np.take_along_axis(self.p[1], pt, axis=1))
+        K_i = np.where((ax == 0)[..., None], KR[0], KR[1])
+        return K_i - p[..., None] * KR[2]
+
     def rates(self, Xdot):
         """``ṗ (B, q, 2)`` for the point velocities ``Xdot (B, q, 3)`` (rig frame)."""
+        m = rows_times(Xdot, self.KR_T)
         out = np.empty(self.Z.shape + (2,))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[..., 0] = dot(self.a[0], Xdot) / self.Z
-            out[..., 1] = dot(self.a[1], Xdot) / self.Z
+        with np.errstate(invalid="ignore"):
+            np.multiply(m[..., 0] - self.p[0] * m[..., 2], self.invZ, out=out[..., 0])
+            np.multiply(m[..., 1] - self.p[1] * m[..., 2], self.invZ, out=out[..., 1])
         return out
 
 
@@ -251,11 +260,14 @@ class VisibilityLayer:
             cond = (c - self.spec.min_conditioning, conditioning_rates(obs.v, obs.w, self.rig))
         return X, cams, cond
 
-    def _slack_and_rate(self, X, cams, cond, tau):
-        """Barrier slack ``γ h (B, m)`` and the rate ``−dt ḣ (B, m)`` of every row under ``tau``."""
-        Xd = _point_velocities(X, tau)
+    def _slack_and_rate(self, X, cams, cond, tau, pdot=None):
+        """Barrier slack ``γ h (B, m)`` and the rate ``−dt ḣ (B, m)`` of every row under ``tau``
+        (``pdot``: the pixel rates under ``tau`` of each camera, when already computed)."""
+        if pdot is None:
+            Xd = _point_velocities(X, tau)
+            pdot = [c.rates(Xd) for c in cams]
         b = [self.spec.barrier_gain * c.s.reshape(X.shape[0], -1) for c in cams]
-        r = [-self.dt * (c.sg * c.rates(Xd)).reshape(X.shape[0], -1) for c in cams]
+        r = [-self.dt * (c.sg * pd).reshape(X.shape[0], -1) for c, pd in zip(cams, pdot)]
         if cond is not None:
             b.append(self.spec.barrier_gain * cond[0])
             r.append(-self.dt * np.einsum("bnj,bj->bn", cond[1], tau))
@@ -276,8 +288,7 @@ class VisibilityLayer:
             Xp = np.take_along_axis(X, pt[..., None], axis=1)
             Z = np.take_along_axis(c.Z, pt, axis=1)
             sg = np.take_along_axis(c.sg.reshape(X.shape[0], -1), np.clip(local, 0, per_cam - 1), axis=1)
-            a = np.where((ax == 0)[..., None], np.take_along_axis(c.a[0], pt[..., None], axis=1),
-                         np.take_along_axis(c.a[1], pt[..., None], axis=1))
+            a = c.rows_a(pt, ax)
             with np.errstate(invalid="ignore", divide="ignore"):
                 f = (-self.dt * sg / Z)[..., None]
                 blk = np.concatenate([-a * f, cross(a, Xp) * f], axis=-1)
@@ -296,12 +307,14 @@ class VisibilityLayer:
         rows = np.broadcast_to(np.arange(b.shape[1]), b.shape)
         return self._rows(X, cams, cond, rows), b
 
-    def _step_factor(self, X, cams, tau) -> np.ndarray:
+    def _step_factor(self, X, cams, tau, pdot=None) -> np.ndarray:
         """Scale ``≤ 1`` so that no end point is predicted to move more than ``max_step_px``."""
-        Xd = _point_velocities(X, tau)
+        if pdot is None:
+            Xd = _point_velocities(X, tau)
+            pdot = [c.rates(Xd) for c in cams]
         d = np.zeros(X.shape[0])
-        for c in cams:
-            m = c.rates(Xd) * self.dt
+        for pd in pdot:
+            m = pd * self.dt
             dd = np.sqrt(m[..., 0] ** 2 + m[..., 1] ** 2)
             d = np.maximum(d, np.max(np.where(np.isfinite(dd), dd, 0.0), axis=1))
         lim = self.spec.max_step_px
@@ -311,9 +324,13 @@ class VisibilityLayer:
         sp = self.spec
         tau = np.array(twist, dtype=float)
         X, cams, cond = self._terms(obs, vis)
-        if sp.max_step_px > 0:  # trust region of the law's own step
-            tau *= self._step_factor(X, cams, tau)[:, None]
-        b, rate = self._slack_and_rate(X, cams, cond, tau)
+        Xd = _point_velocities(X, tau)
+        pdot = [c.rates(Xd) for c in cams]
+        b, rate = self._slack_and_rate(X, cams, cond, tau, pdot)
+        if sp.max_step_px > 0:  # trust region of the law's own step (the rates are linear in τ)
+            f0 = self._step_factor(X, cams, tau, pdot)
+            tau *= f0[:, None]
+            rate = rate * f0[:, None]
         need = np.any(rate > b, axis=1)
         infeasible = np.zeros(tau.shape[0], bool)
         if need.any():
@@ -336,9 +353,9 @@ class VisibilityLayer:
             t_new *= f[:, None]
             viol = r_new * f[:, None] - bn
             infeasible[idx] = np.any(viol > 1e-6 * (np.abs(bn) + 1.0), axis=1)
+            if sp.max_step_px > 0:  # only the corrected runs can have a longer step now
+                t_new *= self._step_factor(Xn, cn, t_new)[:, None]
             tau[idx] = t_new
-        if sp.max_step_px > 0:
-            tau *= self._step_factor(X, cams, tau)[:, None]
         return tau, infeasible
 
 
