@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -71,3 +72,31 @@ def test_roi_detection_keeps_full_image_coordinates(view):
     segs = d.detect(view.image, "lsd", min_length=100, roi=(x0, y0, x1 - x0, y1 - y0))
     err = _match(segs, view)
     assert err[0, 2] < 0.05
+
+
+def test_default_min_length_scales_with_the_image(view):
+    assert d.default_min_length(741, 500) == pytest.approx(0.016 * np.hypot(741, 500))
+    assert d.default_min_length(200, 100) == 10.0
+    # the default is the image's: a 2× up-sampled image keeps the segments a 1× image keeps, doubled
+    big = cv2.resize(view.image, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+    a, b = d.detect(view.image, "lsd", refine=False), d.detect(big, "lsd", refine=False)
+    assert np.all(a.lengths >= d.default_min_length(600, 400)) and np.all(b.lengths >= d.default_min_length(1200, 800))
+    assert len(a) >= 3 and len(b) >= 3
+
+
+def test_robust_uint8_ignores_hot_pixels():
+    rng = np.random.default_rng(0)
+    img = rng.integers(1000, 3000, (60, 80)).astype(np.uint16)
+    img[:, 40:] += 20000
+    img[3, 3] = 65535
+    g = d.to_gray(img)
+    assert g.dtype == np.uint8 and g.shape == img.shape
+    # the two halves stay far apart in grey levels (min–max scaling would squeeze them below 90)
+    assert g[:, 40:].mean() - g[:, :40].mean() > 180
+    # percentiles, monotonic: the order of the levels is kept
+    flat = img.ravel().astype(float)
+    order = np.argsort(flat, kind="stable")
+    assert np.all(np.diff(g.ravel()[order].astype(int)) >= 0)
+    assert not d.robust_uint8(np.full((5, 5), 7, np.uint16)).any()
+    colour = np.stack([img, img, img], -1)
+    assert np.abs(d.to_gray(colour).astype(int) - g).max() <= 1  # BGR → grey rounding

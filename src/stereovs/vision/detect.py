@@ -15,7 +15,8 @@ Detectors (all return a :class:`Segments` batch in OpenCV pixel coordinates, pix
 
 ``refine=True`` (default) re-measures every detected segment with the sub-pixel tracker
 (:func:`stereovs.vision.track.track_lines`), which removes detector-specific biases.
-Segments shorter than ``min_length`` px are dropped. Segments are oriented so that the
+Segments shorter than ``min_length`` px are dropped (default: 1.6 % of the image diagonal,
+at least 10 px, :func:`default_min_length`). Segments are oriented so that the
 image is brighter on the positive side of ``l ∝ p0 × p1`` (polarity +1).
 """
 
@@ -30,10 +31,20 @@ from stereovs.errors import GeometryError
 from stereovs.vision import fit
 from stereovs.vision.track import TrackConfig, track_lines
 
-__all__ = ["Segments", "detect", "DETECTORS", "lsd_offset", "LSD_SCALE", "to_gray", "robust_uint8"]
+__all__ = ["Segments", "detect", "DETECTORS", "lsd_offset", "LSD_SCALE", "to_gray", "robust_uint8", "default_min_length"]
 
 DETECTORS = ("lsd", "fld", "edlines", "canny_ransac")
 LSD_SCALE = 0.8
+#: Default minimum segment length as a fraction of the image diagonal (≈ 14 px at 741×500).
+MIN_LENGTH_FRACTION = 0.016
+#: Smallest default minimum length (px).
+MIN_LENGTH_FLOOR_PX = 10.0
+
+
+def default_min_length(width: int, height: int) -> float:
+    """Default minimum segment length (px) of a ``width × height`` image: :data:`MIN_LENGTH_FRACTION`
+    of its diagonal, at least :data:`MIN_LENGTH_FLOOR_PX`."""
+    return max(MIN_LENGTH_FLOOR_PX, MIN_LENGTH_FRACTION * float(np.hypot(width, height)))
 
 
 def lsd_offset(scale: float = LSD_SCALE) -> float:
@@ -181,7 +192,7 @@ def detect(
     image,
     method: str = "lsd",
     *,
-    min_length: float = 30.0,
+    min_length: float | None = None,
     refine: bool = True,
     lsd_scale: float = LSD_SCALE,
     track_config: TrackConfig | None = None,
@@ -190,15 +201,18 @@ def detect(
 ) -> Segments:
     """Detect line segments in ``image`` (grey or colour).
 
-    ``method`` in :data:`DETECTORS`; ``min_length`` px; ``refine``: sub-pixel re-measurement
+    ``method`` in :data:`DETECTORS`; ``min_length`` px (default :func:`default_min_length` of
+    the full image); ``refine``: sub-pixel re-measurement
     with the tracker (segments it loses are dropped); ``roi = (x, y, w, h)``: detect only in
     that window (coordinates stay those of the full image).
     """
     if method not in DETECTORS:
         raise GeometryError(f"detect: method must be one of {DETECTORS}, got {method!r}")
+    full = to_gray(image)
+    if min_length is None:
+        min_length = default_min_length(full.shape[1], full.shape[0])
     if not (min_length >= 0):
         raise GeometryError(f"detect: min_length must be ≥ 0, got {min_length}")
-    full = to_gray(image)
     x0 = y0 = 0
     img = full
     if roi is not None:

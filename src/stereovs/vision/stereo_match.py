@@ -78,8 +78,8 @@ __all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "rig_a
 #: one predicted standard deviation of the true depth (``benchmarks/bench_stereo_match.py``).
 MIN_SIGMA_PX = 0.08
 
-#: Default minimum segment length as a fraction of the image diagonal (≈ 14 px at 741×500).
-MIN_LENGTH_FRACTION = 0.016
+#: Default minimum segment length as a fraction of the image diagonal (``detect.MIN_LENGTH_FRACTION``).
+MIN_LENGTH_FRACTION = det.MIN_LENGTH_FRACTION
 
 
 @dataclass(frozen=True)
@@ -140,14 +140,13 @@ class StereoMatchSettings:
 
     @classmethod
     def for_image(cls, width, height, **overrides) -> "StereoMatchSettings":
-        """Defaults for a ``width × height`` image: ``min_length_px`` = 2 % of the diagonal (≥ 10 px)."""
+        """Defaults for a ``width × height`` image: ``min_length_px`` = 1.6 % of the diagonal (≥ 10 px)."""
         if not (int(width) > 0 and int(height) > 0):
             raise ConfigError(f"StereoMatchSettings.for_image: image size must be positive, got {width}×{height}")
         unknown = set(overrides) - {f.name for f in fields(cls)}
         if unknown:
             raise ConfigError(f"StereoMatchSettings.for_image: unknown setting(s) {sorted(unknown)}")
-        diag = float(np.hypot(width, height))
-        base = dict(min_length_px=max(10.0, MIN_LENGTH_FRACTION * diag))
+        base = dict(min_length_px=det.default_min_length(int(width), int(height)))
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)
 
