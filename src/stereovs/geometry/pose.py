@@ -39,7 +39,7 @@ MIN_DIRECTION_SPREAD = 1e-6
 #: Below this spread :func:`from_lines` refines the pose by Gauss-Newton on all six Plücker
 #: residuals: the translation along nearly parallel lines is then fixed by the moments.
 NEAR_PARALLEL_SPREAD = 1e-2
-#: Smallest conditioning (√(λ_min/λ_max) of the Gauss-Newton normal matrix) accepted by
+#: Smallest conditioning (σ_min/σ_max of the Gauss-Newton Jacobian) accepted by
 #: :func:`from_lines` for nearly parallel lines.
 MIN_POSE_CONDITIONING = 1e-9
 
@@ -242,10 +242,6 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
     M = np.swapaxes(wv_cur, -1, -2) @ v_cur
     R = umeyama_rotation(C, M)
-    spread = _spread(M)
-    # the translation is solved with the reference directions: they must not be parallel either
-    spread = np.minimum(spread, _spread(np.swapaxes(wv * v_ref, -1, -2) @ v_ref))
-    valid = spread > MIN_DIRECTION_SPREAD
     # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
     if shared:
@@ -253,6 +249,11 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     else:
         A = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - np.swapaxes(wv * v_ref, -1, -2) @ v_ref
         b = np.sum(wv * _cross(v_ref, w_ref - Rw), axis=-2)
+    # the translation is solved with the reference directions: they must not be parallel either
+    # (their M_ref = Σ w v_ref v_refᵀ = (Σ w) I − A)
+    M_ref = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - A
+    spread = np.minimum(_spread(M), _spread(M_ref))
+    valid = spread > MIN_DIRECTION_SPREAD
     A_safe = np.where(valid[..., None, None], A, np.eye(3))
     t = solve_sym3(A_safe, b)
     t = np.where(valid[..., None], t, 0.0)
@@ -275,10 +276,24 @@ def _spread(M) -> np.ndarray:
     return 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
 
 
+def residual_jacobian(v_ref, w_ref, v_cur, w_cur, R, t) -> tuple[np.ndarray, np.ndarray]:
+    """Plücker residuals ``r = (v_ref − R v, w_ref − R w − t × R v)`` ``(..., n, 6)`` of the pose
+    ``(R, t)`` (eq. 3.3–3.4) and their Jacobian ``(..., n, 6, 6)`` with respect to
+    ``(δθ, δt)`` for ``R ← exp(δθ) R``, ``t ← t + δt``."""
+    Rv = v_cur @ np.swapaxes(R, -1, -2)
+    Rw = w_cur @ np.swapaxes(R, -1, -2)
+    r = np.concatenate([v_ref - Rv, w_ref - Rw - _cross(t[..., None, :], Rv)], axis=-1)
+    S_v, S_w, S_t = so3.skew(Rv), so3.skew(Rw), so3.skew(t)[..., None, :, :]
+    zero = np.zeros(S_v.shape)
+    J = np.concatenate([np.concatenate([S_v, zero], axis=-1),
+                        np.concatenate([S_w + S_t @ S_v, S_v], axis=-1)], axis=-2)
+    return r, J
+
+
 def refine(v_ref, w_ref, v_cur, w_cur, R, t, weights=None, iterations: int = 8):
     """Gauss-Newton on all six Plücker residuals ``v_ref − R v``, ``w_ref − R w − t × R v``
     (eq. 3.3–3.4) from ``(R, t)``; the lines' signs must already agree. Returns ``(R, t,
-    conditioning)`` with ``conditioning = √(λ_min/λ_max)`` of the normal matrix ``JᵀJ``
+    conditioning)`` with ``conditioning = σ_min/σ_max`` of the stacked Jacobian ``J``
     (0 when the pose is not determined, e.g. a translation along parallel lines).
 
     With nearly parallel lines the direction fit leaves the rotation about their common
@@ -292,22 +307,20 @@ def refine(v_ref, w_ref, v_cur, w_cur, R, t, weights=None, iterations: int = 8):
     sw = np.sqrt(sw)[..., None, None]
     R, t = np.array(R, float), np.array(t, float)
     cond = np.zeros(shape[:-2])
+    n = shape[-2]
     for it in range(iterations + 1):
-        Rv = v_cur @ np.swapaxes(R, -1, -2)
-        Rw = w_cur @ np.swapaxes(R, -1, -2)
-        r = np.concatenate([v_ref - Rv, w_ref - Rw - _cross(t[..., None, :], Rv)], axis=-1)[..., None]  # (..., n, 6, 1)
-        S_v, S_w, S_t = so3.skew(Rv), so3.skew(Rw), so3.skew(t)[..., None, :, :]
-        zero = np.zeros(S_v.shape)
-        J = np.concatenate([np.concatenate([S_v, zero], axis=-1),
-                            np.concatenate([S_w + S_t @ S_v, S_v], axis=-1)], axis=-2) * sw  # (..., n, 6, 6)
-        JtJ = np.sum(np.swapaxes(J, -1, -2) @ J, axis=-3)
-        Jtr = np.sum(np.swapaxes(J, -1, -2) @ (r * sw), axis=-3)
-        lam = np.linalg.eigvalsh(JtJ)
-        cond = np.sqrt(np.clip(lam[..., 0], 0.0, None) / np.maximum(lam[..., -1], 1e-300))
+        r, J = residual_jacobian(v_ref, w_ref, v_cur, w_cur, R, t)
+        # least squares on the stacked (6n × 6) system by SVD, not the normal equations: the
+        # translation along nearly parallel lines is fixed only at second order (σ_min ~ 1e-8)
+        Js = (J * sw).reshape(shape[:-2] + (6 * n, 6))
+        rs = (r[..., None] * sw).reshape(shape[:-2] + (6 * n,))
+        U, S, Vt = np.linalg.svd(Js, full_matrices=False)
+        cond = S[..., -1] / np.maximum(S[..., 0], 1e-300)
         if it == iterations:
             break
         ok = cond > 1e-14
-        delta = np.linalg.solve(np.where(ok[..., None, None], JtJ, np.eye(6)), -Jtr)[..., 0]
+        coef = np.einsum("...ki,...k->...i", U, rs) / np.where(S > 0, S, 1.0)
+        delta = -np.einsum("...ij,...i->...j", Vt, np.where(S > 0, coef, 0.0))
         delta = np.where(ok[..., None], delta, 0.0)
         R = so3.exp(delta[..., :3]) @ R
         t = t + delta[..., 3:]
