@@ -1,4 +1,6 @@
-"""BatchSafetyLayer: the same decisions as SafetyLayer, run by run, with no loop over runs."""
+"""BatchSafetyLayer: B runs in lockstep decide exactly as each run alone (SafetyLayer is a batch
+of one): the state of one run — acceleration reference, latch — never leaks into another, with
+no loop over runs. The value of each check is tested against hand-computed cases in test_safety.py."""
 
 from __future__ import annotations
 

@@ -34,6 +34,7 @@ CALLS = []
 class RecordingPlant:
     name = "recorder"
     moves_subsets = True
+    screens_commands = False
 
     @classmethod
     def validate_table(cls, table, sc):
@@ -50,9 +51,11 @@ class RecordingPlant:
         return {"marker": np.zeros(self.T.shape[0])}
 
     def step(self, twist, dt, active, runs=slice(None)):
-        CALLS.append(("step", runs if isinstance(runs, slice) else np.array(runs)))
-        self.T[runs] = se3.times_exp(self.T[runs], twist * dt)
-        return PlantStep(self.T[runs], None, {"marker": np.ones(twist.shape[0])})
+        CALLS.append(("step", runs if isinstance(runs, slice) else np.array(runs), bool(np.isfinite(twist).all())))
+        ok = np.all(np.isfinite(twist), axis=1)  # a plant that screens commands stops the others itself
+        self.T[runs] = se3.times_exp(self.T[runs], np.where(ok[:, None], twist, 0.0) * dt)
+        outcome = None if ok.all() else np.where(ok, "", "recorder_stop")
+        return PlantStep(self.T[runs], outcome, {"marker": np.ones(twist.shape[0])})
 
     def observe(self, obs, vis, time_s):
         CALLS.append(("observe", time_s))
@@ -119,6 +122,7 @@ def test_the_builtin_adapters_declare_their_abilities():
     assert plant_class("none") is PerfectIntegrator and PerfectIntegrator.moves_subsets is True
     viper = plant_class("viper650")
     assert viper is plant_class("viper850") and viper.moves_subsets is False  # its safety layer sees every run
+    assert viper.screens_commands is True and PerfectIntegrator.screens_commands is False
     # what the arm adds is its own, the perfect integrator inherits the neutral defaults
     assert viper.observe is not ports.Plant.observe and viper.step_object_joints is not ports.Plant.step_object_joints
     assert PerfectIntegrator.observe is ports.Plant.observe and PerfectIntegrator.write_outputs.__func__ is ports.Plant.write_outputs.__func__
@@ -127,7 +131,8 @@ def test_the_builtin_adapters_declare_their_abilities():
 def test_unknown_or_nonconforming_names_are_config_errors(plugin):
     with pytest.raises(ConfigError, match=r"robot\.model: unknown value 'nope'; available: .*none.*viper650"):
         plant_class("nope", "f.toml")
-    with pytest.raises(ConfigError, match=r"f\.toml: robot\.model: 'broken' .* missing or wrong .*validate_table.*step.*moves_subsets"):
+    with pytest.raises(ConfigError, match=r"f\.toml: robot\.model: 'broken' .* missing or wrong "
+                                          r"screens_commands, validate_table.*step.*moves_subsets"):
         plant_class("broken", "f.toml")
     with pytest.raises(ConfigError, match=r"measurement\.mode: unknown value"):
         measurer_class("radar", "f.toml")
@@ -221,3 +226,35 @@ def test_sim_imports_no_adapter_package():
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_non_finite_commands_reach_only_a_plant_that_screens_them(plugin, monkeypatch):
+    from stereovs.control import registry
+    from stereovs.control.pbvs_euclidean import PBVSEuclidean
+
+    class NaNLaw(PBVSEuclidean):
+        name = "nan-after-3"
+
+        def initial_state(self, batch):
+            return {"calls": np.zeros(batch)}
+
+        def step(self, obs, state):
+            out, new = super().step(obs, state)
+            calls = state["calls"] + 1
+            tw = np.where((calls >= 3)[:, None], np.nan, out.twist)
+            return type(out)(tw, out.task, out.task_norm, out.rotation_task_norm, out.translation_task_norm,
+                             out.singular, out.joint_rates), dict(new, calls=calls)
+
+    laws = dict(registry._laws(), **{"nan-after-3": NaNLaw})
+    monkeypatch.setattr(registry, "_laws", lambda: laws)
+    sc = _recorder(['law="nan-after-3"'])
+    seen = {}
+    for screens, outcome in ((False, "diverged"), (True, "recorder_stop")):
+        monkeypatch.setattr(plugin.RecordingPlant, "screens_commands", screens)
+        plugin.CALLS.clear()
+        res = engine.simulate(sc)
+        seen[screens] = [c[2] for c in plugin.CALLS if c[0] == "step"]
+        assert res.status[0] == outcome  # the engine's outcome, or the plant's own
+        assert np.all(np.isfinite(res.history["T_obj_rig"]))
+    assert seen[False] == [True, True, True]  # the engine handed the plant a zero screw
+    assert seen[True] == [True, True, False]  # the plant got the NaN screw

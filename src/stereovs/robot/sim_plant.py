@@ -158,6 +158,7 @@ class ViperPlant(ports.Plant):
     """
 
     name = "viper"
+    screens_commands = True  # the safety layer stops a non-finite command (non_finite_command)
     #: per-run values recorded at each measurement (``robot_<key>`` in the history and CSV)
     record_keys = ("q_deg", "qd_deg_s", "clamped", "joint_speed_scale", "speed_scale", "accel_scale",
                    "sigma_min", "damping", "manipulability", "rig_world_m", "safety")

@@ -229,6 +229,7 @@ def simulate(
         twist = np.where(run[:, None], saturate(cmd, sc.saturation), 0.0)
         with np.errstate(over="ignore", invalid="ignore"):  # a step τ·dt beyond floats: `diverged` below
             step_bad = ~np.all(np.isfinite(twist * sc.dt), axis=1)
+        step_bad &= not plant.screens_commands  # else the plant's safety layer stops it with its own outcome
         twist = np.where(step_bad[:, None], 0.0, twist)
         jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
         jr = np.where(run[:, None], jr, 0.0)

@@ -6,7 +6,8 @@ and never probes an object for a method or a parameter. An adapter states what i
 
 * **abilities** are class attributes, ``False`` unless the adapter says otherwise —
   :attr:`Measurer.measures_subsets`, :attr:`Plant.moves_subsets` (both needed for the engine
-  to compute only the runs still active when no history is recorded);
+  to compute only the runs still active when no history is recorded),
+  :attr:`Plant.screens_commands` (the plant stops non-finite commands itself);
 * **optional behaviour** is a method of the port with a neutral default, which the engine
   always calls: :meth:`Plant.observe` (does nothing), :meth:`Plant.step_object_joints`
   (exact integration), :meth:`Plant.write_outputs` (adds nothing), ``validate_table``
@@ -104,6 +105,10 @@ class Plant(Protocol):
     #: ``step(..., runs=r)`` moves only the runs ``r`` of the batch (indices or a slice). A plant
     #: that watches the whole batch's measurements in :meth:`observe` leaves it False.
     moves_subsets: ClassVar[bool] = False
+    #: the plant receives non-finite commands and stops those runs itself, with an outcome of its
+    #: own (a robot's safety layer: ``non_finite_command``); otherwise the engine ends them as
+    #: ``diverged`` and hands the plant a zero screw
+    screens_commands: ClassVar[bool] = False
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
@@ -143,10 +148,10 @@ class Plant(Protocol):
 #: what a registered measurer class must have (the port's members)
 MEASURER_MEMBERS = ("name", "measures_subsets", "validate_table", "measure")
 #: what a registered plant class must have
-PLANT_MEMBERS = ("name", "moves_subsets", "validate_table", "from_table", "initial_record", "step", "observe",
+PLANT_MEMBERS = ("name", "moves_subsets", "screens_commands", "validate_table", "from_table", "initial_record", "step", "observe",
                  "step_object_joints", "write_outputs")
 _PORTS = {MEASURER_GROUP: ("measurer", MEASURER_MEMBERS), PLANT_GROUP: ("plant", PLANT_MEMBERS)}
-_FLAGS = ("measures_subsets", "moves_subsets")
+_FLAGS = ("measures_subsets", "moves_subsets", "screens_commands")
 
 
 @functools.cache
