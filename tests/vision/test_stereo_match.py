@@ -119,6 +119,12 @@ def test_line_near_the_baseline_direction_is_rejected(left_origin_rig):
     ang = np.degrees(np.arctan2(np.abs(found.l_left[:, 0]), np.abs(found.l_left[:, 1])))  # from horizontal
     assert len(found) == 2 and np.all(ang > 80), ang
     assert found.counts["ill_conditioned"] >= 2
+    # a bar wider than the view: only its two near-horizontal edges are seen, both rejected, and the hint says why
+    bar = r.thesis_scene(r.rectangle(3.0, 0.1, rotation_deg=0.05), tilt_deg=0.0).transformed(t=[0.1, 0.0, 0.0])
+    L, R = r.render_stereo(left_origin_rig, bar, rng=2, noise_sigma=1, blur_sigma=0.8)
+    none = sm.detect_stereo_lines(left_origin_rig, L.image, R.image)
+    assert len(none) == 0 and none.counts["segments_left"] >= 2
+    assert "conditioning" in none.hint() and "baseline direction" in none.hint()
 
 
 def test_empty_result_says_why(rendered):

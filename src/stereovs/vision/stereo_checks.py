@@ -33,11 +33,10 @@ def clip_to_epipolar(F, seg_left, seg_right) -> np.ndarray:
     den = np.einsum("...kc,...c->...k", ep[..., :2], d)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = -num / den
-    lo = np.clip(np.nanmin(t, -1), 0.0, 1.0)
-    hi = np.clip(np.nanmax(t, -1), 0.0, 1.0)
-    bad = ~np.isfinite(t).all(-1)
-    lo = np.where(bad, 0.0, lo)
-    hi = np.where(bad, 1.0, hi)
+    bad = ~np.isfinite(t).all(-1)  # a segment along the epipolar lines: keep it whole
+    t = np.where(bad[..., None], np.array([0.0, 1.0]), t)
+    lo = np.clip(t.min(-1), 0.0, 1.0)
+    hi = np.clip(t.max(-1), 0.0, 1.0)
     return np.stack([p0 + lo[..., None] * d, p0 + hi[..., None] * d], axis=-2)
 
 

@@ -207,12 +207,24 @@ class StereoLineSet:
             return (f"no line segment of at least {c.get('min_length_px', 0):.0f} px in the {side} image "
                     "(flat or very dark image? try a smaller --min-length)")
         if not c.get("candidates"):
+            n_geo, n_out = c.get("geometric_pairs", 0), c.get("out_of_depth", 0)
+            if n_geo and n_out == n_geo and 2 * c.get("out_of_depth_ill_conditioned", 0) > n_out:
+                return (f"all {n_geo} left/right pair(s) of similar segments are rejected by their reconstruction "
+                        f"conditioning (lines near the baseline direction: ±{c.get('pixel_noise_px', 0):g} px gives a "
+                        f"relative depth error > {c.get('max_rel_depth_std', 0):.0%})")
+            if n_geo and n_out == n_geo:
+                return (f"no pair of the {n_geo} similar left/right segment pair(s) reconstructs in front of both "
+                        "cameras within the depth range (images swapped? wrong calibration?)")
             return ("no left/right segment pair passed the epipolar overlap, angle and descriptor gates "
-                    "(images swapped, unrectified calibration or wrong calibration?)")
-        if not c.get("matched"):
-            return "no candidate pair reconstructs at a depth within the accepted range in front of both cameras"
-        return (f"all {c.get('matched')} matched pair(s) rejected by their reconstruction conditioning "
-                f"(predicted relative depth error > {c.get('max_rel_depth_std', 0):.0%}: lines near the baseline direction)")
+                    "(images swapped? wrong calibration?)")
+        parts = []
+        if c.get("ill_conditioned"):
+            parts.append(f"{c['ill_conditioned']} by their reconstruction conditioning (predicted relative depth error "
+                         f"> {c.get('max_rel_depth_std', 0):.0%}: lines near the baseline direction)")
+        if c.get("inconsistent_sides"):
+            parts.append(f"{c['inconsistent_sides']} because a side of the line differs between the views "
+                         "(occlusion, reflection)")
+        return f"all {c.get('matched')} matched pair(s) rejected: " + "; ".join(parts or ["by the final checks"])
 
 
 def rig_and_lenses(calibration) -> tuple[StereoRig, tuple[LensModel, LensModel]]:
@@ -251,20 +263,28 @@ def _segments(gray, lens: LensModel, s: StereoMatchSettings):
     return raw, ideal
 
 
-def _candidates(rig, F, SL, SR, s: StereoMatchSettings):
-    """Geometric candidate pairs ``(i, j, geometric cost)``: oriented angle, epipolar overlap, depth."""
+def _candidates(rig, F, SL, SR, s: StereoMatchSettings, counts: dict):
+    """Geometric candidate pairs ``(i, j, geometric cost)``: oriented angle, epipolar overlap, depth.
+
+    ``counts`` gets ``geometric_pairs`` (angle and overlap passed), ``out_of_depth`` (then
+    rejected by the depth gate) and ``out_of_depth_ill_conditioned`` (of those, the pairs the
+    conditioning gate would reject anyway: lines near the baseline direction)."""
     ul = SL[:, 1] - SL[:, 0]
     ur = SR[:, 1] - SR[:, 0]
     ul = ul / np.linalg.norm(ul, axis=-1, keepdims=True)
     ur = ur / np.linalg.norm(ur, axis=-1, keepdims=True)
-    pl = np.sort(epipolar_coordinate(rig, rig.left, SL), -1)
-    pr = np.sort(epipolar_coordinate(rig, rig.right, SR), -1)
+    # φ intervals grown by the pixel noise (in angle): a segment along the epipolar lines has an
+    # interval of about zero width; it is then matched and rejected by its conditioning
+    pad = s.pixel_noise_px / float(np.sqrt(rig.left.K[0, 0] * rig.left.K[1, 1]))
+    pl = np.sort(epipolar_coordinate(rig, rig.left, SL), -1) + [-pad, pad]
+    pr = np.sort(epipolar_coordinate(rig, rig.right, SR), -1) + [-pad, pad]
     inter = np.minimum(pl[:, None, 1], pr[None, :, 1]) - np.maximum(pl[:, None, 0], pr[None, :, 0])
     shorter = np.minimum((pl[:, 1] - pl[:, 0])[:, None], (pr[:, 1] - pr[:, 0])[None, :])
     cos = ul @ ur.T
     # oriented angle gate (it carries the polarity) and epipolar overlap gate
     gate = (cos >= np.cos(np.radians(s.max_angle_deg))) & (inter >= s.min_overlap * shorter) & (inter > 0)
     i, j = np.nonzero(gate)
+    counts["geometric_pairs"] = len(i)
     if len(i) == 0:
         return i, j, np.zeros(0)
     ov = inter[i, j] / np.maximum(shorter[i, j], 1e-12)
@@ -278,6 +298,11 @@ def _candidates(rig, F, SL, SR, s: StereoMatchSettings):
     for cam in rig.cameras:
         z = cam.to_camera(X)[..., 2]
         ok &= np.all((z >= s.depth_range_m[0]) & (z <= s.depth_range_m[1]), axis=-1)
+    bad = ~ok
+    counts["out_of_depth"] = int(np.count_nonzero(bad))
+    if np.any(bad):
+        std, zb = depth_std(rig, ll[bad], lr[bad], common[bad], s.pixel_noise_px, s.pixel_noise_px)
+        counts["out_of_depth_ill_conditioned"] = int(np.count_nonzero(~(std <= s.max_rel_depth_std * np.abs(zb))))
     ang = np.degrees(np.arccos(np.clip(cos[i, j], -1, 1)))
     geo = (1.0 - ov) + ang / s.max_angle_deg
     return i[ok], j[ok], geo[ok]
@@ -304,10 +329,10 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     rawL, SL = _segments(gl, lenses[0], s)
     rawR, SR = _segments(gr, lenses[1], s)
     counts = dict(segments_left=len(SL), segments_right=len(SR), min_length_px=s.min_length_px,
-                  max_rel_depth_std=s.max_rel_depth_std)
+                  max_rel_depth_std=s.max_rel_depth_std, pixel_noise_px=s.pixel_noise_px)
     F = rig.fundamental_matrix()
     if len(SL) and len(SR):
-        i, j, geo = _candidates(rig, F, SL, SR, s)
+        i, j, geo = _candidates(rig, F, SL, SR, s, counts)
     else:
         i = j = np.zeros(0, int)
         geo = np.zeros(0)
