@@ -91,3 +91,33 @@ def test_the_image_mode_figures_of_docs_vision_are_measured():
         assert res.status[0] == "converged" and res.reached_goal[0], name
         got = (_digits(res.final_rotation_error_deg[0], rot), _digits(res.final_translation_error_m[0] * 1e3, tr))
         assert got == (rot, tr), (name, got)
+
+
+README_ROW = re.compile(r"^\| [^|]*\(Fig\. ([0-9.]+)\) \| [^|]* \| ([^|]*) \|$", re.M)
+FIGURE_CELL = re.compile(r"([0-9.]+)°(?:,| /) ([0-9.]+) (mm|cm|m)\b")
+TO_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+
+def _decimals(text: str) -> int:
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+def test_the_readme_results_table_is_what_the_scenarios_give():
+    """Each row of the README's "thesis experiments" table against a fresh run of the built-in
+    scenario of that thesis figure, to the printed digit (``stereovs reproduce`` runs the same)."""
+    from stereovs.sim import engine
+
+    rows = README_ROW.findall((ROOT / "README.md").read_text(encoding="utf-8"))
+    assert len(rows) >= 6, rows
+    by_figure = {}
+    for name in scenario.builtin_names():
+        by_figure.setdefault(scenario.load(name).meta.get("figure"), []).append(name)
+    for fig, cell in rows:
+        m = FIGURE_CELL.search(cell)
+        assert m and len(by_figure.get(fig, [])) == 1, (fig, cell, by_figure.get(fig))
+        rot, tr, unit = m.groups()
+        res = engine.simulate(scenario.load(by_figure[fig][0]), record=False)
+        got_rot = f"{res.final_rotation_error_deg[0]:.{_decimals(rot)}f}"
+        got_tr = f"{res.final_translation_error_m[0] / TO_M[unit]:.{_decimals(tr)}f}"
+        assert (got_rot, got_tr) == (rot, tr), (fig, cell)
+        assert (res.status[0] == "local_minimum") == ("local" in cell), (fig, res.status[0], cell)
