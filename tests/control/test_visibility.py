@@ -193,3 +193,24 @@ def test_the_table_is_checked():
             scenario.load("fig3_4_euclidean", [bad])
     sc = scenario.load("fig3_4_euclidean")
     assert sc.visibility == vl.VisibilitySpec() and vl.make_layer(sc.visibility, RIG, 1.0) is None
+
+
+def test_min_conditioning_keeps_lines_off_the_baseline_singular_configuration():
+    """pbvs-euclidean from 40° about the optical axis: one line passes within 0.002 of the
+    singular configuration on the way. With min_conditioning = 0.05 the layer keeps every line's
+    conditioning ≥ 0.05 at every iteration — and, since the line must cross to reach the goal, the
+    run settles short of it (local_minimum, reached_goal false): the honest price of the rule."""
+    from stereovs.sim.measure import visibility
+
+    def cmin(sc, res):
+        return min(visibility(sc.rig, T, sc.object.segments, sc.stop).conditioning.min() for T in res.history["T_obj_rig"])
+
+    over = ['law="pbvs-euclidean"', "iterations=400", "visibility.enabled=true"]
+    free = scenario.load("fig3_4_euclidean", over)
+    T0 = _about_optical_axis(free, [40.0])
+    r = engine.simulate(free, T0)
+    assert r.reached_goal[0] and cmin(free, r) < 0.01
+    kept = scenario.load("fig3_4_euclidean", over + ["visibility.min_conditioning=0.05"])
+    r = engine.simulate(kept, T0)
+    assert cmin(kept, r) >= 0.05 - 1e-3
+    assert r.status[0] == "local_minimum" and not r.reached_goal[0]
