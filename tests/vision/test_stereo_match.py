@@ -289,3 +289,20 @@ def test_lens_distortion_is_undone_before_matching(rendered):
     assert moment_errors(found).max() < 1.5e-3
     ignored = sm.detect_stereo_lines(rig, raw[0], raw[1])
     assert len(ignored) < 3 or moment_errors(ignored).max() > 3 * moment_errors(found).max()
+
+
+def test_docs_vision_quotes_the_measured_motorcycle_figures(motorcycle):
+    """The "ours (defaults)" row of docs/vision.md is what the matcher gives now (to the printed digit)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "vision.md").read_text(encoding="utf-8")
+    row = re.search(r"^\| Motorcycle \| ours \(defaults\) \| (\d+) \| ([0-9.]+) % \| ([0-9.]+) % \|", text, re.M)
+    assert row, "docs/vision.md has no Motorcycle / ours (defaults) row"
+    calib, left, right, depth = motorcycle
+    found = sm.detect_stereo_lines(calib, left, right)
+    s = gt.summary(gt.line_depth_errors(calib.rig.left, found.endpoints, depth))
+    med, share = row.group(2), row.group(3)
+    assert s["lines"] == int(row.group(1))
+    assert f"{100 * s['median_rel_depth_error']:.{len(med.split('.')[1])}f}" == med
+    assert f"{100 * s['share_within']:.{len(share.split('.')[1])}f}" == share
