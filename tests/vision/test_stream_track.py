@@ -462,3 +462,30 @@ def test_sigint_stops_the_robot_then_writes_the_outputs(recorded, tmp_path):
     assert s["robot"]["final_command"]["mode"] == "joint" and not any(s["robot"]["final_command"]["values"])
     assert (out / "screw.png").is_file() and (out / "overlay.png").is_file()
     assert "robot stopped, outputs written" in err
+
+
+def test_no_drift_on_a_long_slow_approach_in_hd_images():
+    """1280×720 (f = 2400 px), 40 frames of a slow approach: the pose estimate must not feed
+    the prediction back into itself (it once drifted along the planar object's weak direction,
+    growing 2.4× per frame, while the lines were still tracked)."""
+    from stereovs.geometry.camera import Camera
+    from stereovs.geometry.stereo import StereoRig
+    from stereovs.vision import render as rd
+
+    K = np.array([[2400.0, 0, 640], [0, 2400, 360], [0, 0, 1]])
+    rig = StereoRig(Camera(K, np.eye(3), np.zeros(3), 1280, 720, "left"),
+                    Camera(K, np.eye(3), np.array([-0.2, 0, 0]), 1280, 720, "right"))
+    obj = rd.triangle(0.1).transformed(T=se3.make(so3.exp(np.radians([10.0, 0, 0])), np.array([0.1, 0.0, 1.0])))
+    xi0 = np.concatenate([[0.04, -0.03, -0.08], np.radians([3.0, -5.0, 8.0])])
+
+    def frame(k, T, seed):
+        L, R = rd.render_stereo(rig, obj.transformed(T=se3.inverse(T)), rng=seed, noise_sigma=2.0, blur_sigma=1.0)
+        return StereoFrame(k, k / 75.0, L.image, R.image)
+
+    tgt = teach([frame(k, np.eye(4), 100 + k) for k in range(3)], rig)
+    poses = [se3.exp(xi0 * (1.0 - k / 39)) for k in range(40)]
+    eng = StreamTracker(rig, tgt)
+    res = [eng.process(frame(k, T, k)) for k, T in enumerate(poses)]
+    assert all(r.status == "tracking" for r in res)
+    e = errors(res, poses)
+    assert e[:, 0].max() < 0.1 and e[:, 1].max() < 2.0, e.max(0)

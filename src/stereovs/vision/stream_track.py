@@ -346,11 +346,14 @@ class StreamTracker:
     def _evaluate(self, res: StereoLines, T_start=None):
         """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines.
 
-        The pose starts from ``T_start`` (the prediction, or the association's pose), else from
-        the linear pose from lines; it is refined on the image residuals when
-        ``refine_pose`` is set; then each line is checked against it by its Plücker residual
-        (angle, moment distance; the association's tolerances): the worst outlier is dropped
-        and the pose computed again from the others (linear start), twice at most."""
+        The pose is the linear pose from the 3D lines (:func:`stereovs.geometry.pose.estimate`),
+        refined on the image residuals when ``refine_pose`` is set (the refinement starts from
+        the linear pose, never from the prediction: a prediction error must not feed back into
+        the estimate, and a refined pose further than 1° / 1 cm from the linear one is not
+        kept). Each line is then checked against the pose by its Plücker residual (angle,
+        moment distance; the association's tolerances): the worst outlier is dropped and the
+        pose computed again from the others, twice at most. ``T_start`` is unused by the
+        estimate (kept for the callers' symmetry)."""
         s = self.settings
         tv, tw = self.target.v, self.target.w
         valid = ~res.lost
@@ -360,15 +363,16 @@ class StreamTracker:
         v = np.where(valid[:, None], res.v * sg, 0.0)
         w = np.where(valid[:, None], res.w * sg, 0.0)
         dropped = []
-        T = None if T_start is None else np.asarray(T_start, float)
         for attempt in range(3):
-            if T is None or not s.refine_pose:
-                est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
-                if not est.valid:
-                    return None
-                T = se3.make(est.R, est.t)
+            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
+            if not est.valid:
+                return None
+            T = se3.make(est.R, est.t)
             if s.refine_pose:
-                T = self._refine(res, valid, T)
+                Tr = self._refine(res, valid, T)
+                a, b = se3.pose_errors(Tr, T)
+                if a <= np.radians(1.0) and b <= 0.01:
+                    T = Tr
             R, t = T[:3, :3], T[:3, 3]
             Rv = v @ R.T
             ang = np.degrees(np.arccos(np.clip(dot(Rv, tv), -1.0, 1.0)))
@@ -383,7 +387,6 @@ class StreamTracker:
             valid = valid.copy()
             valid[worst] = False
             dropped.append(int(res.ids[worst]))
-            T = None
         if int(valid[self.law_lines].sum()) < min(self.need_lines, len(self.law_lines)) or not self._spread_ok(valid):
             return None
         return valid, v, w, T, dropped
@@ -394,7 +397,7 @@ class StreamTracker:
         fl, fr = (ImageLineFit(**{key: val[k] for key, val in tracked_fits(q).items()})
                   for q in (res.quality_left, res.quality_right))
         T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
-                              iterations=self.settings.refine_iterations, cameras=self._cams, check_last=False)
+                              iterations=self.settings.refine_iterations, cameras=self._cams)
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _spread_ok(self, valid) -> bool:
