@@ -22,8 +22,6 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from stereovs import jsonio
 from stereovs.errors import ConfigError, StereovsError
 
