@@ -214,3 +214,13 @@ def test_min_conditioning_keeps_lines_off_the_baseline_singular_configuration():
     r = engine.simulate(kept, T0)
     assert cmin(kept, r) >= 0.05 - 1e-3
     assert r.status[0] == "local_minimum" and not r.reached_goal[0]
+
+
+def test_the_svs_horizontal_scenario_reaches_the_goal_and_the_printed_law_does_not():
+    sc = scenario.load("svs_decoupled_horizontal_visibility")
+    r = engine.simulate(sc, record=False)
+    assert r.status[0] == "converged" and r.reached_goal[0]
+    printed = scenario.load("svs_decoupled_horizontal_visibility",
+                            ['law_options={orientation="thesis", truncate_below=0.0}', "visibility.enabled=false"])
+    r = engine.simulate(printed, record=False)
+    assert r.status[0] == "feature_lost" and r.iterations[0] <= 1
