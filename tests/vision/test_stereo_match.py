@@ -69,7 +69,8 @@ def test_settings_scale_with_image_and_refuse_bad_values():
     assert sm.StereoMatchSettings.for_image(100, 80).min_length_px == 10.0
     assert sm.StereoMatchSettings.for_image(640, 480, min_length_px=33).min_length_px == 33
     for bad in (dict(min_length_px=-1), dict(max_angle_deg=float("nan")), dict(depth_range_m=(2.0, 1.0)),
-                dict(min_overlap=1.5), dict(detector="hough"), dict(max_lines=0)):
+                dict(min_overlap=1.5), dict(detector="hough"), dict(max_lines=0), dict(max_ratio=0.0),
+                dict(max_side_disagreement=-1.0), dict(align_half_width_px=0.5), dict(align_samples=1)):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             sm.StereoMatchSettings(**bad)
     with pytest.raises(ConfigError, match="unknown"):

@@ -86,14 +86,19 @@ MIN_LENGTH_FRACTION = det.MIN_LENGTH_FRACTION
 class StereoMatchSettings:
     """Every knob of :func:`detect_stereo_lines` (pixels unless stated).
 
-    ``min_length_px``: shortest LSD segment kept (default :data:`MIN_LENGTH_FRACTION` of the
-    image diagonal, at least 10 px); ``lsd_scale``: LSD's internal resampling;
+    ``min_length_px``: shortest segment kept (default :data:`MIN_LENGTH_FRACTION` of the image
+    diagonal, at least 10 px); ``detector``: one of :data:`stereovs.vision.detect.DETECTORS`;
+    ``merge``: join the pieces of one edge; ``lsd_scale``: LSD's internal resampling;
     ``min_overlap``: epipolar overlap (fraction of the shorter extent); ``max_angle_deg``:
     oriented angle between the two segments; ``max_hamming``: LBD distance (bits of 256);
-    ``depth_range_m``: accepted depths (m) in both cameras; ``pixel_noise_px``: nominal
-    standard deviation of an image line's offset; ``max_rel_depth_std``: conditioning gate
-    (relative depth standard deviation predicted from the pixel noise); ``refine``: sub-pixel
-    re-measurement; ``search_radius_px``, ``min_contrast``: its edge search and loss threshold;
+    ``max_ratio``: ratio test (best / second-best Hamming distance, 1 = off);
+    ``max_side_disagreement``: side consistency gate (grey-level difference over the edge
+    contrast, ``inf`` = off); ``align``, ``align_half_width_px``, ``align_samples``,
+    ``align_iterations``: the photometric alignment of the right segment; ``depth_range_m``:
+    accepted depths (m) in both cameras; ``pixel_noise_px``: nominal standard deviation of an
+    image line's offset; ``max_rel_depth_std``: conditioning gate (relative depth standard
+    deviation predicted from the pixel noise); ``refine``: gradient-centroid edge fit of both
+    segments; ``search_radius_px``, ``min_contrast``: its edge search and step threshold;
     ``max_lines``: keep the longest pairs (None: all).
     """
 
@@ -128,6 +133,16 @@ class StereoMatchSettings:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"StereoMatchSettings: {k} must be a finite number ≥ 0, got {v!r}")
+        if not (0 < self.max_ratio <= 1):
+            raise ConfigError(f"StereoMatchSettings: max_ratio must be in (0, 1], got {self.max_ratio!r}")
+        if not (self.max_side_disagreement >= 0):
+            raise ConfigError(f"StereoMatchSettings: max_side_disagreement must be ≥ 0 (inf: off), got {self.max_side_disagreement!r}")
+        if not (np.isfinite(self.align_half_width_px) and self.align_half_width_px >= 1):
+            raise ConfigError(f"StereoMatchSettings: align_half_width_px must be ≥ 1, got {self.align_half_width_px!r}")
+        for k in ("align_samples", "align_iterations"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, np.integer)) and v >= (2 if k == "align_samples" else 1)):
+                raise ConfigError(f"StereoMatchSettings: {k} must be an integer ≥ {2 if k == 'align_samples' else 1}, got {v!r}")
         if self.min_overlap > 1:
             raise ConfigError(f"StereoMatchSettings: min_overlap must be in [0, 1], got {self.min_overlap}")
         lo, hi = (float(x) for x in self.depth_range_m)
