@@ -117,6 +117,7 @@ def test_every_registered_adapter_conforms_to_its_port():
 
 def test_the_builtin_adapters_declare_their_abilities():
     assert measurer_class("lines") is LineMeasurer and LineMeasurer.measures_subsets is True
+    assert LineMeasurer.ideal is True and not measurer_class("images").ideal and not measurer_class("mujoco").ideal
     assert measurer_class("images").measures_subsets is True
     assert measurer_class("mujoco").measures_subsets is False  # one MuJoCo scene renders the batch
     assert plant_class("none") is PerfectIntegrator and PerfectIntegrator.moves_subsets is True

@@ -130,13 +130,13 @@ def simulate(
     layer = make_layer(sc.visibility, model_rig, sc.dt)  # [visibility]: None unless enabled
     stop = sc.stop
     T = se3.inverse(T0)  # T_obj_rig
+    plant = make_plant(sc, T)
+    measurer = make_measurer(sc, model_rig, target, keys)
     # With noisy measurements the task settles at the noise floor (≤ settled_ratio × initial).
     # With ideal lines an exact law decays to the numerical floor: settling anywhere above
     # 1e-6 × the initial task is a stall (a local minimum), not convergence.
-    noisy = sc.noise.pixel > 0 or sc.measurement.get("mode", "lines") != "lines"
+    noisy = sc.noise.pixel > 0 or not measurer.ideal  # a measurer with noise of its own (images) is noisy
     settle_ratio = stop.settled_ratio if noisy else min(stop.settled_ratio, 1e-6)
-    plant = make_plant(sc, T)
-    measurer = make_measurer(sc, model_rig, target, keys)
     # Finished runs are masked; when the measurer and the plant declare that they work on a
     # subset of the batch (stereovs.sim.ports) and no history is recorded, only the active
     # runs are computed.

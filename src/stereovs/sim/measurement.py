@@ -23,6 +23,7 @@ class LineMeasurer(ports.Measurer):
 
     name = "lines"
     measures_subsets = True
+    ideal = True  # exact lines but for the thesis noise model of [noise]
 
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys

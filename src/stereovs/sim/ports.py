@@ -6,7 +6,8 @@ and never probes an object for a method or a parameter. An adapter states what i
 
 * **abilities** are class attributes, ``False`` unless the adapter says otherwise —
   :attr:`Measurer.measures_subsets`, :attr:`Plant.moves_subsets` (both needed for the engine
-  to compute only the runs still active when no history is recorded),
+  to compute only the runs still active when no history is recorded), :attr:`Measurer.ideal`
+  (exact lines but for the scenario's noise model: the stop rule's numerical floor),
   :attr:`Plant.screens_commands` (the plant stops non-finite commands itself);
 * **optional behaviour** is a method of the port with a neutral default, which the engine
   always calls: :meth:`Plant.observe` (does nothing), :meth:`Plant.step_object_joints`
@@ -73,6 +74,10 @@ class Measurer(Protocol):
     name: ClassVar[str]
     #: ``measure(..., runs=r)`` measures only the runs ``r`` of the batch (indices or a slice)
     measures_subsets: ClassVar[bool] = False
+    #: the lines are exact but for the scenario's ``[noise]`` model (ideal lines): with no noise
+    #: the stop rule then waits for the numerical floor; False for a measurer with noise of its
+    #: own (rendered images, sensor noise)
+    ideal: ClassVar[bool] = False
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
@@ -146,12 +151,12 @@ class Plant(Protocol):
 
 
 #: what a registered measurer class must have (the port's members)
-MEASURER_MEMBERS = ("name", "measures_subsets", "validate_table", "measure")
+MEASURER_MEMBERS = ("name", "measures_subsets", "ideal", "validate_table", "measure")
 #: what a registered plant class must have
 PLANT_MEMBERS = ("name", "moves_subsets", "screens_commands", "validate_table", "from_table", "initial_record", "step", "observe",
                  "step_object_joints", "write_outputs")
 _PORTS = {MEASURER_GROUP: ("measurer", MEASURER_MEMBERS), PLANT_GROUP: ("plant", PLANT_MEMBERS)}
-_FLAGS = ("measures_subsets", "moves_subsets", "screens_commands")
+_FLAGS = ("measures_subsets", "ideal", "moves_subsets", "screens_commands")
 
 
 @functools.cache
