@@ -72,6 +72,8 @@ def describe(value, limit: int = 80) -> str:
         text = repr(value)
     except RecursionError:
         text = f"<{type(value).__name__} nested too deep>"
+    except ValueError:  # an int of more than 4300 digits
+        text = f"<{type(value).__name__} too large to print>"
     return text if len(text) <= limit else text[: limit - 5] + " …" + text[-3:]
 
 
@@ -101,6 +103,8 @@ def parse_toml(text: str, source: str) -> dict:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     except RecursionError:
         raise ConfigError(f"{source}: not valid TOML: nested too deep (at most {MAX_DEPTH} levels)") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"{source}: not valid TOML: {str(exc)[:120]}") from None
     if _depth(data, MAX_DEPTH + 1) > MAX_DEPTH + 1:
         raise ConfigError(f"{source}: tables or arrays nested deeper than {MAX_DEPTH} levels")
     return data

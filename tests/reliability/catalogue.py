@@ -110,7 +110,8 @@ def command_cases() -> list[Case]:
         (("calibration_error.principal_point_px=[[1, 2]]",), "calibration_error.principal_point_px"),
         (("initial.rotation=[200, 0, 0]",), "initial.rotation"), (("initial.translation=[0, 0, -1]",), "initial"),
         (("law_options.refine=1",), "law_options"), (("law_options.foo=1",), "law_options"),
-        (("robot.model=\"ur5\"",), "robot.model"), (("measurement.mode=\"telepathy\"",), "measurement.mode"),
+        (("robot.model=\"ur5\"",), "robot.model"), (("name=\"../../x\"",), "name"), (("name=3",), "name"),
+        (("description=[1]",), "description"), (("measurement.mode=\"telepathy\"",), "measurement.mode"),
     ):
         c.append(Case("values: keys, choices, tables", _sim(*sets), names=(SRC, key)))
     for sets, scen, key in (
@@ -125,6 +126,7 @@ def command_cases() -> list[Case]:
         (("law_options.min_distance=nan",), "fig3_16_one_line_3r1t", "min_distance"),
     ):
         c.append(Case("values: law options", _sim(*sets, name=scen), names=(f"<builtin {scen}>", "law_options", key)))
+    c.append(Case("values: upper bounds", _sim("seed=1" + "0" * 5000), names=(SRC, "seed")))
     for sets in (("noiz.pixel",), ("a..b=1",), (".=1",)):
         c.append(Case("values: --set syntax", _sim(*sets), names=(SRC, "--set")))
     # --- scenario files -------------------------------------------------------------------
@@ -135,6 +137,7 @@ def command_cases() -> list[Case]:
         ("arrays nested 40 deep", good + b"\n[extra]\nx = " + _deep(40).encode() + b"\n"),
         ("inline tables nested 2000 deep", b"x = " + b"{a = " * 2000 + b"1" + b"}" * 2000 + b"\n"),
         ("not TOML", b"law = = 3\n"),
+        ("an integer of 5000 digits", good + b"\n[extra]\nx = 1" + b"0" * 5000 + b"\n"),
         ("empty", b""),
         ("binary", bytes(range(256)) * 4),
         ("object.lines nested 1000 deep", good.replace(b"lines = [", b"lines = " + b"[" * 1000 + b"]" * 997 + b", [", 1)),

@@ -124,6 +124,8 @@ def test_toml_files(tmp_path):
         with pytest.raises(ConfigError, match=r"^x.toml: .*nested"):
             parse_toml("x = " + "[" * depth + "]" * depth, "x.toml")
     assert parse_toml("x = " + "[" * MAX_DEPTH + "]" * MAX_DEPTH, "x.toml")["x"]
+    with pytest.raises(ConfigError, match=r"^x.toml: not valid TOML: Exceeds the limit"):
+        parse_toml("x = 1" + "0" * 5000, "x.toml")
 
 
 values = st.recursive(

@@ -335,6 +335,11 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "scenario") -> S
 
     rd = TableReader(source)
     rd.top(data, "scenario", TOP_KEYS)
+    if "name" in data:  # names the default output folder: a plain name
+        given = rd.string(data, "name", max_length=200)
+        if not given or given in (".", "..") or any(ch in given for ch in "/\\\0"):
+            rd.fail("name", "must be a non-empty name without slashes", given)
+    rd.string(data, "description", default="")
     if "law" not in data:
         rd.fail("law", f"is required; one of {', '.join(registry.names())}")
     law = rd.string(data, "law")
