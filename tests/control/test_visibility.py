@@ -224,3 +224,32 @@ def test_the_svs_horizontal_scenario_reaches_the_goal_and_the_printed_law_does_n
                             ['law_options={orientation="thesis", truncate_below=0.0}', "visibility.enabled=false"])
     r = engine.simulate(printed, record=False)
     assert r.status[0] == "feature_lost" and r.iterations[0] <= 1
+
+
+def test_joint_limit_rows_with_the_viper_arm():
+    """dls_matrix is resolve_rate's map; with the arm's joints given, a screw that would drive a
+    joint past its limit is cut to the barrier, the others are left alone."""
+    from stereovs.robot import models
+    from stereovs.robot.control import resolve_rate
+
+    robot = models.viper650()
+    q = np.array([[0.1, -1.2, 0.3, 0.2, 0.9, -0.4]])
+    q[0, 0] = robot.upper[0] - np.deg2rad(2.5)  # 0.5° beyond the 2° margin
+    _, J = robot.fk_jacobian_rig(q)
+    rng = np.random.default_rng(8)
+    tau = rng.normal(size=(1, 6)) * 0.05
+    qd, _, lam, _ = resolve_rate(J, tau)
+    G = vl.dls_matrix(J, lam)
+    np.testing.assert_allclose(G[0] @ tau[0], qd[0], atol=1e-12)
+    sc = scenario.load("fig3_4_euclidean")
+    obs, vis = _observation(sc.T_rig_obj_desired, sc.object.segments)
+    layer = vl.VisibilityLayer(vl.VisibilitySpec(enabled=True, max_step_px=0.0), RIG, 1.0)
+    push = (J[0] @ np.eye(6)[0] * 0.05)[None]  # a screw turning joint 1 upwards by 0.05 rad
+    assert (G[0] @ push[0])[0] > 0.04
+    joints = (q, robot.lower[None], robot.upper[None], G)
+    out, infeasible = layer.apply(push, obs, vis, joints=joints)
+    A, b = vl.joint_limit_rows(q, robot.lower[None], robot.upper[None], G, 1.0, np.deg2rad(2.0), 0.5)
+    assert not infeasible[0] and np.all(A[0] @ out[0] <= b[0] + 1e-9)
+    assert (G[0] @ out[0])[0] <= 0.5 * np.deg2rad(0.5) + 1e-9
+    # without the joints (or far from the limits) the same screw passes unchanged
+    np.testing.assert_array_equal(layer.apply(push, obs, vis)[0], push)

@@ -32,8 +32,13 @@ them all (the guard for constraints not among the candidates).
 
 ``infeasible (B,)``: the constraints could not all be met (a violated constraint left after the
 solve); the engine stops a run that stays infeasible for ``patience`` iterations with outcome
-``visibility_infeasible``. Joint limits of a robot plant are not handled by this layer (the
-robot plants' own safety layer stops the run, outcome ``joint_limit``).
+``visibility_infeasible``.
+
+**Joint limits**: ``apply(..., joints=(q, lower, upper, G))`` adds the rows of
+:func:`joint_limit_rows` (the joints kept ``joint_margin_deg`` inside their limits under the
+arm's damped least-squares rates ``q̇ = G τ``). The engine does not pass them yet: the robot
+plant has no declared port that gives ``q``, the limits and ``G`` (``docs/laws/visibility.md``);
+until then a robot plant's own safety layer stops a run at a joint limit (``joint_limit``).
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from stereovs.geometry.vec import cross, dot, norm, rows_times
 #: keys of the scenario's ``[visibility]`` table
 KEYS = (
     "enabled", "margin_px", "barrier_gain", "min_conditioning", "max_step_px", "rotation_scale_m",
-    "candidates", "sweeps", "patience",
+    "candidates", "sweeps", "patience", "joint_margin_deg",
 )
 
 
@@ -72,6 +77,7 @@ class VisibilitySpec:
     candidates: int = 8
     sweeps: int = 8
     patience: int = 5
+    joint_margin_deg: float = 2.0
 
 
 def parse(rd, tab: dict) -> VisibilitySpec:
@@ -88,6 +94,7 @@ def parse(rd, tab: dict) -> VisibilitySpec:
         candidates=int(rd.integer(tab, "candidates", default=d.candidates, min=1, max=64)),
         sweeps=int(rd.integer(tab, "sweeps", default=d.sweeps, min=1, max=100)),
         patience=int(rd.integer(tab, "patience", default=d.patience, min=1, max=10_000)),
+        joint_margin_deg=rd.number(tab, "joint_margin_deg", default=d.joint_margin_deg, min=0.0, max=90.0),
     )
 
 
@@ -160,6 +167,28 @@ def image_constraints(p, J, width: int, height: int, margin: float):
     s = np.where(use_lo, lo_s, hi_s)
     G = np.where(use_lo[..., None], J, -J)
     return s, G
+
+
+def dls_matrix(J, lam) -> np.ndarray:
+    """``G (B, n, 6)`` with ``q̇ = G τ``: the damped least-squares map of a rig Jacobian
+    ``J (B, 6, n)`` with damping ``lam (B,)``, ``G = Σ σ_i/(σ_i² + λ²) v_i u_iᵀ`` (the map of
+    :func:`stereovs.robot.control.resolve_rate` for a fixed damping)."""
+    U, S, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
+    lam = np.asarray(lam, float)
+    g = S / (S * S + (lam * lam)[..., None])
+    return np.einsum("bik,bk,bjk->bij", np.swapaxes(Vt, -1, -2), g, U)
+
+
+def joint_limit_rows(q, lower, upper, G, dt: float, margin_rad: float, gamma: float):
+    """Rows ``A τ ≤ b`` keeping the joints ``q (B, n)`` (rad) ``margin_rad`` inside ``[lower, upper]``
+    under the joint rates ``q̇ = G τ`` (``G (B, n, 6)``), with the same barrier as the image rows:
+    ``A (B, 2n, 6)``, ``b (B, 2n)`` (upper limits first)."""
+    q = np.asarray(q, float)
+    h_hi = np.asarray(upper, float) - margin_rad - q
+    h_lo = q - np.asarray(lower, float) - margin_rad
+    A = np.concatenate([dt * G, -dt * G], axis=1)
+    b = gamma * np.concatenate([h_hi, h_lo], axis=1)
+    return A, b
 
 
 # --- the QP ---------------------------------------------------------------------------------
@@ -260,9 +289,10 @@ class VisibilityLayer:
             cond = (c - self.spec.min_conditioning, conditioning_rates(obs.v, obs.w, self.rig))
         return X, cams, cond
 
-    def _slack_and_rate(self, X, cams, cond, tau, pdot=None):
+    def _slack_and_rate(self, X, cams, cond, tau, pdot=None, extra=None):
         """Barrier slack ``γ h (B, m)`` and the rate ``−dt ḣ (B, m)`` of every row under ``tau``
-        (``pdot``: the pixel rates under ``tau`` of each camera, when already computed)."""
+        (``pdot``: the pixel rates under ``tau`` of each camera, when already computed; ``extra``:
+        rows ``(A (B, r, 6), b (B, r))`` appended, e.g. :func:`joint_limit_rows`)."""
         if pdot is None:
             Xd = _point_velocities(X, tau)
             pdot = [c.rates(Xd) for c in cams]
@@ -271,11 +301,14 @@ class VisibilityLayer:
         if cond is not None:
             b.append(self.spec.barrier_gain * cond[0])
             r.append(-self.dt * np.einsum("bnj,bj->bn", cond[1], tau))
+        if extra is not None:
+            b.append(extra[1])
+            r.append(np.einsum("brj,bj->br", extra[0], tau))
         b, r = np.concatenate(b, axis=1), np.concatenate(r, axis=1)
         ok = np.isfinite(b) & np.isfinite(r)  # lines not reconstructed, points behind: no rows
         return np.where(ok, b, np.inf), np.where(ok, r, 0.0)
 
-    def _rows(self, X, cams, cond, rows):
+    def _rows(self, X, cams, cond, rows, extra=None):
         """Screw rows ``A (b, k, 6)`` (``A τ = −dt ḣ``) of the selected rows ``rows (b, k)``."""
         q = X.shape[1]
         per_cam = 2 * q
@@ -293,11 +326,18 @@ class VisibilityLayer:
                 f = (-self.dt * sg / Z)[..., None]
                 blk = np.concatenate([-a * f, cross(a, Xp) * f], axis=-1)
             A = np.where(m[..., None], blk, A)
+        base = 2 * per_cam
         if cond is not None:
-            local = rows - 2 * per_cam
-            m = local >= 0
+            local = rows - base
+            m = (local >= 0) & (local < cond[1].shape[1])
             g = np.take_along_axis(cond[1], np.clip(local, 0, cond[1].shape[1] - 1)[..., None], axis=1)
             A = np.where(m[..., None], -self.dt * g, A)
+            base += cond[1].shape[1]
+        if extra is not None:
+            local = rows - base
+            m = local >= 0
+            g = np.take_along_axis(extra[0], np.clip(local, 0, extra[0].shape[1] - 1)[..., None], axis=1)
+            A = np.where(m[..., None], g, A)
         return np.where(np.isfinite(A), A, 0.0)[:, :k]
 
     def constraints(self, obs, vis):
@@ -320,13 +360,18 @@ class VisibilityLayer:
         lim = self.spec.max_step_px
         return np.where(d > lim, lim / np.maximum(d, 1e-300), 1.0)
 
-    def apply(self, twist, obs, vis):
+    def apply(self, twist, obs, vis, joints=None):
+        """``joints = (q, lower, upper, G)``: the arm's joints (rad), limits and the map ``q̇ = G τ``
+        (:func:`dls_matrix`) when a robot carries the rig; their limits become rows too."""
         sp = self.spec
         tau = np.array(twist, dtype=float)
         X, cams, cond = self._terms(obs, vis)
+        extra = None
+        if joints is not None:
+            extra = joint_limit_rows(*joints, self.dt, np.deg2rad(sp.joint_margin_deg), sp.barrier_gain)
         Xd = _point_velocities(X, tau)
         pdot = [c.rates(Xd) for c in cams]
-        b, rate = self._slack_and_rate(X, cams, cond, tau, pdot)
+        b, rate = self._slack_and_rate(X, cams, cond, tau, pdot, extra)
         if sp.max_step_px > 0:  # trust region of the law's own step (the rates are linear in τ)
             f0 = self._step_factor(X, cams, tau, pdot)
             tau *= f0[:, None]
@@ -338,15 +383,16 @@ class VisibilityLayer:
             Xn, tn = X[idx], tau[idx]
             cn = [c.sub(idx) for c in cams]
             condn = None if cond is None else (cond[0][idx], cond[1][idx])
+            extran = None if extra is None else (extra[0][idx], extra[1][idx])
             bn, rn = b[idx], rate[idx]
             k = min(sp.candidates, bn.shape[1])
             sel = np.argsort(bn - rn, axis=1, kind="stable")[:, :k]
-            Ak = self._rows(Xn, cn, condn, sel) / self.scale
+            Ak = self._rows(Xn, cn, condn, sel, extran) / self.scale
             bk = np.take_along_axis(bn, sel, axis=1)
             bk = np.where(np.isfinite(bk), bk, 1e300)
             t_new = hildreth(tn * self.scale, Ak, bk, sp.sweeps) / self.scale
             # guard: keep every row with h ≥ 0 (those not among the candidates too)
-            _, r_new = self._slack_and_rate(Xn, cn, condn, t_new)
+            _, r_new = self._slack_and_rate(Xn, cn, condn, t_new, extra=extran)
             with np.errstate(invalid="ignore", divide="ignore"):
                 lim = np.where((r_new > bn) & (bn >= 0), bn / r_new, 1.0)
             f = np.clip(np.min(lim, axis=1), 0.0, 1.0)
