@@ -253,3 +253,26 @@ def test_joint_limit_rows_with_the_viper_arm():
     assert (G[0] @ out[0])[0] <= 0.5 * np.deg2rad(0.5) + 1e-9
     # without the joints (or far from the limits) the same screw passes unchanged
     np.testing.assert_array_equal(layer.apply(push, obs, vis)[0], push)
+
+
+def test_reproduce_puts_each_thesis_law_beside_its_robust_variant(tmp_path, monkeypatch):
+    """The comparison of `stereovs reproduce` (fewer runs here): robust.json and an index.md
+    section with the Wilson interval of every law of every campaign."""
+    import json
+
+    from stereovs.campaign import stats
+    from stereovs.cli import reproduce
+
+    monkeypatch.setattr(reproduce, "ROBUST_RUNS", 12)
+    (tmp_path / "index.md").write_text("# index\n", encoding="utf-8")
+    reproduce._robust_comparison(tmp_path)
+    rows = json.loads((tmp_path / "robust.json").read_text())
+    got = {(r["campaign"], r["law"]): r for r in rows}
+    assert got[("svs_robust_thesis", "svs-decoupled")]["variant"] == "thesis"
+    assert got[("svs_robust", "svs-decoupled")]["variant"] == "robust"
+    assert got[("plucker_robust_visibility_triangle", "pbvs-plucker-global")]["variant"] == "robust"
+    for r in rows:
+        assert r["runs"] == 12 and sum(r["outcomes"].values()) == 12
+        assert r["success_ci95"] == list(stats.wilson_interval(r["successes"], r["runs"]))
+    text = (tmp_path / "index.md").read_text()
+    assert "## Thesis laws beside their robust variants" in text and text.count("| svs_robust |") == 3
