@@ -40,15 +40,16 @@ def _closest(vg, v):
 def test_motorcycle_minimums_at_default_settings(motorcycle):
     """Default settings on the real pair: lines, median relative depth error, share within 5 %.
 
-    Measured (benchmarks/bench_stereo_match.py): ≈ 220 lines, median ≈ 0.21 %, ≈ 96 % within
-    5 %; the bounds leave a small margin for OpenCV builds."""
+    Measured (benchmarks/bench_stereo_match.py): 278 lines, median 0.17 %, 97.1 % within 5 %
+    (issue 12 asks ≥ 180, ≤ 0.1 %, ≥ 97 %); the bounds leave a small margin for other OpenCV
+    builds (the docs test pins the exact figures)."""
     calib, left, right, depth = motorcycle
     found = sm.detect_stereo_lines(calib, left, right)
     err = gt.line_depth_errors(calib.rig.left, found.endpoints, depth)
     s = gt.summary(err)
-    assert s["lines"] >= 180, s
-    assert s["median_rel_depth_error"] <= 0.004, s
-    assert s["share_within"] >= 0.93, s
+    assert s["lines"] >= 240, s
+    assert s["median_rel_depth_error"] <= 0.0022, s
+    assert s["share_within"] >= 0.96, s
     # every field has one row per line; oriented image lines agree with the segments
     n = len(found)
     for name in ("seg_left", "seg_right", "l_left", "l_right", "v", "w", "endpoints", "conditioning", "depth_std_m",
