@@ -4,7 +4,7 @@ decoupled behaviour, noise, calibration errors and degenerate inputs."""
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from stereovs.geometry import plucker as lines
@@ -87,6 +87,8 @@ def test_state_vector_kinematics_match_finite_differences(seg, rig_name, V, W):
     rig = RIGS[rig_name]
     g = svs.geometry(rig)
     v, w = lines.from_points(seg[0, 0], seg[0, 1])
+    # a line through an optical centre (e.g. a segment on the left optical axis) has no image line
+    assume(all(np.all(np.isfinite(lp)) for lp in rig.project_lines(v, w, on_degenerate="nan")))
     tw = 0.5 * np.concatenate([V, W])
     h = 1e-6
     so, sv, ok = _state(rig, v, w, g)
