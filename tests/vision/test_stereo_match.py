@@ -308,3 +308,12 @@ def test_docs_vision_quotes_the_measured_motorcycle_figures(motorcycle):
     assert s["lines"] == int(row.group(1))
     assert f"{100 * s['median_rel_depth_error']:.{len(med.split('.')[1])}f}" == med
     assert f"{100 * s['share_within']:.{len(share.split('.')[1])}f}" == share
+
+
+def test_dim_pair_keeps_its_lines(motorcycle):
+    """Content-scaled detection: the pair at a quarter of its brightness (FastLineDetector's
+    Canny thresholds follow the image's contrast) keeps most of its lines and their accuracy."""
+    calib, left, right, depth = motorcycle
+    dim = [np.rint(im * 0.25).astype(np.uint8) for im in (left, right)]
+    s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, *dim).endpoints, depth))
+    assert s["lines"] >= 230 and s["median_rel_depth_error"] <= 0.0025 and s["share_within"] >= 0.95, s

@@ -127,8 +127,18 @@ def _lsd(img, scale):
     return out.reshape(-1, 2, 2).astype(float) + lsd_offset(scale)
 
 
+#: FastLineDetector's Canny thresholds for an image that spans the full 8-bit range.
+FLD_CANNY = 50.0
+
+
 def _fld(img):
-    det = cv2.ximgproc.createFastLineDetector()
+    """FastLineDetector with Canny thresholds :data:`FLD_CANNY` scaled down for a dim or
+    low-contrast image: by its 0.1–99.9 percentile range over 80 % of the 8-bit range (at most
+    1, at least 0.1), so that it keeps its edges; an image using 80 % of the range or more is
+    unchanged."""
+    lo, hi = np.percentile(img, ROBUST_PERCENTILES)
+    th = FLD_CANNY * float(np.clip((hi - lo) / (0.8 * 255.0), 0.1, 1.0))
+    det = cv2.ximgproc.createFastLineDetector(10, 1.414213562, th, th, 3, False)
     out = det.detect(img)
     return np.zeros((0, 2, 2)) if out is None else out.reshape(-1, 2, 2).astype(float)
 
