@@ -317,3 +317,21 @@ def test_dim_pair_keeps_its_lines(motorcycle):
     dim = [np.rint(im * 0.25).astype(np.uint8) for im in (left, right)]
     s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, *dim).endpoints, depth))
     assert s["lines"] >= 230 and s["median_rel_depth_error"] <= 0.0025 and s["share_within"] >= 0.95, s
+
+
+def test_verged_rig_is_matched_through_its_epipolar_geometry():
+    """A non-rectified rig (right camera turned 4° towards the left one, raised 1 cm): the
+    epipolar overlap, the common part and the alignment follow F, not the image rows."""
+    K = np.array([[1200.0, 0, 300], [0, 1200, 200], [0, 0, 1]])
+    R = so3.exp(np.radians([1.0, -4.0, 0.5]))
+    C = np.array([0.2, 0.01, 0.0])  # right centre in the rig (left camera) frame
+    rig = StereoRig(Camera(K, np.eye(3), np.zeros(3), 600, 400, "left"), Camera(K, R, -R @ C, 600, 400, "right"))
+    scene = r.thesis_scene().transformed(t=[0.08, 0.0, 0.0])
+    L, R_ = r.render_stereo(rig, scene, rng=5, noise_sigma=2, blur_sigma=0.8)
+    found = sm.detect_stereo_lines(rig, L.image, R_.image)
+    assert len(found) == 3 and found.aligned.all()
+    vg, wg = plucker.from_points(scene.edges[:, 0], scene.edges[:, 1])
+    for i in range(3):
+        k = _closest(vg, found.v[i])
+        assert abs(vg[k] @ found.v[i]) > np.cos(np.radians(0.3))
+        assert np.linalg.norm(np.sign(vg[k] @ found.v[i]) * wg[k] - found.w[i]) < 2e-3
