@@ -28,14 +28,18 @@ def _moved_points(X, tau, h):
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3), st.lists(st.floats(-1, 1), min_size=6, max_size=6))
 def test_pixel_rates_match_finite_differences(xy, tau):
-    X = np.array([xy[0], xy[1], 1.0 + xy[2]])[None]
+    X = np.array([xy[0], xy[1], 1.0 + xy[2]])[None, None]
     (pl, Jl), (pr, Jr) = vl.pixel_rates(X, RIG)
     h = 1e-6
     for cam, p, J in ((RIG.left, pl, Jl), (RIG.right, pr, Jr)):
-        plus = cam.project_points(_moved_points(X, tau, h))[0]
-        minus = cam.project_points(_moved_points(X, tau, -h))[0]
-        np.testing.assert_allclose((plus - minus)[0] / (2 * h), J[0] @ tau, rtol=1e-5, atol=1e-4)
-        np.testing.assert_allclose(p[0], cam.project_points(X)[0][0], atol=1e-9)
+        plus = cam.project_points(_moved_points(X[0], tau, h))[0]
+        minus = cam.project_points(_moved_points(X[0], tau, -h))[0]
+        np.testing.assert_allclose((plus - minus)[0] / (2 * h), J[0, 0] @ tau, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(p[0, 0], cam.project_points(X[0])[0][0], atol=1e-9)
+        # the layer's own rates (one BLAS product per camera) are the same rows times τ
+        terms = vl._CameraTerms(X, cam, 0.0)
+        Xdot = vl._point_velocities(X, np.asarray(tau, float)[None])
+        np.testing.assert_allclose(terms.rates(Xdot)[0, 0], J[0, 0] @ tau, rtol=1e-9, atol=1e-9)
 
 
 def test_conditioning_and_its_rates():

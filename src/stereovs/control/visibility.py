@@ -117,21 +117,22 @@ def endpoints_on_lines(px_left, v, w, rig: StereoRig) -> np.ndarray:
     return P0 + s[..., None] * v
 
 
-def pixel_rates(X, rig: StereoRig):
-    """For points ``X (..., 3)`` (rig frame): per camera the pixels ``p (..., 2)`` and the rows
-    ``J (..., 2, 6)`` with ``ṗ = J τ`` for the rig screw ``τ = (V, Ω)`` (our convention)."""
+def pixel_rates(X, rig: StereoRig, margin: float = 0.0):
+    """For points ``X (B, q, 3)`` (rig frame): per camera the pixels ``p (B, q, 2)`` and the rows
+    ``J (B, q, 2, 6)`` with ``ṗ = J τ`` for the rig screw ``τ = (V, Ω)`` (our convention), formed
+    from the same terms the layer uses (:class:`_CameraTerms`)."""
+    X = np.asarray(X, float)
     out = []
+    B, q = X.shape[:2]
+    pt = np.broadcast_to(np.arange(q), (B, q))
     for cam in rig.cameras:
-        Xc = X @ cam.R.T + cam.t
-        Z = Xc[..., 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            h = Xc @ cam.K.T
-            p = h[..., :2] / Z[..., None]
-            rows = []
-            for i in range(2):  # a = (K_i − p_i e₃) R
-                a = (cam.K[i] - p[..., i, None] * np.array([0.0, 0.0, 1.0])) @ cam.R
-                rows.append(np.concatenate([-a, cross(a, X)], axis=-1) / Z[..., None])
-        out.append((p, np.stack(rows, axis=-2)))
+        c = _CameraTerms(X, cam, margin)
+        rows = []
+        for ax in (0, 1):
+            a = c.rows_a(pt, np.full((B, q), ax))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rows.append(np.concatenate([-a, cross(a, X)], axis=-1) * c.invZ[..., None])
+        out.append((np.stack(c.p, axis=-1), np.stack(rows, axis=-2)))
     return out
 
 
@@ -155,18 +156,6 @@ def conditioning_rates(v, w, rig: StereoRig, h: float = 1e-6) -> np.ndarray:
             dv, dw = cross(v, e), cross(w, e)
         g[..., k] = (line_conditioning(v + h * dv, w + h * dw, rig) - line_conditioning(v - h * dv, w - h * dw, rig)) / (2 * h)
     return g
-
-
-def image_constraints(p, J, width: int, height: int, margin: float):
-    """Slack ``s`` and its screw rows ``G`` (``ṡ = G τ``) of the nearer vertical and horizontal
-    border for pixels ``p (..., 2)`` with rows ``J (..., 2, 6)``: ``s (..., 2)``, ``G (..., 2, 6)``."""
-    hi = np.array([width - 1.0, height - 1.0]) - margin
-    lo_s = p - margin
-    hi_s = hi - p
-    use_lo = lo_s <= hi_s
-    s = np.where(use_lo, lo_s, hi_s)
-    G = np.where(use_lo[..., None], J, -J)
-    return s, G
 
 
 def dls_matrix(J, lam) -> np.ndarray:
