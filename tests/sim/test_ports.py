@@ -137,6 +137,11 @@ def test_unknown_or_nonconforming_names_are_config_errors(plugin):
         plant_class("broken", "f.toml")
     with pytest.raises(ConfigError, match=r"measurement\.mode: unknown value"):
         measurer_class("radar", "f.toml")
+    # the ports' default validate_table: no key but the one that selects the adapter
+    with pytest.raises(ConfigError, match=r"<builtin fig3_4_euclidean>: measurement\.gain: unknown key for mode 'lines'"):
+        scenario.load("fig3_4_euclidean", ["measurement.gain=1"])
+    with pytest.raises(ConfigError, match=r"robot\.speed: unknown key for model 'none' \(only 'model'\)"):
+        scenario.load("fig3_4_euclidean", ["robot.speed=1"])
 
 
 def test_an_abstract_member_left_out_cannot_be_instantiated():

@@ -38,6 +38,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from stereovs.errors import ConfigError
+from stereovs.tables import TableReader
 
 #: entry-point group of the measurers (``[measurement] mode``)
 MEASURER_GROUP = "stereovs.measurers"
@@ -57,9 +58,11 @@ class PlantStep:
 
 
 def _only_key(table: dict, sc, section: str, key: str, value: str) -> None:
-    extra = sorted(set(table) - {key})
+    """No key in ``[section]`` but the one that selects the adapter (through the one table reader)."""
+    extra = sorted(set(map(str, table)) - {key})
     if extra:
-        raise ConfigError(f"{sc.source}: {section}.{extra[0]}: unknown key for {key} {value!r} (only {key!r})")
+        TableReader(getattr(sc, "source", "<scenario>")).fail(f"{section}.{extra[0]}",
+                                                             f"unknown key for {key} {value!r} (only {key!r})")
 
 
 class Measurer(Protocol):
