@@ -1,7 +1,8 @@
 """Stereo line matching on a real pair and a rendered one: our matcher against two baselines.
 
 ``run(repeats=5) -> dict``; ``python benchmarks/bench_stereo_match.py`` prints it as JSON.
-One thread (``cv2.setNumThreads(1)``); every matcher runs in this process on the same images.
+One thread (``cv2.setNumThreads(1)``, and ``OPENBLAS_NUM_THREADS=1`` when the file is run
+directly); every matcher runs in this process on the same images.
 
 Pairs:
 
@@ -43,11 +44,17 @@ predicted standard deviation (a calibrated σ gives ≈ 0.67 and ≈ 0.68).
 
 from __future__ import annotations
 
-import json
-import time
+import os
 
-import cv2
-import numpy as np
+# one core: OpenBLAS threads off (effective when this file is run directly, before numpy loads)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import json  # noqa: E402
+import time  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 from stereovs.geometry.camera import Camera, intrinsics
 from stereovs.geometry.stereo import StereoRig
