@@ -9,9 +9,11 @@ tracking of both images, reconstruction, pose (linear + Gauss–Newton on the im
 residuals), the law (``pbvs-euclidean``) — on a slow approach (``frames`` frames) of the
 thesis triangle (3 lines) and of the triangle beside a rectangle (7 lines), in 600×400
 images (thesis optics) and in 1280×720 images (f = 2400 px, same 0.2 m baseline). The
-first frame (detection + association) is reported apart (``*_acquire_ms``). Baseline in the
-same process: the median of a 200×200 float64 ``np.dot`` (as in ``bench_vision``), and
-the ratio ``*_ratio_to_np_dot``. Keys read by ``stereovs bench``: ``stream_track_ms_median``,
+first frame (detection + association) is reported apart (``*_acquire_ms``). Baselines in the
+same process, timed after every frame (interleaved, so under the same machine load): the
+tracker's own ``StereoLineTracker.update`` of that frame (``ratio_to_tracker_update``: what
+the stream loop — pose, refinement, law, bookkeeping — adds to the tracking) and a 200×200
+float64 ``np.dot`` (as in ``bench_vision``; ``ratio_to_np_dot``); ratios of the medians. Keys read by ``stereovs bench``: ``stream_track_ms_median``,
 ``stream_track_ms_p99``, ``stream_fps`` (frames per second of processing, 1000 / mean
 latency), for the 3-line 600×400 case; the others are under ``latency``.
 
@@ -97,16 +99,22 @@ def latency(width, height, n_lines, frames) -> dict:
     xi0 = np.concatenate([[0.04, -0.03, -0.08], np.radians([3.0, -5.0, 8.0])])
     seq = _frames(rig, scene, frames, xi0, 0)
     eng = StreamTracker(rig, tgt, StreamSettings())
-    res = [eng.process(f) for f in seq]
+    A = np.random.default_rng(0).normal(size=(200, 200))
+    res, upd, dots = [], [], []
+    for f in seq:
+        # interleaved baselines, under the same machine load as the frame: the tracker's own
+        # update of the frame just processed (what the stream loop adds to it) and np.dot
+        res.append(eng.process(f))
+        upd.append(_timeit(lambda: eng.tracker.update(f.left, f.right), 1)[0])
+        dots.append(_timeit(lambda: np.dot(A, A), 1)[0])
     lat = np.array([r.latency_ms for r in res])
     track = lat[1:]
     status = [r.status for r in res]
-    # what the stream loop adds to the tracker: one StereoLineTracker.update on the same frames
-    last = seq[-1]
-    upd = _timeit(lambda: eng.tracker.update(last.left, last.right), min(frames, 200))
     return {"image_size": [width, height], "taught_lines": tgt.n_lines, "frames": frames,
-            "tracker_update_ms_median": float(np.median(upd)),
-            "ratio_to_tracker_update": float(np.median(track) / np.median(upd)),
+            "tracker_update_ms_median": float(np.median(upd[1:])),
+            "ratio_to_tracker_update": float(np.median(track) / np.median(upd[1:])),
+            "np_dot_ms_median": float(np.median(dots[1:])),
+            "ratio_to_np_dot": float(np.median(track) / np.median(dots[1:])),
             "ms_median": float(np.median(track)), "ms_p99": float(np.percentile(track, 99)), "ms_max": float(track.max()),
             "fps": float(1000.0 / track.mean()), "acquire_ms": float(lat[0]),
             "status_counts": {s: status.count(s) for s in sorted(set(status))}}
@@ -179,9 +187,7 @@ def run(frames: int = 300, accuracy_table: bool = True) -> dict:
     out: dict = {"baseline_np_dot_200_ms_median": base, "latency": {}}
     for (w, h) in ((600, 400), (1280, 720)):
         for n in (3, 7):
-            r = latency(w, h, n, frames)
-            r["ratio_to_np_dot"] = r["ms_median"] / base
-            out["latency"][f"{w}x{h}_{n}_lines"] = r
+            out["latency"][f"{w}x{h}_{n}_lines"] = latency(w, h, n, frames)
     main = out["latency"]["600x400_3_lines"]
     out["stream_track_ms_median"] = main["ms_median"]
     out["stream_track_ms_p99"] = main["ms_p99"]
@@ -190,7 +196,8 @@ def run(frames: int = 300, accuracy_table: bool = True) -> dict:
     out["stream_track_1280x720_ms_median"] = hd["ms_median"]
     out["stream_track_1280x720_ms_p99"] = hd["ms_p99"]
     out["stream_1280x720_fps"] = hd["fps"]
-    out["stream_track_ratio_to_np_dot"] = main["ms_median"] / base
+    out["stream_track_ratio_to_np_dot"] = main["ratio_to_np_dot"]
+    out["stream_track_ratio_to_tracker_update"] = main["ratio_to_tracker_update"]
     out["stream_target_ms"] = {"median": 3.0, "p99": 6.0, "real_time_75fps": 1000.0 / 75.0}
     if accuracy_table:
         out["accuracy"] = accuracy()

@@ -489,3 +489,25 @@ def test_no_drift_on_a_long_slow_approach_in_hd_images():
     assert all(r.status == "tracking" for r in res)
     e = errors(res, poses)
     assert e[:, 0].max() < 0.1 and e[:, 1].max() < 2.0, e.max(0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 8), drop=st.booleans())
+def test_linear_pose_equals_the_batched_pose_estimate(seed, n, drop):
+    from stereovs.geometry import pose
+    from stereovs.vision.stream_pose import linear_pose
+
+    rng = np.random.default_rng(seed)
+    v_ref, w_ref = plucker.from_points(rng.normal(size=(n, 3)) * 0.2 + [0, 0, 1], rng.normal(size=(n, 3)) * 0.2 + [0, 0, 1])
+    T = se3.exp(rng.normal(size=6) * 0.2)
+    v, w = _lines_seen_from(T, v_ref, w_ref)
+    v = v + rng.normal(size=v.shape) * 1e-3
+    w = w + rng.normal(size=w.shape) * 1e-3
+    wts = np.ones(n)
+    if drop and n > 2:
+        wts[0] = 0.0
+    mine = linear_pose(v_ref, w_ref, v, w, wts)
+    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False, residuals=False)
+    assert est.valid and mine is not None
+    assert np.allclose(mine[:3, :3], est.R, atol=1e-9) and np.allclose(mine[:3, 3], est.t, atol=1e-9)
+    assert linear_pose(v_ref[:1].repeat(2, 0), w_ref[:1].repeat(2, 0), v[:1].repeat(2, 0), w[:1].repeat(2, 0), np.ones(2)) is None

@@ -31,7 +31,31 @@ from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
 
-__all__ = ["residuals", "jacobian", "refine_pose"]
+__all__ = ["residuals", "jacobian", "refine_pose", "linear_pose"]
+
+
+def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
+    """``T_ref_cur`` (4×4) from one set of oriented line correspondences, or None when the
+    lines are (nearly) parallel: the estimate of :func:`stereovs.geometry.pose.estimate`
+    (§3.1.1: Umeyama on the directions, least squares on the moments) for a single problem,
+    by one 3×3 SVD (the batched estimate's per-call overhead is most of a stream frame's pose
+    budget; the two are checked equal in the tests). ``weights (n,)`` ≥ 0 (0 removes a line)."""
+    wv = np.asarray(weights, float)[:, None]
+    C = (wv * v_ref).T @ v_cur
+    U, sv, Vt = np.linalg.svd(C)
+    if sv[1] <= 1e-6 * max(sv[0], 1e-300):
+        return None
+    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
+    R = (U * np.array([1.0, 1.0, d])) @ Vt
+    A = np.sum(wv) * np.eye(3) - (wv * v_ref).T @ v_ref
+    b = np.sum(wv * np.cross(v_ref, w_ref - w_cur @ R.T), axis=0)
+    try:
+        t = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return None
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
 
 
 def _lines_current(T, v_ref, w_ref):

@@ -49,7 +49,7 @@ import numpy as np
 from stereovs.control import registry
 from stereovs.control.base import Gains, Observation
 from stereovs.errors import ConfigError, GeometryError, StereovsError
-from stereovs.geometry import pose, se3, so3
+from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
 from stereovs.geometry.vec import cross, dot, norm
@@ -58,7 +58,7 @@ from stereovs.vision.edge_fits import tracked_fits
 from stereovs.vision.grey import grey
 from stereovs.vision.pipeline import StereoLines, StereoLineTracker
 from stereovs.vision.stream_associate import Association, associate_lines
-from stereovs.vision.stream_pose import _cameras, refine_pose
+from stereovs.vision.stream_pose import _cameras, linear_pose, refine_pose
 from stereovs.vision.target import TaughtTarget
 from stereovs.vision.teach import detect_start
 from stereovs.vision.track import TrackConfig
@@ -346,7 +346,8 @@ class StreamTracker:
     def _evaluate(self, res: StereoLines, T_start=None):
         """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines.
 
-        The pose is the linear pose from the 3D lines (:func:`stereovs.geometry.pose.estimate`),
+        The pose is the linear pose from the 3D lines (:func:`stream_pose.linear_pose`, the
+        estimate of :func:`stereovs.geometry.pose.estimate` for one problem),
         refined on the image residuals when ``refine_pose`` is set (the refinement starts from
         the linear pose, never from the prediction: a prediction error must not feed back into
         the estimate, and a refined pose further than 1° / 1 cm from the linear one is not
@@ -364,10 +365,9 @@ class StreamTracker:
         w = np.where(valid[:, None], res.w * sg, 0.0)
         dropped = []
         for attempt in range(3):
-            est = pose.estimate(tv, tw, v, w, weights=valid.astype(float), sign_rule=False, residuals=False)
-            if not est.valid:
+            T = linear_pose(tv, tw, v, w, valid.astype(float))
+            if T is None:
                 return None
-            T = se3.make(est.R, est.t)
             if s.refine_pose:
                 Tr = self._refine(res, valid, T)
                 a, b = se3.pose_errors(Tr, T)
@@ -397,7 +397,7 @@ class StreamTracker:
         fl, fr = (ImageLineFit(**{key: val[k] for key, val in tracked_fits(q).items()})
                   for q in (res.quality_left, res.quality_right))
         T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
-                              iterations=self.settings.refine_iterations, cameras=self._cams)
+                              iterations=self.settings.refine_iterations, cameras=self._cams, check_last=False)
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _spread_ok(self, valid) -> bool:
