@@ -9,8 +9,8 @@ library calls). Faults: real ``stereovs campaign --workers 2`` processes signall
 worker killed, two campaigns into one folder, a damaged chunk, Ctrl-C on ``simulate``; after
 each, the processes the command started are counted (an environment marker every descendant
 inherits) and the folder is resumed in-process and compared run by run with an uninterrupted
-campaign (a run is lost when its ``runs.csv`` row differs or is missing). Takes a few
-minutes on two cores.
+campaign (a run is lost when its ``runs.csv`` row differs or is missing). Runs on a copy of
+``src/`` (edits made meanwhile do not disturb it). Takes a few minutes on two cores.
 """
 
 from __future__ import annotations
@@ -25,6 +25,30 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+_SNAPSHOT_VAR = "STEREOVS_RELIABILITY_SNAPSHOT"
+
+
+def _run_on_a_snapshot() -> None:
+    """Re-run this script on a copy of ``src/`` (through PYTHONPATH, which the campaign
+    subprocesses inherit): stored chunks are reused only by the same code, so a source file
+    edited while the script runs must not change the code hash between a fault and its resume."""
+    import shutil
+
+    snap = Path(tempfile.mkdtemp(prefix="stereovs-reliability-"))
+    shutil.copytree(ROOT / "src", snap / "src", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, _SNAPSHOT_VAR: str(snap),
+           "PYTHONPATH": os.pathsep.join([str(snap / "src"), str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
+    import subprocess
+
+    try:
+        rc = subprocess.call([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]], env=env)
+    finally:
+        shutil.rmtree(snap, ignore_errors=True)
+    sys.exit(rc)
+
+
+if __name__ == "__main__" and _SNAPSHOT_VAR not in os.environ:
+    _run_on_a_snapshot()
 sys.path.insert(0, str(ROOT))
 
 from stereovs.campaign import runner, spec  # noqa: E402

@@ -46,6 +46,8 @@ from stereovs.campaign.spec import CampaignSpec
 from stereovs.errors import ConfigError
 
 ENGINES = ("local", "dask")
+#: most worker processes a campaign starts (each one a Python with numpy: ~100 MB)
+MAX_WORKERS = 1024
 
 
 class Interrupted(KeyboardInterrupt):
@@ -95,8 +97,9 @@ class RunOptions:
     def __post_init__(self):
         if self.engine not in ENGINES:
             raise ConfigError(f"--engine: must be one of {', '.join(ENGINES)}, got {self.engine!r}")
-        if self.workers is not None and (isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1):
-            raise ConfigError(f"--workers: must be an integer ≥ 1, got {self.workers!r}")
+        if self.workers is not None and (isinstance(self.workers, bool) or not isinstance(self.workers, int)
+                                         or not 1 <= self.workers <= MAX_WORKERS):
+            raise ConfigError(f"--workers: must be an integer in 1..{MAX_WORKERS}, got {self.workers!r}")
         if self.scheduler is not None and self.engine != "dask":
             raise ConfigError("--scheduler: only with --engine dask")
         if self.scheduler is not None and not (isinstance(self.scheduler, str) and self.scheduler.strip()):

@@ -91,7 +91,7 @@ def run_campaign_cmd(args) -> int:
             data = read_toml(spec.builtin_dir() / f"{name}.toml", f"<builtin campaign {name}>")
             print(f"{name:<24} {data.get('title', '')}")
         return 0
-    for flag, val, top in (("--workers", args.workers, 1024), ("--runs", args.runs, spec.MAX_RUNS),
+    for flag, val, top in (("--workers", args.workers, runner.MAX_WORKERS), ("--runs", args.runs, spec.MAX_RUNS),
                            ("--chunk-runs", args.chunk_runs, spec.MAX_CHUNK_RUNS)):
         if val is not None and not 1 <= val <= top:
             raise ConfigError(f"{flag}: must be an integer in 1..{top} (got {val})")
