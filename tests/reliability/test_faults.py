@@ -20,8 +20,8 @@ from tests.campaign.helpers import SMALL, toml_text
 from tests.reliability import procs
 from tests.reliability.procs import chunks_on_disk, marked, stop, wait_for, wait_gone, workers_of
 
-#: 40 chunks of 2 short runs: a fault always lands mid-campaign (Linux: processes are counted in /proc)
-CAMPAIGN = {**SMALL, "runs": 40, "chunk_runs": 2, "overrides": {"iterations": 60}}
+#: 2 × 16 chunks of 2 short runs: a fault always lands mid-campaign (Linux: processes are counted in /proc)
+CAMPAIGN = {**SMALL, "runs": 32, "chunk_runs": 2, "overrides": {"iterations": 60}}
 
 
 def start(tmp_path, out: Path, *extra: str):
@@ -35,13 +35,15 @@ def start(tmp_path, out: Path, *extra: str):
 def reference(tmp_path_factory):
     """runs.csv of the same campaign, uninterrupted, in this process."""
     out = tmp_path_factory.mktemp("ref")
-    runner.run_campaign(spec.from_dict(dict(CAMPAIGN), source="<ref>", name="camp"), out,
+    batched = {**CAMPAIGN, "chunk_runs": CAMPAIGN["runs"]}  # the same runs.csv whatever the chunking, faster
+    runner.run_campaign(spec.from_dict(batched, source="<ref>", name="camp"), out,
                         RunOptions(workers=1, progress=False), figures=False)
     return (out / "runs.csv").read_bytes()
 
 
 def resume(tmp_path, out: Path) -> bytes:
-    res = runner.run_campaign(spec.load(tmp_path / "camp.toml"), out, RunOptions(workers=1, progress=False), figures=False)
+    res = runner.run_campaign(spec.load(tmp_path / "camp.toml", [f"chunk_runs={CAMPAIGN['runs']}"]), out,
+                              RunOptions(workers=1, progress=False), figures=False)
     assert res.complete and res.chunks_resumed >= 1
     assert not list(out.glob("**/.*.tmp")), "temporary files left behind"
     return (out / "runs.csv").read_bytes()
@@ -65,7 +67,7 @@ def test_faults_leave_no_process_and_lose_no_run(tmp_path, reference):
         time.sleep(0.05)
     assert proc.poll() is None, "the campaign ended before the SIGTERM"
     # the campaign, its resource tracker and two workers; while a broken pool is replaced its
-    # dying workers may overlap the new ones — never a pool per pending chunk (40 here)
+    # dying workers may overlap the new ones — never a pool per pending chunk (32 here)
     assert peak <= 6, peak
     rc, err = stop(proc, signal.SIGTERM)
     assert rc == 128 + signal.SIGTERM, err
