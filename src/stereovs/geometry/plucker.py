@@ -22,6 +22,15 @@ def _norm(x):
     return np.linalg.norm(x, axis=-1)
 
 
+def _line(what: str, v, w, suffix: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """``v, w (..., 3)`` as float arrays (NaN rows allowed: batch masks); GeometryError naming
+    ``what`` on a wrong or non-broadcasting shape."""
+    v = as_array(f"{what}: v{suffix}", v, (3,), finite=False)
+    w = as_array(f"{what}: w{suffix}", w, (3,), finite=False)
+    _broadcast(what, **{f"v{suffix}": v.shape, f"w{suffix}": w.shape})
+    return v, w
+
+
 def from_point_direction(p, d) -> tuple[np.ndarray, np.ndarray]:
     """Line through point ``p`` with direction ``d`` (any length > 0): ``v = d/|d|``, ``w = p × v``."""
     p = as_array("p", p, (3,))
@@ -88,8 +97,7 @@ def binormalize(v, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     For a line through the origin (``d = 0``) the unit moment is undefined; it is returned
     as zeros, with ``d = 0``.
     """
-    v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    v, w = _line("binormalize", v, w)
     d = _norm(w)
     safe = np.where(d > EPS, d, 1.0)
     wn = np.where((d > EPS)[..., None], w / safe[..., None], 0.0)
@@ -98,13 +106,13 @@ def binormalize(v, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def closest_point_to_origin(v, w) -> np.ndarray:
     """Foot of the perpendicular from the origin, ``v × w`` (for unit ``v``)."""
-    return np.cross(np.asarray(v, float), np.asarray(w, float))
+    v, w = _line("closest_point_to_origin", v, w)
+    return np.cross(v, w)
 
 
 def is_valid(v, w, tol: float = 1e-9) -> np.ndarray:
     """True where ``(v, w)`` is a normalised Plücker line: ``|v| = 1`` and ``v·w = 0`` (to ``tol``)."""
-    v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    v, w = _line("is_valid", v, w)
     finite = np.all(np.isfinite(v), axis=-1) & np.all(np.isfinite(w), axis=-1)
     unit = np.abs(_norm(v) - 1.0) < tol
     scale = np.maximum(1.0, _norm(w))
@@ -117,8 +125,7 @@ def plucker_matrix(v, w) -> np.ndarray:
 
     Equal (up to scale) to ``M Nᵀ − N Mᵀ`` for homogeneous points M, N on the line.
     """
-    v = np.asarray(v, dtype=float)
-    w = np.asarray(w, dtype=float)
+    v, w = _line("plucker_matrix", v, w)
     L = np.zeros(np.broadcast_shapes(v.shape, w.shape)[:-1] + (4, 4))
     L[..., :3, :3] = so3.skew(w)
     L[..., :3, 3] = v
@@ -172,10 +179,11 @@ def closest_points(v1, w1, v2, w2):
     one: ``m1`` is line 1's foot from the origin and ``m2`` its projection on line 2, and
     ``parallel`` is True.
     """
-    v1 = np.asarray(v1, float)
-    v2 = np.asarray(v2, float)
-    u1 = np.cross(v1, np.asarray(w1, float))
-    u2 = np.cross(v2, np.asarray(w2, float))
+    v1, w1 = _line("closest_points", v1, w1, "1")
+    v2, w2 = _line("closest_points", v2, w2, "2")
+    _broadcast("closest_points", v1=v1.shape, v2=v2.shape)
+    u1 = np.cross(v1, w1)
+    u2 = np.cross(v2, w2)
     g = np.sum(v1 * v2, axis=-1)
     den = 1.0 - g * g
     parallel = den <= 1e-12
@@ -214,6 +222,12 @@ def virtual_third_line(v1, w1, v2, w2) -> tuple[np.ndarray, np.ndarray]:
 
 def points_on_line(v, w, s) -> np.ndarray:
     """Points ``v × w + s v`` at signed abscissae ``s (..., k)`` from the foot of the perpendicular."""
-    v = np.asarray(v, float)
-    foot = np.cross(v, np.asarray(w, float))
-    return foot[..., None, :] + np.asarray(s, float)[..., None] * v[..., None, :]
+    v, w = _line("points_on_line", v, w)
+    try:
+        s = np.asarray(s, float)
+    except (TypeError, ValueError):
+        raise GeometryError(f"points_on_line: s must be numbers (abscissae, m), got {s!r:.60}") from None
+    if s.ndim == 0:
+        raise GeometryError("points_on_line: s must have a last axis of abscissae (..., k), got a scalar")
+    foot = np.cross(v, w)
+    return foot[..., None, :] + s[..., None] * v[..., None, :]

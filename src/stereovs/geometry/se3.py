@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.geometry import so3
+from stereovs.errors import GeometryError
 from stereovs.geometry.validate import as_array, check_broadcast
 from stereovs.geometry.vec import cross, dot, norm
 
@@ -42,9 +43,13 @@ def inverse(T) -> np.ndarray:
 
 def compose(*Ts) -> np.ndarray:
     """Product ``T1 · T2 · …`` of transforms (broadcast over batch dimensions)."""
-    out = np.asarray(Ts[0], dtype=float)
-    for T in Ts[1:]:
-        out = out @ np.asarray(T, dtype=float)
+    if not Ts:
+        raise GeometryError("compose: needs at least one transform")
+    out = as_array("compose: T1", Ts[0], (4, 4), finite=False)
+    for i, T in enumerate(Ts[1:], start=2):
+        T = as_array(f"compose: T{i}", T, (4, 4), finite=False)
+        check_broadcast("compose", **{"T1…": out.shape[:-2], f"T{i}": T.shape[:-2]})
+        out = out @ T
     return out
 
 
@@ -83,7 +88,7 @@ def times_exp(T, twist) -> np.ndarray:
     """``T · exp(τ)`` for transforms ``T (..., 4, 4)`` and twists ``(..., 6)``: the pose after
     moving for unit time at the body-frame screw ``τ`` (rotation and translation composed
     directly, ``R R_τ`` and ``R t_τ + t``)."""
-    T = np.asarray(T, dtype=float)
+    T = as_array("T", T, (4, 4), finite=False)
     R_e, t_e = exp_rt(twist)
     R, t = T[..., :3, :3], T[..., :3, 3]
     out = np.empty(np.broadcast_shapes(T.shape[:-2], R_e.shape[:-2]) + (4, 4))

@@ -16,7 +16,7 @@ from stereovs.geometry.vec import dot, norm
 
 def skew(w) -> np.ndarray:
     """``[w]×`` such that ``skew(w) @ x == cross(w, x)``; ``(..., 3) -> (..., 3, 3)``."""
-    w = np.asarray(w, dtype=float)
+    w = as_array("skew: w", w, (3,), finite=False)
     S = np.zeros(w.shape[:-1] + (3, 3))
     S[..., 0, 1] = -w[..., 2]
     S[..., 0, 2] = w[..., 1]
@@ -29,7 +29,7 @@ def skew(w) -> np.ndarray:
 
 def vee(S) -> np.ndarray:
     """Inverse of :func:`skew` (of the antisymmetric part); ``(..., 3, 3) -> (..., 3)``."""
-    S = np.asarray(S, dtype=float)
+    S = as_array("vee: S", S, (3, 3), finite=False)
     return 0.5 * np.stack(
         [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]],
         axis=-1,
@@ -108,23 +108,25 @@ def log(R) -> np.ndarray:
 
 def angle(R) -> np.ndarray:
     """Rotation angle θ ∈ [0, π] (radians) of ``(..., 3, 3)`` matrices (atan2 form, accurate near 0 and π)."""
-    a, c = _sin_cos(np.asarray(R, dtype=float))
+    a, c = _sin_cos(as_array("angle: R", R, (3, 3), finite=False))
     return np.arctan2(0.5 * norm(a), c)
 
 
 def angle_between(R_a, R_b) -> np.ndarray:
     """Angle (radians) of the relative rotation ``R_aᵀ R_b``."""
-    return angle(np.swapaxes(np.asarray(R_a, dtype=float), -1, -2) @ np.asarray(R_b, dtype=float))
+    R_a = as_array("angle_between: R_a", R_a, (3, 3), finite=False)
+    R_b = as_array("angle_between: R_b", R_b, (3, 3), finite=False)
+    return angle(np.swapaxes(R_a, -1, -2) @ R_b)
 
 
 def from_rotvec_deg(rotvec_deg) -> np.ndarray:
     """Rotation matrix from a rotation vector in degrees (the scenario-file convention)."""
-    return exp(np.deg2rad(np.asarray(rotvec_deg, dtype=float)))
+    return exp(np.deg2rad(as_array("rotvec_deg", rotvec_deg, (3,), finite=False)))
 
 
 def is_rotation(R, tol: float = 1e-6) -> np.ndarray:
     """True where ``R`` is orthonormal with determinant +1 (to ``tol``)."""
-    R = np.asarray(R, dtype=float)
+    R = as_array("is_rotation: R", R, (3, 3), finite=False)
     I = np.eye(3)
     orth = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - I), axis=(-1, -2)) < tol
     return orth & (np.abs(np.linalg.det(R) - 1.0) < tol)
