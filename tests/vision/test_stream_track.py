@@ -233,14 +233,15 @@ def test_all_disturbances_at_once():
     assert e.max(0)[0] <= 0.5 and e.max(0)[1] <= 10.0 and np.median(e, 0)[1] <= 3.0
 
 
-def test_the_screw_reduces_the_true_error():
-    rec = rec_of("noise")
-    res = run_rec("noise")
+@pytest.mark.parametrize("name", ["noise", "disturbed"])
+def test_the_screw_reduces_the_true_error(name):
+    rec = rec_of(name)
+    res = run_rec(name)
     h = 0.1  # s: the screw applied for a short time
     checked = 0
     for r, T in zip(res, rec.truth.T_desired_current):
         theta = np.degrees(so3.angle(T[:3, :3]))
-        if theta <= 1.0:
+        if theta <= 1.0 or r.status == "skipped":
             continue
         T_next = T @ se3.exp(r.twist * h)
         assert np.degrees(so3.angle(T_next[:3, :3])) < theta
