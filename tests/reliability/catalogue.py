@@ -310,7 +310,41 @@ def library_cases() -> list[LibCase]:
     add("so3/se3", "se3.make, shapes do not broadcast", lambda: se3.make(np.tile(np.eye(3), (2, 1, 1)), np.zeros((3, 3))))
     add("so3/se3", "se3.make, R shape (2, 2)", lambda: se3.make(np.eye(2), [0, 0, 1]))
     add("so3/se3", "se3.inverse, shape (3, 3)", lambda: se3.inverse(np.eye(3)))
+    L += shape_probe_cases()
     return L
+
+
+#: functions whose array arguments legitimately end in 2 (pixels), left out of the shape probe
+_PROBE_SKIP = {"in_image", "replace", "thesis"}
+
+
+def shape_probe_cases() -> list[LibCase]:
+    """Every public function of plucker, so3, se3 and pose and every array method of Camera
+    and StereoRig, with all its required arguments of shape (2,), (2, 2) or a string: none of
+    them is a line, a vector or a matrix of the expected size."""
+    import inspect
+
+    from stereovs import StereoRig
+    from stereovs.geometry import plucker, pose, se3, so3
+
+    rig = StereoRig.thesis()
+    targets = []
+    for mod in (plucker, so3, se3, pose):
+        targets += [(f"{mod.__name__.rsplit('.', 1)[-1]}.{n}", f) for n, f in inspect.getmembers(mod, inspect.isfunction)
+                    if f.__module__ == mod.__name__ and not n.startswith("_")]
+    for label, obj in (("StereoRig", rig), ("Camera", rig.left)):
+        targets += [(f"{label}.{n}", f) for n, f in inspect.getmembers(obj, inspect.ismethod)
+                    if not n.startswith("_") and n not in _PROBE_SKIP]
+    out = []
+    for label, fn in targets:
+        n = sum(1 for p in inspect.signature(fn).parameters.values()
+                if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD))
+        if n == 0:
+            continue
+        for bad, shown in ((np.zeros(2), "(2,)"), (np.zeros((2, 2)), "(2, 2)"), ("abc", "a string")):
+            out.append(LibCase(f"shapes ({label.split('.')[0]})", f"{label}, arguments {shown}",
+                               lambda fn=fn, bad=bad, n=n: fn(*([bad] * n))))
+    return out
 
 
 def run_library(case: LibCase) -> tuple[str, str]:

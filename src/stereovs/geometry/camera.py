@@ -115,7 +115,7 @@ class Camera:
     # --- points ---------------------------------------------------------------------------
     def to_camera(self, X) -> np.ndarray:
         """Rig-frame points ``(..., 3)`` into the camera frame."""
-        return np.asarray(X, float) @ self.R.T + self.t
+        return as_array("X", X, (3,), finite=False) @ self.R.T + self.t
 
     def project_points(self, X) -> tuple[np.ndarray, np.ndarray]:
         """Pixels ``(..., 2)`` and depths ``(...)`` (metres along the optical axis) of points.
@@ -134,7 +134,7 @@ class Camera:
 
     def in_image(self, px, margin: float = 0.0) -> np.ndarray:
         """True where pixels lie inside the image (with ``margin`` pixels kept free)."""
-        px = np.asarray(px, float)
+        px = as_array("px", px, (2,), finite=False)
         x, y = px[..., 0], px[..., 1]
         ok = (x >= -0.5 + margin) & (x <= self.width - 0.5 - margin)
         ok &= (y >= -0.5 + margin) & (y <= self.height - 0.5 - margin)
@@ -167,7 +167,7 @@ class Camera:
         The normal part ``n`` is the moment of the line about the optical centre
         (``n ∝ (P − C) × v``), with the orientation of ``l``.
         """
-        return rows_times(l, self._P)
+        return rows_times(as_array("l", l, (3,), finite=False), self._P)
 
     def plane_parts(self, l) -> tuple[np.ndarray, np.ndarray]:
         """The normal ``n = Rᵀ Kᵀ l`` ``(..., 3)`` and offset ``d = tᵀ Kᵀ l`` ``(...)`` of
@@ -177,5 +177,5 @@ class Camera:
 
     def normalized_lines(self, l) -> np.ndarray:
         """Image lines in normalised coordinates, ``Kᵀ l`` scaled to ``a² + b² = 1``."""
-        m = np.asarray(l, float) @ self.K
+        m = as_array("l", l, (3,), finite=False) @ self.K
         return m / np.hypot(m[..., 0], m[..., 1])[..., None]

@@ -122,7 +122,9 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     thesis's articulated object). Each matrix stops on its own: results do not depend on the
     batch.
     """
-    C = np.asarray(C, float)
+    C = as_array("C", C, (3, 3), finite=False)
+    if M is not None:
+        M = as_array("M", M, (3, 3), finite=False)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
     Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
     X0 = Cn
@@ -280,6 +282,9 @@ def residual_jacobian(v_ref, w_ref, v_cur, w_cur, R, t) -> tuple[np.ndarray, np.
     """Plücker residuals ``r = (v_ref − R v, w_ref − R w − t × R v)`` ``(..., n, 6)`` of the pose
     ``(R, t)`` (eq. 3.3–3.4) and their Jacobian ``(..., n, 6, 6)`` with respect to
     ``(δθ, δt)`` for ``R ← exp(δθ) R``, ``t ← t + δt``."""
+    v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
+    R = as_array("R", R, (3, 3), finite=False)
+    t = as_array("t", t, (3,), finite=False)
     Rv = v_cur @ np.swapaxes(R, -1, -2)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
     r = np.concatenate([v_ref - Rv, w_ref - Rw - _cross(t[..., None, :], Rv)], axis=-1)
@@ -301,7 +306,9 @@ def refine(v_ref, w_ref, v_cur, w_cur, R, t, weights=None, iterations: int = 8):
     Perturbation ``R ← exp(δθ) R``, ``t ← t + δt``: ``∂r_v/∂δθ = [Rv]×``,
     ``∂r_w/∂δθ = [Rw]× + [t]× [Rv]×``, ``∂r_w/∂δt = [Rv]×``.
     """
-    v_ref, w_ref, v_cur, w_cur = (np.asarray(x, float) for x in (v_ref, w_ref, v_cur, w_cur))
+    v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
+    R = as_array("R", R, (3, 3))
+    t = as_array("t", t, (3,))
     shape = np.broadcast_shapes(v_ref.shape, w_ref.shape, v_cur.shape, w_cur.shape)
     sw = np.ones(shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, float), shape[:-1])
     sw = np.sqrt(sw)[..., None, None]
