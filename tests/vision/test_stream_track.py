@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,7 +26,6 @@ from stereovs.vision.stream_associate import associate_lines
 from stereovs.vision.stream_pose import jacobian, refine_pose, residuals
 from stereovs.vision.stream_run import RobotLink, run_stream
 from stereovs.vision.stream_track import StreamSettings, StreamTracker
-from stereovs.vision.target import read_target
 from stereovs.vision.teach import teach
 from tests.vision import stream_sequences as ss
 

@@ -30,6 +30,7 @@ import numpy as np
 from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
+from stereovs.geometry.vec import cross
 
 __all__ = ["residuals", "jacobian", "refine_pose", "linear_pose"]
 
@@ -48,7 +49,7 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     d = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
     R = (U * np.array([1.0, 1.0, d])) @ Vt
     A = np.sum(wv) * np.eye(3) - (wv * v_ref).T @ v_ref
-    b = np.sum(wv * np.cross(v_ref, w_ref - w_cur @ R.T), axis=0)
+    b = np.sum(wv * cross(v_ref, w_ref - w_cur @ R.T), axis=0)
     try:
         t = np.linalg.solve(A, b)
     except np.linalg.LinAlgError:
@@ -61,7 +62,7 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
 def _lines_current(T, v_ref, w_ref):
     """The reference lines in the current frame: ``v = Rᵀ v*``, ``w = Rᵀ (w* − t × v*)`` (eq. 3.3–3.4 inverted)."""
     R, t = T[:3, :3], T[:3, 3]
-    return v_ref @ R, (w_ref - np.cross(t, v_ref)) @ R
+    return v_ref @ R, (w_ref - cross(t, v_ref)) @ R
 
 
 def _cameras(rig: StereoRig):
