@@ -127,6 +127,21 @@ def command_cases() -> list[Case]:
     ):
         c.append(Case("values: law options", _sim(*sets, name=scen), names=(f"<builtin {scen}>", "law_options", key)))
     c.append(Case("values: upper bounds", _sim("seed=1" + "0" * 5000), names=(SRC, "seed")))
+    for scen, sets, key in (
+        ("robot_viper650_euclidean", "robot.speed_fraction=true", "robot.speed_fraction"),
+        ("robot_viper650_euclidean", "robot.speed_fraction=2", "robot.speed_fraction"),
+        ("robot_viper650_euclidean", "robot.q_initial_deg=[true, 0, 0, 0, 0, 0]", "robot.q_initial_deg"),
+        ("robot_viper650_euclidean", "robot.min_lines=1e9", "robot.min_lines"),
+        ("robot_viper650_euclidean", "robot.watchdog_s=nan", "robot.watchdog_s"),
+        ("robot_viper650_euclidean", "robot.colour=1", "robot.colour"),
+        ("images_euclidean", "measurement.blur_px=1e300", "measurement.blur_px"),
+        ("images_euclidean", "measurement.supersample=1e9", "measurement.supersample"),
+        ("images_euclidean", "measurement.max_frames_per_iteration=true", "measurement.max_frames_per_iteration"),
+        ("images_euclidean", "measurement.foreground_grey=nan", "measurement.foreground_grey"),
+        ("images_euclidean", "measurement.colour=1", "measurement.colour"),
+        ("images_euclidean", "measurement.search_radius_px=[1]", "measurement.search_radius_px"),
+    ):
+        c.append(Case("values: robot and image-measurement tables", _sim(sets, name=scen), names=(f"<builtin {scen}>", key)))
     for sets in (("noiz.pixel",), ("a..b=1",), (".=1",)):
         c.append(Case("values: --set syntax", _sim(*sets), names=(SRC, "--set")))
     # --- scenario files -------------------------------------------------------------------
