@@ -231,32 +231,73 @@ def test_the_svs_horizontal_scenario_reaches_the_goal_and_the_printed_law_does_n
 
 
 def test_joint_limit_rows_with_the_viper_arm():
-    """dls_matrix is resolve_rate's map; with the arm's joints given, a screw that would drive a
-    joint past its limit is cut to the barrier, the others are left alone."""
+    """With the arm's joints given (its DLS map, robot.sim_plant.rate_map), a screw that would drive
+    a joint past its limit is cut to the barrier, the others are left alone."""
     from stereovs.robot import models
-    from stereovs.robot.control import resolve_rate
+    from stereovs.robot.control import RateControlConfig
+    from stereovs.robot.sim_plant import rate_map
 
     robot = models.viper650()
     q = np.array([[0.1, -1.2, 0.3, 0.2, 0.9, -0.4]])
     q[0, 0] = robot.upper[0] - np.deg2rad(2.5)  # 0.5° beyond the 2° margin
     _, J = robot.fk_jacobian_rig(q)
-    rng = np.random.default_rng(8)
-    tau = rng.normal(size=(1, 6)) * 0.05
-    qd, _, lam, _ = resolve_rate(J, tau)
-    G = vl.dls_matrix(J, lam)
-    np.testing.assert_allclose(G[0] @ tau[0], qd[0], atol=1e-12)
+    G = rate_map(J, RateControlConfig())
     sc = scenario.load("fig3_4_euclidean")
     obs, vis = _observation(sc.T_rig_obj_desired, sc.object.segments)
     layer = vl.VisibilityLayer(vl.VisibilitySpec(enabled=True, max_step_px=0.0), RIG, 1.0)
     push = (J[0] @ np.eye(6)[0] * 0.05)[None]  # a screw turning joint 1 upwards by 0.05 rad
     assert (G[0] @ push[0])[0] > 0.04
-    joints = (q, robot.lower[None], robot.upper[None], G)
+    joints = (q, robot.lower, robot.upper, G)
     out, infeasible = layer.apply(push, obs, vis, joints=joints)
-    A, b = vl.joint_limit_rows(q, robot.lower[None], robot.upper[None], G, 1.0, np.deg2rad(2.0), 0.5)
+    A, b = vl.joint_limit_rows(q, robot.lower, robot.upper, G, 1.0, np.deg2rad(2.0), 0.5)
+    assert A.shape == (1, 12, 6) and b.shape == (1, 12)
     assert not infeasible[0] and np.all(A[0] @ out[0] <= b[0] + 1e-9)
-    assert (G[0] @ out[0])[0] <= 0.5 * np.deg2rad(0.5) + 1e-9
+    assert (G[0] @ out[0])[0] == pytest.approx(0.5 * np.deg2rad(0.5), rel=1e-6)  # on the barrier
     # without the joints (or far from the limits) the same screw passes unchanged
     np.testing.assert_array_equal(layer.apply(push, obs, vis)[0], push)
+    far = (np.zeros((1, 6)), robot.lower, robot.upper, G)
+    np.testing.assert_array_equal(layer.apply(push, obs, vis, joints=far)[0], push)
+
+
+def _joint_limit_run(overrides=(), **kw):
+    sc = scenario.load("robot_viper650_joint_limit", list(overrides))
+    return sc, engine.simulate(sc, **kw)
+
+
+def test_the_layer_keeps_the_arm_inside_its_joint_limits_and_reaches_the_goal():
+    """robot_viper650_joint_limit: the elbow starts 9.6° below the arm's joint-limit stop and the
+    law drives it upwards first. Without the layer the plant stops the run (joint_limit); with it
+    the engine passes the plant's joint-rate model, every joint stays the layer's margin inside the
+    stop range at every period, and the rig reaches the goal (ground truth)."""
+    from stereovs.robot import models
+
+    robot = models.viper650()
+    _, plain = _joint_limit_run(["visibility.enabled=false"], record=False)
+    assert plain.status[0] == "joint_limit" and not plain.reached_goal[0] and plain.iterations[0] < 20
+    sc, res = _joint_limit_run()
+    assert res.status[0] == "converged" and res.reached_goal[0]
+    assert res.final_translation_error_m[0] < 1e-6 and res.final_rotation_error_deg[0] < 1e-5
+    q = np.radians(res.history["robot_q_deg"][:, 0])  # (iterations + 1, 6)
+    lo = robot.lower + np.radians(sc.robot["joint_margin_deg"]) + np.radians(sc.visibility.joint_margin_deg)
+    hi = robot.upper - np.radians(sc.robot["joint_margin_deg"]) - np.radians(sc.visibility.joint_margin_deg)
+    assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
+    assert q[:, 2].max() > hi[2] - np.radians(0.01)  # the elbow row was active: it rode the barrier
+    assert set(res.history["robot_safety"][:, 0]) <= {"ok", "speed_limited"}  # no safety stop on the way
+    # the law's path without any stop (joints clamped only at the hard limits) leaves the stop range
+    _, free = _joint_limit_run(["visibility.enabled=false", "robot.stop_at_joint_limit=false"])
+    stop_hi = robot.upper[2] - np.radians(sc.robot["joint_margin_deg"])
+    assert free.reached_goal[0] and np.radians(free.history["robot_q_deg"][:, 0, 2].max()) > stop_hi + np.radians(0.5)
+
+
+def test_the_joint_limit_run_gives_the_same_bits_alone_or_in_a_batch():
+    sc = scenario.load("robot_viper650_joint_limit", ["iterations=60"])
+    T0 = np.stack([sc.T_rig_obj_initial, sc.T_rig_obj_initial @ se3.exp(np.array([0.01, 0.0, 0.0, 0.0, 0.02, 0.0]))])
+    alone = engine.simulate(sc, T_rig_obj_initial=T0[:1], record=True)
+    both = engine.simulate(sc, T_rig_obj_initial=T0, record=True)
+    for key in ("T_obj_rig", "twist", "robot_q_deg"):
+        np.testing.assert_array_equal(alone.history[key][:, 0], both.history[key][:, 0])
+    assert alone.run_summary(0) == both.run_summary(0)
+    assert np.abs(both.history["twist"][:, 0] - both.history["twist"][:, 1]).max() > 0  # two different runs
 
 
 def test_reproduce_puts_each_thesis_law_beside_its_robust_variant(tmp_path, monkeypatch):

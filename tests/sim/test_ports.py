@@ -26,7 +26,7 @@ PLUGIN = '''
 import numpy as np
 from stereovs.geometry import se3
 from stereovs.sim.measurement import LineMeasurer
-from stereovs.sim.ports import PlantStep
+from stereovs.sim.ports import JointRateModel, PlantStep
 
 CALLS = []
 
@@ -35,6 +35,8 @@ class RecordingPlant:
     name = "recorder"
     moves_subsets = True
     screens_commands = False
+    #: (lower (6,), upper (6,)) of a fake arm whose joint rates are the screw (G = I), or None: no arm
+    ARM = None
 
     @classmethod
     def validate_table(cls, table, sc):
@@ -59,6 +61,13 @@ class RecordingPlant:
 
     def observe(self, obs, vis, time_s):
         CALLS.append(("observe", time_s))
+
+    def joint_rate_model(self, runs=slice(None)):
+        CALLS.append(("joint_rate_model", runs if isinstance(runs, slice) else np.array(runs)))
+        if self.ARM is None:
+            return None
+        n = self.T[runs].shape[0]
+        return JointRateModel(np.zeros((n, 6)), self.ARM[0], self.ARM[1], np.broadcast_to(np.eye(6), (n, 6, 6)))
 
     def step_object_joints(self, q, rates, dt):
         CALLS.append(("joints", q.shape))
@@ -175,6 +184,47 @@ def test_the_engine_calls_the_declared_methods_of_a_structural_plant(plugin):
     # the same run with the built-in integrator: the same trajectory to the bit
     ref = engine.simulate(scenario.load("fig3_4_euclidean", ["iterations=40"]))
     np.testing.assert_array_equal(res.history["T_obj_rig"], ref.history["T_obj_rig"])
+
+
+def test_the_joint_rate_model_port_defaults_to_no_arm():
+    assert "joint_rate_model" in ports.PLANT_MEMBERS
+    plant = PerfectIntegrator.from_table({}, None, np.eye(4)[None])
+    assert plant.joint_rate_model() is None and plant.joint_rate_model(np.array([0])) is None
+    assert PerfectIntegrator.joint_rate_model is ports.Plant.joint_rate_model
+    assert plant_class("viper650").joint_rate_model is not ports.Plant.joint_rate_model  # the arm gives its own
+    # a structural plant without it is not a plant of the port
+    Lacking = type("Lacking", (), {m: getattr(PerfectIntegrator, m) for m in ports.PLANT_MEMBERS if m != "joint_rate_model"})
+    assert ports.missing_members(Lacking, ports.PLANT_GROUP) == ["joint_rate_model"]
+    m = ports.JointRateModel(np.zeros((2, 6)), -np.ones(6), np.ones(6), np.zeros((2, 6, 6)))
+    q, lower, upper, G = m  # a plain tuple for the layer
+    assert q.shape == (2, 6) and G.shape == (2, 6, 6)
+
+
+def test_the_engine_asks_for_the_joint_rate_model_only_with_the_layer(plugin, monkeypatch):
+    plugin.CALLS.clear()
+    engine.simulate(_recorder())
+    assert not any(c[0] == "joint_rate_model" for c in plugin.CALLS)  # layer off: never asked
+    sc = _recorder(["visibility.enabled=true"])
+    plugin.CALLS.clear()
+    res = engine.simulate(sc)
+    asked = [c for c in plugin.CALLS if c[0] == "joint_rate_model"]
+    assert len(asked) == res.history["task_norm"].shape[0]  # once per measurement, before the command
+    # no arm (None): the same trajectory to the bit as the built-in integrator with the layer
+    ref = engine.simulate(scenario.load("fig3_4_euclidean", ["iterations=40", "visibility.enabled=true"]))
+    np.testing.assert_array_equal(res.history["T_obj_rig"], ref.history["T_obj_rig"])
+    # subsets: asked for the active runs only, like step
+    plugin.CALLS.clear()
+    engine.simulate(_recorder(["iterations=300", "visibility.enabled=true"]), _batch(sc), record=False)
+    asked = [c[1] for c in plugin.CALLS if c[0] == "joint_rate_model"]
+    assert any(not isinstance(r, slice) and len(r) < 3 for r in asked)
+    # a fake arm whose joint 3 is its rig's V_z, at its upper limit less the layer's margin: the layer
+    # turns every approach along the optical axis (the law's V_z > 0 from this start) into none
+    assert ref.history["twist"][0, 0, 2] > 1e-3
+    margin = np.deg2rad(sc.visibility.joint_margin_deg)
+    monkeypatch.setattr(plugin.RecordingPlant, "ARM", (np.full(6, -10.0), np.array([10.0, 10.0, margin, 10.0, 10.0, 10.0])))
+    held = engine.simulate(sc)
+    assert np.all(held.history["twist"][:, 0, 2] <= 1e-12)
+    assert np.abs(held.history["twist"][0, 0, [0, 1, 3, 4, 5]]).max() > 0  # the other components go on
 
 
 def _batch(sc):

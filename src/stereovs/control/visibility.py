@@ -35,10 +35,12 @@ solve); the engine stops a run that stays infeasible for ``patience`` iterations
 ``visibility_infeasible``.
 
 **Joint limits**: ``apply(..., joints=(q, lower, upper, G))`` adds the rows of
-:func:`joint_limit_rows` (the joints kept ``joint_margin_deg`` inside their limits under the
-arm's damped least-squares rates ``q̇ = G τ``). The engine does not pass them yet: the robot
-plant has no declared port that gives ``q``, the limits and ``G`` (``docs/laws/visibility.md``);
-until then a robot plant's own safety layer stops a run at a joint limit (``joint_limit``).
+:func:`joint_limit_rows` (the joints kept ``joint_margin_deg`` inside ``[lower, upper]`` under the
+arm's rates ``q̇ = G τ``). The engine passes the plant's declared
+:meth:`stereovs.sim.ports.Plant.joint_rate_model` (None for a plant without an arm: no rows);
+for the Viper plant ``[lower, upper]`` is the range its ``joint_limit`` stop allows and ``G`` its
+damped least-squares map (:func:`stereovs.robot.sim_plant.rate_map`). The rows are exact, not
+first order: the plant integrates ``q ← q + q̇ dt`` with ``q̇`` a scaling in (0, 1] of ``G τ``.
 """
 
 from __future__ import annotations
@@ -156,16 +158,6 @@ def conditioning_rates(v, w, rig: StereoRig, h: float = 1e-6) -> np.ndarray:
             dv, dw = cross(v, e), cross(w, e)
         g[..., k] = (line_conditioning(v + h * dv, w + h * dw, rig) - line_conditioning(v - h * dv, w - h * dw, rig)) / (2 * h)
     return g
-
-
-def dls_matrix(J, lam) -> np.ndarray:
-    """``G (B, n, 6)`` with ``q̇ = G τ``: the damped least-squares map of a rig Jacobian
-    ``J (B, 6, n)`` with damping ``lam (B,)``, ``G = Σ σ_i/(σ_i² + λ²) v_i u_iᵀ`` (the map of
-    :func:`stereovs.robot.control.resolve_rate` for a fixed damping)."""
-    U, S, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
-    lam = np.asarray(lam, float)
-    g = S / (S * S + (lam * lam)[..., None])
-    return np.einsum("bik,bk,bjk->bij", np.swapaxes(Vt, -1, -2), g, U)
 
 
 def joint_limit_rows(q, lower, upper, G, dt: float, margin_rad: float, gamma: float):
@@ -350,8 +342,9 @@ class VisibilityLayer:
         return np.where(d > lim, lim / np.maximum(d, 1e-300), 1.0)
 
     def apply(self, twist, obs, vis, joints=None):
-        """``joints = (q, lower, upper, G)``: the arm's joints (rad), limits and the map ``q̇ = G τ``
-        (:func:`dls_matrix`) when a robot carries the rig; their limits become rows too."""
+        """``joints = (q, lower, upper, G)`` (a :class:`stereovs.sim.ports.JointRateModel`, or None):
+        the arm's joints (rad), their range and the map ``q̇ = G τ`` when a robot carries the rig;
+        their limits become rows too."""
         sp = self.spec
         tau = np.array(twist, dtype=float)
         X, cams, cond = self._terms(obs, vis)

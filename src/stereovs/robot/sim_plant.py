@@ -23,6 +23,10 @@ Stops become the run's status (:data:`SAFETY_OUTCOMES`): ``non_finite_command``,
 ``watchdog``, ``feature_lost``, ``low_quality``, ``singular``, ``joint_limit``,
 ``workspace``. The ``[robot]`` keys are those of :class:`RobotSpec`; see ``docs/robot.md``.
 
+For the ``[visibility]`` layer (``docs/laws/visibility.md``), :meth:`ViperPlant.joint_rate_model`
+gives the joints, the range the joint-limit stop allows and the damped least-squares map
+``q̇ = G τ`` of step 2 (:func:`rate_map`), so that the layer keeps the joints inside that range.
+
 Two optional hooks for the engine (no Python loop over runs either):
 :meth:`ViperPlant.observe` (measurement health: time stamp, valid lines, fit residuals, for
 the watchdog, ``min_lines`` and ``max_fit_residual_px`` checks) and
@@ -40,7 +44,7 @@ import numpy as np
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
 from stereovs.robot import plant_outputs
-from stereovs.robot.control import integrate_joints, resolve_rate, saturate_joint_speeds
+from stereovs.robot.control import RateControlConfig, damping_factor, integrate_joints, resolve_rate, saturate_joint_speeds
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.robot.plant_spec import SAFETY_OUTCOMES, RobotSpec, fit_quality, parse_spec
 from stereovs.robot.safety import BatchSafetyLayer
@@ -147,6 +151,21 @@ def resolve_start(spec: RobotSpec, sc, T_obj_rig) -> Start:
     return Start(T_wo, q0, q_des, placement)
 
 
+def rate_map(J, config: RateControlConfig) -> np.ndarray:
+    """``G (..., n, 6)`` with ``q̇ = G τ``: the linear map of :func:`~stereovs.robot.control.resolve_rate`
+    for rig Jacobians ``J (..., 6, n)`` — ``G = Σ_i σ_i/(σ_i² + λ²) v_i u_iᵀ`` (``J = U Σ Vᵀ``) with
+    the damping ``λ(σ_min)`` of Chiaverini et al. 1994 (``config``). Summed column by column with
+    elementwise products: a run's bits do not depend on the batch around it."""
+    U, s, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
+    lam = damping_factor(s[..., -1], config.sigma_threshold, config.max_damping)
+    denom = s * s + (lam * lam)[..., None]
+    gain = np.divide(s, denom, out=np.zeros_like(s), where=denom > 0)
+    G = np.zeros(Vt.shape[:-2] + (Vt.shape[-1], U.shape[-2]))
+    for i in range(s.shape[-1]):
+        G += Vt[..., i, :, None] * (gain[..., i, None] * U[..., :, i])[..., None, :]
+    return G
+
+
 # --------------------------------------------------------------------------------------------
 # the plant
 # --------------------------------------------------------------------------------------------
@@ -210,6 +229,16 @@ class ViperPlant(ports.Plant):
     def T_obj_rig(self) -> np.ndarray:
         """Current rig poses in the object frame, ``(B, 4, 4)``."""
         return self.T_obj_world @ self.T_world_base @ self._T_base_rig
+
+    def joint_rate_model(self, runs=slice(None)) -> ports.JointRateModel:
+        """The joints ``q (B', 6)`` (rad) of the runs ``runs`` now, the range the joint-limit stop
+        allows (hard limits less ``joint_margin_deg`` with ``stop_at_joint_limit``, else the hard
+        limits where the joints are clamped) and ``G = rate_map(J_rig(q))``: the joint rates
+        :meth:`step` will command for a screw ``τ`` are ``s · G τ``, ``s ∈ (0, 1]`` the Cartesian and
+        joint speed scalings (an acceleration limit, when set, blends in the previous screw)."""
+        m = math.radians(self.spec.joint_margin_deg) if self.spec.stop_at_joint_limit else 0.0
+        return ports.JointRateModel(self.q[runs].copy(), self.robot.lower + m, self.robot.upper - m,
+                                    rate_map(self._J[runs], self.rate))
 
     def observe(self, obs, vis, time_s: float) -> None:
         """Measurement health for the safety checks (engine hook, after each measurement).

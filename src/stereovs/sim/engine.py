@@ -170,7 +170,8 @@ def simulate(
         active = ~done[a]
         cmd, stuck = out.twist, np.zeros(active.shape, bool)
         if layer is not None:  # the law's screw made to keep the end points in view (control.visibility)
-            cmd, infeasible = layer.apply(out.twist, obs, vis)
+            # an arm's joints, their range and q̇ = G τ (ports.Plant.joint_rate_model; None: no arm)
+            cmd, infeasible = layer.apply(out.twist, obs, vis, joints=plant.joint_rate_model(a))
             blocked[a] = np.where(infeasible, blocked[a] + 1, 0)
             stuck = blocked[a] >= layer.spec.patience
         for key, val in new_state.items():

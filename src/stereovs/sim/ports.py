@@ -12,7 +12,8 @@ and never probes an object for a method or a parameter. An adapter states what i
 * **optional behaviour** is a method of the port with a neutral default, which the engine
   always calls: :meth:`Plant.observe` (does nothing), :meth:`Plant.step_object_joints`
   (exact integration), :meth:`Plant.write_outputs` (adds nothing), ``validate_table``
-  (accepts only the selecting key), :meth:`Plant.initial_record` (records nothing).
+  (accepts only the selecting key), :meth:`Plant.initial_record` (records nothing),
+  :meth:`Plant.joint_rate_model` (None: no arm, no joint limits for the ``[visibility]`` layer).
 
 The built-in adapters subclass the ports explicitly, so they inherit the defaults; a class
 that does not subclass them must define every member listed in :data:`MEASURER_MEMBERS` /
@@ -33,7 +34,7 @@ import functools
 from abc import abstractmethod
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
@@ -55,6 +56,20 @@ class PlantStep:
     T_obj_rig: np.ndarray
     outcome: np.ndarray | None
     record: dict = field(default_factory=dict)
+
+
+class JointRateModel(NamedTuple):
+    """How an arm carrying the rig turns the commanded screw into joint rates, for ``B'`` runs:
+    joints ``q (B', k)`` (rad) now, the range ``[lower, upper] (k,)`` (rad) the plant lets them
+    reach (its own stop: hard limits less its stop margin), and the map ``G (B', k, 6)`` with
+    ``q̇ = G τ`` (rad/s) for a rig body screw ``τ = (V, Ω)`` (m/s, rad/s) — the plant's own
+    inverse (e.g. damped least squares), to first order what its next :meth:`Plant.step` does
+    with ``τ`` up to a scale in (0, 1] (speed limits). A tuple: ``(q, lower, upper, G)``."""
+
+    q: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    G: np.ndarray
 
 
 def _only_key(table: dict, sc, section: str, key: str, value: str) -> None:
@@ -138,6 +153,13 @@ class Plant(Protocol):
         """Apply the commanded body screws ``twist (B', 6)`` (m and rad per unit time; zero for
         finished runs, ``active (B',)`` False) for ``dt``; ``runs`` as in :attr:`moves_subsets`."""
 
+    def joint_rate_model(self, runs=slice(None)) -> JointRateModel | None:
+        """The arm's joints, their range and the screw-to-joint-rate map of the runs ``runs`` at
+        the current poses (before the next :meth:`step`), for the ``[visibility]`` layer's
+        joint-limit rows (``stereovs.control.visibility``); ``runs`` as in :attr:`moves_subsets`.
+        Default None: no arm (the layer then has no joint rows)."""
+        return None
+
     def observe(self, obs, vis, time_s: float) -> None:
         """Called after every measurement (the Observation, the true Visibility, its time in s):
         e.g. a safety layer's watchdog and feature checks. Default: nothing."""
@@ -157,7 +179,7 @@ class Plant(Protocol):
 MEASURER_MEMBERS = ("name", "measures_subsets", "ideal", "validate_table", "measure")
 #: what a registered plant class must have
 PLANT_MEMBERS = ("name", "moves_subsets", "screens_commands", "validate_table", "from_table", "initial_record", "step", "observe",
-                 "step_object_joints", "write_outputs")
+                 "step_object_joints", "write_outputs", "joint_rate_model")
 _PORTS = {MEASURER_GROUP: ("measurer", MEASURER_MEMBERS), PLANT_GROUP: ("plant", PLANT_MEMBERS)}
 _FLAGS = ("measures_subsets", "ideal", "moves_subsets", "screens_commands")
 
