@@ -326,3 +326,77 @@ def test_object_joint_motor_limits_the_speed_as_a_whole_vector():
     np.testing.assert_allclose(np.degrees(q1), [[5.0, -1.25], [2.0, 1.0]])
     free = plant()
     np.testing.assert_allclose(free.step_object_joints(q, rates, 0.5), rates * 0.5)
+
+
+# --- the joint-rate model of the plant port (for the [visibility] layer) --------------------
+def _fd_jacobian(robot, q, h=1e-6):
+    """J_rig (6, 6) by central differences of the forward kinematics: column i is
+    log(T(q − h eᵢ)⁻¹ T(q + h eᵢ)) / 2h (the rig's body screw per unit joint rate)."""
+    J = np.empty((6, 6))
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = h
+        T_m, T_p = robot.fk_rig(q - e), robot.fk_rig(q + e)
+        J[:, i] = se3.log(se3.inverse(T_m) @ T_p) / (2 * h)
+    return J
+
+
+@pytest.mark.parametrize("q_deg", [
+    (0.0, -80.0, 220.0, 0.0, 40.0, 0.0),      # well conditioned: no damping
+    (10.0, -60.0, 200.0, 30.0, 0.3, -20.0),   # 0.3° from the wrist singularity: damped
+    (85.7, -87.3, 241.4, -25.2, 40.9, 105.2),  # the start of robot_viper650_joint_limit
+])
+def test_rate_map_against_finite_differences_of_the_kinematics(q_deg):
+    """G of rate_map is the damped least-squares inverse of the arm's kinematics: with J by finite
+    differences of fk_rig, (Jᵀ J + λ² I) G = Jᵀ; undamped, moving the joints by h G τ moves the rig
+    by exp(h τ); and G τ is resolve_rate's joint velocity."""
+    from stereovs.robot.control import RateControlConfig, damping_factor, resolve_rate
+    from stereovs.robot.models import viper650
+    from stereovs.robot.sim_plant import rate_map
+
+    robot = viper650()
+    cfg = RateControlConfig()
+    q = np.radians(q_deg)
+    J_fd = _fd_jacobian(robot, q)
+    G = rate_map(robot.jacobian_rig(q), cfg)
+    smin = np.linalg.svd(J_fd, compute_uv=False)[-1]
+    lam = float(damping_factor(smin, cfg.sigma_threshold, cfg.max_damping))
+    np.testing.assert_allclose((J_fd.T @ J_fd + lam * lam * np.eye(6)) @ G, J_fd.T, atol=2e-7)
+    tau = np.random.default_rng(3).normal(size=6) * [0.05, 0.05, 0.05, 0.3, 0.3, 0.3]
+    np.testing.assert_allclose(G @ tau, resolve_rate(robot.jacobian_rig(q), tau, cfg)[0], atol=1e-12)
+    if lam == 0.0:
+        h = 1e-5
+        moved = se3.log(se3.inverse(robot.fk_rig(q - h * G @ tau)) @ robot.fk_rig(q + h * G @ tau)) / (2 * h)
+        np.testing.assert_allclose(moved, tau, atol=1e-8)
+    else:
+        assert lam > 0.01 and np.linalg.norm(J_fd @ G - np.eye(6)) > 0.1  # damped: not the inverse
+
+
+def test_the_plant_port_gives_the_joints_the_stop_range_and_the_rate_map():
+    """joint_rate_model: the current joints, the range the joint-limit stop allows (the hard limits
+    with stop_at_joint_limit = false) and rate_map(J_rig(q)); the next step's joint rates are G τ
+    (no speed limit reached), batched with the same bits as the runs alone."""
+    from stereovs.robot.control import RateControlConfig
+    from stereovs.robot.sim_plant import rate_map
+
+    sc = scenario({"joint_margin_deg": 5.0})
+    T = np.stack([se3.inverse(sc.T_rig_obj_initial), se3.inverse(sc.T_rig_obj_initial @ se3.exp(np.array([0.01, 0, 0, 0, 0.03, 0])))])
+    plant = ViperPlant.from_table(dict(sc.robot), sc, T)
+    m = plant.joint_rate_model()
+    robot = plant.robot
+    np.testing.assert_array_equal(m.q, plant.q)
+    np.testing.assert_allclose(m.lower, robot.lower + np.radians(5.0))
+    np.testing.assert_allclose(m.upper, robot.upper - np.radians(5.0))
+    np.testing.assert_array_equal(m.G, rate_map(robot.jacobian_rig(plant.q), RateControlConfig()))
+    one = plant.joint_rate_model(np.array([1]))
+    np.testing.assert_array_equal(one.G[0], m.G[1])
+    np.testing.assert_array_equal(one.q[0], m.q[1])
+    obs_ok = type("Obs", (), {"valid": np.ones((2, 3), bool), "fits_left": None, "fits_right": None})()
+    plant.observe(obs_ok, None, 0.0)
+    tau = np.array([[0.01, -0.02, 0.015, 0.05, -0.04, 0.03], [-0.01, 0.0, 0.02, 0.0, 0.05, -0.02]])
+    q0 = plant.q.copy()
+    plant.step(tau, sc.dt, np.ones(2, bool))
+    np.testing.assert_allclose((plant.q - q0) / sc.dt, np.einsum("bij,bj->bi", m.G, tau), atol=1e-12)
+    free = ViperPlant.from_table({**dict(sc.robot), "stop_at_joint_limit": False}, sc, T).joint_rate_model()
+    np.testing.assert_array_equal(free.lower, robot.lower)
+    np.testing.assert_array_equal(free.upper, robot.upper)
