@@ -13,7 +13,9 @@ first frame (detection + association) is reported apart (``*_acquire_ms``). Base
 same process, timed after every frame (interleaved, so under the same machine load): the
 tracker's own ``StereoLineTracker.update`` of that frame (``ratio_to_tracker_update``: what
 the stream loop — pose, refinement, law, bookkeeping — adds to the tracking) and a 200×200
-float64 ``np.dot`` (as in ``bench_vision``; ``ratio_to_np_dot``); ratios of the medians. Keys read by ``stereovs bench``: ``stream_track_ms_median``,
+float64 ``np.dot`` (as in ``bench_vision``; ``ratio_to_np_dot``); ratios of the medians.
+``cpu_ms_*``: the thread's CPU time per frame (``time.thread_time``), which leaves out the
+time the process waits for a core on a loaded machine (the wall-clock ``ms_*`` do not). Keys read by ``stereovs bench``: ``stream_track_ms_median``,
 ``stream_track_ms_p99``, ``stream_fps`` (frames per second of processing, 1000 / mean
 latency), for the 3-line 600×400 case; the others are under ``latency``.
 
@@ -100,11 +102,13 @@ def latency(width, height, n_lines, frames) -> dict:
     seq = _frames(rig, scene, frames, xi0, 0)
     eng = StreamTracker(rig, tgt, StreamSettings())
     A = np.random.default_rng(0).normal(size=(200, 200))
-    res, upd, dots = [], [], []
+    res, upd, dots, cpu = [], [], [], []
     for f in seq:
         # interleaved baselines, under the same machine load as the frame: the tracker's own
         # update of the frame just processed (what the stream loop adds to it) and np.dot
+        c0 = time.thread_time()
         res.append(eng.process(f))
+        cpu.append((time.thread_time() - c0) * 1e3)
         upd.append(_timeit(lambda: eng.tracker.update(f.left, f.right), 1)[0])
         dots.append(_timeit(lambda: np.dot(A, A), 1)[0])
     lat = np.array([r.latency_ms for r in res])
@@ -116,6 +120,7 @@ def latency(width, height, n_lines, frames) -> dict:
             "np_dot_ms_median": float(np.median(dots[1:])),
             "ratio_to_np_dot": float(np.median(track) / np.median(dots[1:])),
             "ms_median": float(np.median(track)), "ms_p99": float(np.percentile(track, 99)), "ms_max": float(track.max()),
+            "cpu_ms_median": float(np.median(cpu[1:])), "cpu_ms_p99": float(np.percentile(cpu[1:], 99)),
             "fps": float(1000.0 / track.mean()), "acquire_ms": float(lat[0]),
             "status_counts": {s: status.count(s) for s in sorted(set(status))}}
 
