@@ -29,7 +29,7 @@ Matchers:
 Also ``ours_with_edge_fit`` (``refine=True``: the gradient-centroid edge fit of both
 segments before the alignment; accuracy only) and, on Motorcycle, ``ours.diagnostics``
 (:func:`_diagnostics`: the error of our left lines with right lines from the true disparity,
-and our median disparity error in pixels).
+and our median disparity error in pixels, and the evaluation checks of :func:`_evaluation_checks`).
 
 Figures per matcher and pair: ``lines``, ``median_rel_depth_error`` and ``share_within_5pct``
 (issue 12's metric: :func:`stereovs.vision.ground_truth.line_depth_errors`, 32 points along
@@ -40,6 +40,11 @@ raw colour images to the 3D lines; the matchers take turns), ``wall_ms_per_pair`
 ``ms_ratio_to_lbd_mutual_best`` (CPU times); for ours also
 ``depth_std``: the median of |depth error| / ``depth_std_m`` and the share of lines within one
 predicted standard deviation (a calibrated σ gives ≈ 0.67 and ≈ 0.68).
+
+On Motorcycle every matcher also gets ``mixed_pixels_excluded``: the same metric with the
+ground-truth pixels on a depth discontinuity skipped (:func:`stereovs.vision.ground_truth.mixed_pixels`:
+the block-averaged ground truth gives them the mean of two surfaces), and ``ours`` gets
+``evaluation_checks`` (:func:`_evaluation_checks`).
 """
 
 from __future__ import annotations
@@ -170,6 +175,39 @@ def _diagnostics(calib, left, right, disparity) -> dict:
             "median_abs_disparity_error_px": float(np.nanmedian(de))}
 
 
+def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
+    """Checks of the evaluation itself, independent of the matcher's figures.
+
+    ``principal_point_half_pixel_max_change``: the largest change of a line's error when the
+    principal point takes the block-mean convention (``c − 0.375`` px for ×4, both cameras);
+    ``photometric_vs_ground_truth``: :func:`stereovs.vision.ground_truth.photometric_residual`
+    (15×15 patches on single textured surfaces: how far the images' own correspondence is from
+    the ground truth, in px and as relative depth — the level below which no photometric
+    matcher can be judged against this ground truth); ``median_by_align_iterations``: our
+    median at 2, 3 (default) and 4 Gauss–Newton iterations of the alignment (how much of the
+    median's last digit is the iteration count).
+    """
+    found = sm.detect_stereo_lines(calib, left, right)
+    e0 = gt.line_depth_errors(calib.rig.left, found.endpoints, depth)
+    m = MOTORCYCLE
+    shifted = gt.rectified_calibration(m["f_px"], m["cx"] - 0.375, m["cy"] - 0.375, m["doffs_px"], m["baseline_m"],
+                                       left.shape[1], left.shape[0])
+    f2 = sm.detect_stereo_lines(shifted, left, right)
+    e2 = gt.line_depth_errors(shifted.rig.left, f2.endpoints, depth)
+    res, ok = gt.photometric_residual(det.to_gray(left), det.to_gray(right), disparity, window=15)
+    rel = np.abs(res[ok]) / (disparity[ok] + m["doffs_px"])
+    iters = {}
+    for k in (2, 3, 4):
+        s = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], align_iterations=k)
+        iters[str(k)] = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, s).endpoints,
+                                                        depth))["median_rel_depth_error"]
+    return {"principal_point_half_pixel_max_change": float(np.nanmax(np.abs(e2 - e0))) if len(e0) == len(e2) else float("nan"),
+            "photometric_vs_ground_truth": {"pixels": int(ok.sum()), "median_px": float(np.median(res[ok])),
+                                            "median_abs_px": float(np.median(np.abs(res[ok]))),
+                                            "median_abs_rel_depth": float(np.median(rel))},
+            "median_by_align_iterations": iters}
+
+
 def _depth(disparity):
     return gt.depth_from_disparity(disparity, MOTORCYCLE["f_px"], MOTORCYCLE["doffs_px"], MOTORCYCLE["baseline_m"])
 
@@ -185,12 +223,21 @@ def _sigma_calibration(calib, left, right, depth) -> dict:
             "share_within_1_std": float(np.mean(ratio[ok] <= 1.0)) if ok.any() else float("nan")}
 
 
-def _evaluate(fn, calib, left, right, depth, min_length_px):
+def _evaluate(fn, calib, left, right, depth, min_length_px, depth_unmixed=None):
     cam = calib.rig.left if hasattr(calib, "rig") else calib.left
     X = fn(calib, left, right, min_length_px)
-    s = gt.summary(gt.line_depth_errors(cam, X, depth))
-    return {"lines": s["lines"], "evaluated": s["evaluated"], "median_rel_depth_error": s["median_rel_depth_error"],
-            "share_within_5pct": s["share_within"]}
+    out = {}
+    for key, dep in (("", depth), ("mixed_pixels_excluded", depth_unmixed)):
+        if dep is None:
+            continue
+        s = gt.summary(gt.line_depth_errors(cam, X, dep))
+        row = {"lines": s["lines"], "evaluated": s["evaluated"], "median_rel_depth_error": s["median_rel_depth_error"],
+               "share_within_5pct": s["share_within"]}
+        if key:
+            out[key] = row
+        else:
+            out.update(row)
+    return out
 
 
 def _timings(matchers, calib, left, right, min_length_px, repeats) -> dict:
@@ -213,7 +260,8 @@ def run(repeats: int = 5) -> dict:
         W, H = left.shape[1], left.shape[0]
         min_len = sm.StereoMatchSettings.for_image(W, H).min_length_px
         matchers = {"ours": _ours, "lbd_mutual_best": lbd_mutual_best, "naive": naive}
-        res = {name: _evaluate(fn, calib, left, right, depth, min_len) for name, fn in matchers.items()}
+        unmixed = np.where(gt.mixed_pixels(disp[0]), np.nan, depth) if disp else None
+        res = {name: _evaluate(fn, calib, left, right, depth, min_len, unmixed) for name, fn in matchers.items()}
         times = _timings(matchers, calib, left, right, min_len, repeats)
         for name, (cpu_ms, wall_ms) in times.items():
             res[name]["ms_per_pair"] = cpu_ms
@@ -223,6 +271,7 @@ def run(repeats: int = 5) -> dict:
         res["ours_with_edge_fit"] = _evaluate(_ours_edge_fit, calib, left, right, depth, min_len)
         if disp:
             res["ours"]["diagnostics"] = _diagnostics(calib, left, right, disp[0])
+            res["ours"]["evaluation_checks"] = _evaluation_checks(calib, left, right, depth, disp[0])
         res["image_size"] = [W, H]
         res["min_length_px"] = min_len
         out[pair] = res
@@ -231,6 +280,8 @@ def run(repeats: int = 5) -> dict:
     out["stereo_match_motorcycle_median_rel_depth_error"] = m["ours"]["median_rel_depth_error"]
     out["stereo_match_motorcycle_share_within_5pct"] = m["ours"]["share_within_5pct"]
     out["stereo_match_ms_ratio_to_lbd_mutual_best"] = m["ours"]["ms_ratio_to_lbd_mutual_best"]
+    out["stereo_match_motorcycle_median_rel_depth_error_mixed_pixels_excluded"] = \
+        m["ours"]["mixed_pixels_excluded"]["median_rel_depth_error"]
     return out
 
 

@@ -335,3 +335,61 @@ def test_verged_rig_is_matched_through_its_epipolar_geometry():
         k = _closest(vg, found.v[i])
         assert abs(vg[k] @ found.v[i]) > np.cos(np.radians(0.3))
         assert np.linalg.norm(np.sign(vg[k] @ found.v[i]) * wg[k] - found.w[i]) < 2e-3
+
+
+# --- the evaluation itself -------------------------------------------------------------------
+def test_principal_point_half_pixel_convention_does_not_change_depth_errors(motorcycle):
+    """Block means ×4 put a down-sampled pixel centre at 4i + 1.5 of the original, so the exact
+    principal point is c − 0.375 px; shifted alike in both cameras it moves the 3D lines
+    sideways but leaves every depth and every line's error unchanged."""
+    calib, left, right, depth = motorcycle
+    m = MOTORCYCLE
+    shifted = gt.rectified_calibration(m["f_px"], m["cx"] - 0.375, m["cy"] - 0.375, m["doffs_px"], m["baseline_m"],
+                                       741, 500)
+    a = sm.detect_stereo_lines(calib, left, right)
+    b = sm.detect_stereo_lines(shifted, left, right)
+    assert len(a) == len(b) > 0
+    assert np.allclose(a.seg_left, b.seg_left) and np.allclose(a.endpoints[..., 2], b.endpoints[..., 2], atol=1e-9)
+    assert not np.allclose(a.endpoints[..., 0], b.endpoints[..., 0], atol=1e-6)  # the lateral position does move
+    ea = gt.line_depth_errors(calib.rig.left, a.endpoints, depth)
+    eb = gt.line_depth_errors(shifted.rig.left, b.endpoints, depth)
+    assert np.allclose(ea, eb, atol=1e-9, equal_nan=True)
+
+
+def test_mixed_pixels_are_the_block_means_across_a_depth_step():
+    """A full-resolution disparity step (40 px | 20 px at column 402) and a slanted plane,
+    down-sampled ×4 by block means as scikit-image's Motorcycle: only the pixels next to the
+    step are flagged, the block that straddles it holds a value of neither surface."""
+    from skimage.transform import downscale_local_mean
+
+    x = np.arange(800)[None, :] * np.ones((40, 1))
+    step = np.where(x < 402, 40.0, 20.0)
+    slant = 30.0 + 0.3 * x  # 0.3 px of disparity per full-resolution pixel, 0.3 per down-sampled one
+    d_step = downscale_local_mean(step, (4, 4)) / 4
+    d_slant = downscale_local_mean(slant, (4, 4)) / 4
+    mixed = gt.mixed_pixels(d_step)
+    cols = np.flatnonzero(mixed.any(0))
+    assert set(cols) == {99, 100, 101}  # block 100 covers 400–403: half of each surface
+    assert 5.0 < d_step[0, 100] < 10.0
+    assert not gt.mixed_pixels(d_slant).any()  # 0.3 px/px across 3 pixels: 0.6 px ≤ 1 px
+    d_step[5:8, 10:13] = np.nan  # unknown ground truth is never flagged, nor flags its neighbours
+    assert not gt.mixed_pixels(d_step)[:, :50].any()
+    with pytest.raises(Exception, match="max_range_px"):
+        gt.mixed_pixels(d_step, max_range_px=0.0)
+
+
+@pytest.mark.parametrize("gt_disparity, expected", [(5.0, 0.3), (5.6, -0.3)])
+def test_photometric_residual_recovers_a_known_disparity_offset(gt_disparity, expected):
+    """A smooth random texture shifted by 5.3 px (bicubic), other gain and offset in the right
+    image, judged against a constant ground truth: the residual is the 0.3 px offset, signed."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    L = cv2.GaussianBlur(rng.uniform(0, 255, (120, 240)).astype(np.float32), (0, 0), 1.5)
+    L = (L - L.min()) / (L.max() - L.min()) * 255
+    ys, xs = np.mgrid[0:120, 0:240].astype(np.float32)
+    R = cv2.remap(L, xs + np.float32(5.3), ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE) * 0.9 + 5  # x_r = x_l − 5.3
+    res, ok = gt.photometric_residual(L, R, np.full(L.shape, gt_disparity), window=15)
+    assert ok.sum() > 1000
+    assert np.median(res[ok]) == pytest.approx(expected, abs=0.02)
+    assert np.percentile(np.abs(res[ok] - expected), 90) < 0.05

@@ -10,6 +10,16 @@
   sampled along the segment, projected into the left image, relative depth error
   ``|Z − Z_gt| / Z_gt`` at the nearest pixel with ground truth; a line's error is the median
   over its points (NaN when none has ground truth).
+* :func:`mixed_pixels`: ground-truth pixels on a depth discontinuity (a block-averaged
+  ground truth gives them the mean of two surfaces' disparities: the depth of neither);
+  ``np.where(mixed, nan, depth)`` skips them in :func:`line_depth_errors`.
+* :func:`photometric_residual`: an independent check of a rectified pair's ground truth
+  against its own images (local Lucas–Kanade of the right image warped by the ground truth).
+
+The principal point of a pair down-sampled ×k by block means (pixel centre ``i`` at
+``k·i + (k−1)/2`` of the original) is ``(c − (k−1)/2)/k``, not ``c/k``; for a rectified pair
+the shift is the same in both cameras, so depths (``Z = f·B/(d + doffs)``) and the metric do
+not change — only the lateral position of the 3D lines (checked in the tests).
 """
 
 from __future__ import annotations
@@ -21,7 +31,8 @@ from stereovs.geometry.camera import Camera, intrinsics
 from stereovs.geometry.stereo import StereoRig
 from stereovs.vision.calibration import LensModel, StereoCalibration
 
-__all__ = ["rectified_calibration", "depth_from_disparity", "line_depth_errors", "summary"]
+__all__ = ["rectified_calibration", "depth_from_disparity", "line_depth_errors", "summary", "mixed_pixels",
+           "photometric_residual"]
 
 
 def rectified_calibration(f_px: float, cx: float, cy: float, doffs_px: float, baseline_m: float,
@@ -92,3 +103,81 @@ def summary(errors, within: float = 0.05) -> dict:
         "median_rel_depth_error": float(np.median(ok)) if len(ok) else float("nan"),
         "share_within": float(np.mean(ok <= within)) if len(ok) else float("nan"),
     }
+
+
+def mixed_pixels(disparity, max_range_px: float = 1.0) -> np.ndarray:
+    """Mask ``(H, W)`` of known ground-truth pixels whose 3×3 neighbourhood spans more than
+    ``max_range_px`` of disparity (unknown neighbours ignored).
+
+    A ground truth down-sampled by block means (scikit-image's *Motorcycle*:
+    ``downscale_local_mean`` ×4) gives a pixel whose block straddles a depth discontinuity the
+    mean of the two surfaces' disparities, the depth of neither surface (on *Motorcycle* 43 % of
+    the pixels between two neighbours more than 3 px apart lie strictly between them). One
+    pixel of disparity across a 3×3 neighbourhood is a surface slanted by more than 0.5 px of
+    disparity per pixel.
+    """
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    d = np.asarray(disparity, float)
+    if d.ndim != 2:
+        raise GeometryError(f"mixed_pixels: disparity must be (H, W), got shape {d.shape}")
+    if not (np.isfinite(max_range_px) and max_range_px > 0):
+        raise GeometryError(f"mixed_pixels: max_range_px must be a finite number > 0, got {max_range_px!r}")
+    known = np.isfinite(d)
+    hi = maximum_filter(np.where(known, d, -np.inf), size=3, mode="nearest")
+    lo = minimum_filter(np.where(known, d, np.inf), size=3, mode="nearest")
+    return known & ((hi - lo) > max_range_px)
+
+
+def photometric_residual(left_gray, right_gray, disparity, window: int = 15, iterations: int = 6):
+    """``(residual (H, W) px, measurable (H, W) bool)``: how far the images' own correspondence
+    is from a rectified pair's ground-truth disparity (``x_right = x_left − d``).
+
+    At every pixel, the right image warped by the ground truth (bicubic) is aligned on the left
+    image over a ``window × window`` patch by Lucas–Kanade along the rows, with a gain and the
+    patch means removed (the two exposures differ); ``residual`` = photometric disparity −
+    ground truth (positive: the images say nearer). ``measurable``: the ground truth is known
+    and varies by at most 0.5 px over the patch (one surface, no discontinuity), the patch's
+    horizontal texture (Σ g_x²) is in the top 30 % of the known pixels, and the patch is inside
+    the image. An independent floor for any photometric matcher judged against this ground truth.
+    """
+    import cv2
+
+    A0 = np.asarray(left_gray, np.float32)
+    B0 = np.asarray(right_gray, np.float32)
+    d = np.asarray(disparity, np.float32)
+    if A0.ndim != 2 or A0.shape != B0.shape or d.shape != A0.shape:
+        raise GeometryError(f"photometric_residual: need grey images and a disparity of one shape, got "
+                            f"{A0.shape}, {B0.shape}, {d.shape}")
+    if not (int(window) >= 3 and int(iterations) >= 1):
+        raise GeometryError(f"photometric_residual: need window ≥ 3 and iterations ≥ 1, got {window}, {iterations}")
+    N = int(window) | 1
+    H, W = A0.shape
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+    known = np.isfinite(d)
+    box = lambda a: cv2.boxFilter(a, -1, (N, N), normalize=True, borderType=cv2.BORDER_REPLICATE)  # noqa: E731
+    gxB = cv2.Sobel(B0, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    A = A0 - box(A0)
+    res = np.zeros_like(A0)
+    s22 = np.zeros_like(A0)
+    for _ in range(int(iterations)):
+        mx = np.where(known, xs - d - res, -1e4).astype(np.float32)
+        Bw = cv2.remap(B0, mx, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        G = cv2.remap(gxB, mx, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        Bc, G = Bw - box(Bw), G - box(G)
+        # A ≈ g·B(x − d − r − Δ) ≈ g·Bc − (g·Δ)·G: unknowns g and h = g·Δ, one 2×2 system per pixel
+        s11, s12, s22 = box(Bc * Bc), box(-Bc * G), box(G * G)
+        t1, t2 = box(Bc * A), box(-G * A)
+        det = s11 * s22 - s12 * s12
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = (s22 * t1 - s12 * t2) / det
+            h = (s11 * t2 - s12 * t1) / det
+            step = np.where(np.isfinite(h / g) & (g > 0), h / g, 0.0)
+        res = res + np.clip(step, -0.5, 0.5).astype(np.float32)
+    k = np.ones((N, N), np.uint8)
+    hi = cv2.dilate(np.where(known, d, -1e9).astype(np.float32), k)
+    lo = cv2.erode(np.where(known, d, 1e9).astype(np.float32), k)
+    smooth = known & (hi - lo <= 0.5)
+    tex = s22 >= (np.quantile(s22[known], 0.7) if known.any() else np.inf)
+    inside = (xs >= N) & (xs < W - N) & (ys >= N) & (ys < H - N) & (xs - d - N >= 0)
+    return np.where(known, res, np.nan), smooth & tex & inside
