@@ -227,6 +227,7 @@ class StreamTracker:
         self.association: Association | None = None
         self._hist: list[tuple[float, np.ndarray]] = []  # (time, T_des_cur) of the last tracked frames
         self._cams = _cameras(rig)
+        self._P = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
         self._T_pred = None
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
@@ -333,11 +334,19 @@ class StreamTracker:
     def _track(self, left, right, ts) -> StereoLines:
         T = self._predict(ts)
         self._T_pred = T
-        pred = None if T is None or self.settings.prediction == "none" else self._segments_at(T)
-        try:
-            return self.tracker.update(left, right, predicted_lines=pred)
-        except GeometryError:  # a predicted end point behind a camera: the last segments
-            return self.tracker.update(left, right)
+        pred = None if T is None or self.settings.prediction == "none" else self._project(self._segments_at(T))
+        return self.tracker.update(left, right, predicted_segments=pred)
+
+    def _project(self, X) -> tuple[np.ndarray, np.ndarray] | None:
+        """Ideal-pixel segments of the 3D segments ``X (n, 2, 3)`` in both images (one product per
+        camera, ``self._P``), or None when an end point is not in front of both cameras."""
+        out = []
+        for P in self._P:
+            h = X @ P[:, :3].T + P[:, 3]
+            if not np.all(h[..., 2] > 1e-6):
+                return None
+            out.append(h[..., :2] / h[..., 2:3])
+        return out[0], out[1]
 
     def _remember(self, ts, T):
         self._hist.append((ts, T))
@@ -370,8 +379,8 @@ class StreamTracker:
                 return None
             if s.refine_pose:
                 Tr = self._refine(res, valid, T)
-                a, b = se3.pose_errors(Tr, T)
-                if a <= np.radians(1.0) and b <= 0.01:
+                cos_a = 0.5 * (np.sum(Tr[:3, :3] * T[:3, :3]) - 1.0)  # cos of the angle between the rotations
+                if cos_a >= np.cos(np.radians(1.0)) and np.sum((Tr[:3, 3] - T[:3, 3]) ** 2) <= 1e-4:
                     T = Tr
             R, t = T[:3, :3], T[:3, 3]
             Rv = v @ R.T
