@@ -185,8 +185,16 @@ def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
     the ground truth, in px and as relative depth — the level below which no photometric
     matcher can be judged against this ground truth); ``median_by_align_iterations``: our
     median at 2, 3 (default) and 4 Gauss–Newton iterations of the alignment (how much of the
-    median's last digit is the iteration count).
+    median's last digit is the iteration count); ``median_of_180_best_predicted``: the median
+    error of the 180 lines (issue 12's minimum count) with the smallest predicted relative depth
+    standard deviation ``depth_std_m / Z`` — the best a quality gate on our own predicted
+    uncertainty could do at that count (``rank_correlation_predicted_std``: Spearman's ρ between
+    that prediction and the error); ``settings_sweep``: lines and median at other alignment and
+    length settings; ``mixed_share_at_steps``: of the ground-truth pixels between two row
+    neighbours more than 3 px of disparity apart, the share strictly between them (5–95 %).
     """
+    from scipy.stats import spearmanr
+
     found = sm.detect_stereo_lines(calib, left, right)
     e0 = gt.line_depth_errors(calib.rig.left, found.endpoints, depth)
     m = MOTORCYCLE
@@ -196,6 +204,21 @@ def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
     e2 = gt.line_depth_errors(shifted.rig.left, f2.endpoints, depth)
     res, ok = gt.photometric_residual(det.to_gray(left), det.to_gray(right), disparity, window=15)
     rel = np.abs(res[ok]) / (disparity[ok] + m["doffs_px"])
+    rel_std = found.depth_std_m / np.abs(found.endpoints[..., 2].mean(-1))
+    fin = np.isfinite(e0)
+    sweep = {}
+    for key, val in (("align_samples", 32), ("align_samples", 64), ("align_half_width_px", 1.5),
+                     ("align_half_width_px", 3.0), ("min_length_px", 20.0), ("min_length_px", 30.0),
+                     ("min_length_px", 40.0)):
+        st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], **{key: val})
+        sv = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, st).endpoints, depth))
+        sweep[f"{key}={val:g}"] = {"lines": sv["lines"], "median_rel_depth_error": sv["median_rel_depth_error"]}
+    a, b, c = disparity[:, :-2], disparity[:, 1:-1], disparity[:, 2:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        jump = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & (np.abs(c - a) > 3)
+        frac = (b - np.minimum(a, c)) / np.abs(c - a)
+    between = (frac > 0.05) & (frac < 0.95)
+    best = np.argsort(rel_std, kind="stable")[:180]
     iters = {}
     for k in (2, 3, 4):
         s = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], align_iterations=k)
@@ -205,7 +228,10 @@ def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
             "photometric_vs_ground_truth": {"pixels": int(ok.sum()), "median_px": float(np.median(res[ok])),
                                             "median_abs_px": float(np.median(np.abs(res[ok]))),
                                             "median_abs_rel_depth": float(np.median(rel))},
-            "median_by_align_iterations": iters}
+            "median_by_align_iterations": iters,
+            "median_of_180_best_predicted": float(np.nanmedian(e0[best])) if len(e0) >= 180 else float("nan"),
+            "rank_correlation_predicted_std": float(spearmanr(rel_std[fin], e0[fin])[0]),
+            "settings_sweep": sweep, "mixed_share_at_steps": float(np.mean(between[jump]))}
 
 
 def _depth(disparity):

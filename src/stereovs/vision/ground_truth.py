@@ -111,7 +111,7 @@ def mixed_pixels(disparity, max_range_px: float = 1.0) -> np.ndarray:
 
     A ground truth down-sampled by block means (scikit-image's *Motorcycle*:
     ``downscale_local_mean`` ×4) gives a pixel whose block straddles a depth discontinuity the
-    mean of the two surfaces' disparities, the depth of neither surface (on *Motorcycle* 43 % of
+    mean of the two surfaces' disparities, the depth of neither surface (on *Motorcycle* 44 % of
     the pixels between two neighbours more than 3 px apart lie strictly between them). One
     pixel of disparity across a 3×3 neighbourhood is a surface slanted by more than 0.5 px of
     disparity per pixel.
