@@ -228,7 +228,6 @@ class StreamTracker:
         self._hist: list[tuple[float, np.ndarray]] = []  # (time, T_des_cur) of the last tracked frames
         self._cams = _cameras(rig)
         self._P = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
-        self._T_pred = None
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
 
@@ -256,13 +255,13 @@ class StreamTracker:
         status = "tracking"
         if self.tracking:
             res = self._track(left, right, ts)
-            good = self._evaluate(res, self._T_pred)
+            good = self._evaluate(res)
             if good is None:
                 self.tracking = False
                 why = f"tracking lost ({self._lost_reason(res)})"
         if not self.tracking:
             res, assoc, msg = self._acquire(left, right)
-            good = self._evaluate(res, assoc.T_des_cur) if res is not None else None
+            good = self._evaluate(res) if res is not None else None
             if good is None:
                 self._hist.clear()
                 detail = msg or (f"association found the target but {self._lost_reason(res)}" if res is not None else "")
@@ -333,7 +332,6 @@ class StreamTracker:
 
     def _track(self, left, right, ts) -> StereoLines:
         T = self._predict(ts)
-        self._T_pred = T
         pred = None if T is None or self.settings.prediction == "none" else self._project(self._segments_at(T))
         return self.tracker.update(left, right, predicted_segments=pred)
 
@@ -352,7 +350,7 @@ class StreamTracker:
         self._hist.append((ts, T))
         del self._hist[:-2]
 
-    def _evaluate(self, res: StereoLines, T_start=None):
+    def _evaluate(self, res: StereoLines):
         """``(valid, v, w, T_des_cur, dropped ids)`` of a tracked frame, or None when too few good lines.
 
         The pose is the linear pose from the 3D lines (:func:`stream_pose.linear_pose`, the
@@ -362,8 +360,7 @@ class StreamTracker:
         the estimate, and a refined pose further than 1° / 1 cm from the linear one is not
         kept). Each line is then checked against the pose by its Plücker residual (angle,
         moment distance; the association's tolerances): the worst outlier is dropped and the
-        pose computed again from the others, twice at most. ``T_start`` is unused by the
-        estimate (kept for the callers' symmetry)."""
+        pose computed again from the others, twice at most."""
         s = self.settings
         tv, tw = self.target.v, self.target.w
         valid = ~res.lost
