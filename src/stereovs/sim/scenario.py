@@ -440,11 +440,7 @@ def _validate_extensions(sc: Scenario) -> None:
     model = sc.robot.get("model", "none")
     if not isinstance(model, str):
         raise ConfigError(f"{sc.source}: robot.model: must be a string, got {model!r}")
-    cls = plant_class(model, sc.source)
-    if hasattr(cls, "validate_table"):
-        cls.validate_table(sc.robot, sc)
-    elif set(sc.robot) - {"model"}:
-        raise ConfigError(f"{sc.source}: robot.{sorted(set(sc.robot) - {'model'})[0]}: unknown key for model {model!r}")
+    plant_class(model, sc.source).validate_table(sc.robot, sc)  # a port method (default: only 'model')
     mode = sc.measurement.get("mode", "lines")
     if not isinstance(mode, str):
         raise ConfigError(f"{sc.source}: measurement.mode: must be a string, got {mode!r}")

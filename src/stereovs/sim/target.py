@@ -4,7 +4,8 @@
 pose, and their images through the controller's rig model. With calibration errors the loop
 then converges to a pose off the goal (the static errors of Fig. 3.6 and 3.13).
 ``"taught"``: teach by showing — the features measured at the desired pose through the true
-cameras (ideal lines without noise, or the scenario's image measurer averaged over
+cameras (a measurer that declares itself ``ideal``, :class:`~stereovs.sim.ports.Measurer`: its
+exact lines without the noise; any other: the scenario's measurer averaged over
 ``TEACH_FRAMES`` frames) and reconstructed with the controller's model; calibration errors
 then cancel at the goal.
 """
@@ -16,6 +17,7 @@ import numpy as np
 from stereovs.control.base import Target
 from stereovs.geometry import plucker, se3
 from stereovs.sim.measure import measure
+from stereovs.sim.measurement import measurer_class
 
 #: frames averaged when the target is taught through rendered images
 TEACH_FRAMES = 10
@@ -30,7 +32,7 @@ def build_target(sc, mode: str = "model") -> Target:
     if mode == "model":
         v, w = plucker.transform(R, t, v_obj[0], w_obj[0])
         ll, lr = model.project_lines(v, w)
-    elif sc.measurement.get("mode", "lines") == "lines":
+    elif measurer_class(sc.measurement.get("mode", "lines"), sc.source).ideal:  # exact lines but for [noise]: none here
         obs, _ = measure(
             se3.inverse(sc.T_rig_obj_desired)[None], seg, sc.rig, model, None,
             type(sc.noise)(0.0, sc.noise.points_per_line), np.zeros(1, np.uint64), 0, True, sc.stop,
