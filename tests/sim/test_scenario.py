@@ -114,10 +114,28 @@ def test_cli_simulate_writes_outputs_and_exit_codes(tmp_path, capsys):
     assert header[13:] == ["task_norm", "rotation_task_norm", "translation_task_norm", "rotation_error_deg",
                            "translation_error_m"]
     assert (out / "servo.png").stat().st_size > 10_000
+    # the "wrote" line names every file on disk, figures included
+    wrote = capsys.readouterr().out.splitlines()[-1]
+    on_disk = sorted(p.name for p in out.iterdir() if p.is_file())
+    head, _, files = wrote.partition(": ")
+    assert head == f"wrote {len(on_disk)} files in {out}/" and sorted(files.split(", ")) == on_disk
+    assert "servo.png" in on_disk and len(on_disk) > 3
+    bare = tmp_path / "bare"
+    assert main(["simulate", "fig3_4_euclidean", "--out", str(bare), "--set", "iterations=5", "--no-figures"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote 2 files in {bare}/: summary.json, trajectory.csv"
+    assert sorted(p.name for p in bare.iterdir()) == ["summary.json", "trajectory.csv"]
     bad = _write(tmp_path, GOOD.replace("iterations = 50", "iterations = 0"), "bad.toml")
     assert main(["simulate", str(bad), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "bad.toml" in err and "iterations" in err
+
+
+def test_cli_simulate_lists_the_plants_figures(tmp_path, capsys):
+    out = tmp_path / "arm"
+    assert main(["simulate", "robot_viper650_euclidean", "--out", str(out), "--set", "iterations=20"]) == 0
+    wrote = capsys.readouterr().out.splitlines()[-1]
+    listed = wrote.partition(": ")[2].split(", ")
+    assert sorted(listed) == sorted(p.name for p in out.iterdir() if p.is_file()) and "robot_joints.png" in listed
 
 
 def test_cli_reproduce_writes_an_index(tmp_path, capsys):

@@ -36,7 +36,8 @@ def run_simulate(args) -> int:
     summary = outputs.write_run(out, sc, res, figures=not args.no_figures)
     print(jsonio.dumps({k: summary[k] for k in ("scenario", "law", "status", "reached_goal", "iterations",
                                               "final_rotation_error_deg", "final_translation_error_m")}))
-    print(f"wrote {out}/summary.json, {out}/trajectory.csv" + ("" if args.no_figures else " and figures"))
+    files = ["summary.json", "trajectory.csv", *summary.get("figures", [])]  # the plant's figures included
+    print(f"wrote {len(files)} files in {out}/: {', '.join(files)}")
     return 0
 
 
