@@ -227,8 +227,9 @@ def test_all_disturbances_at_once():
     flagged = rec.truth.flagged
     assert [r.status for r in res] == ["skipped" if f else "tracking" for f in flagged]
     e = errors(res, rec.truth.T_desired_current)[~flagged]
-    # texture, gain 1 → 0.7, σ 2, motion blur, an occluded edge together: worst within the minimum
-    assert e.max(0)[0] <= 0.5 and e.max(0)[1] <= 10.0 and np.median(e, 0)[1] <= 3.0
+    # texture, gain 1 → 0.7, σ 2, motion blur, an occluded edge together: within the minimum
+    assert e.max(0)[0] <= 0.5 and e.max(0)[1] <= 10.0
+    assert np.median(e, 0)[0] <= 0.1 and np.median(e, 0)[1] <= 3.0
 
 
 @pytest.mark.parametrize("name", ["noise", "disturbed"])

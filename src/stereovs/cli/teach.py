@@ -73,7 +73,7 @@ def run(args) -> int:
         calib = calibration_from_args(args, src)
         tgt = teach(src, calib, max_frames=args.frames or DEFAULT_MAX_FRAMES, min_conditioning=args.min_conditioning,
                     min_length=args.min_length, max_lines=args.max_lines, source=source_name(args),
-                    detector=args.detector)
+                    detector=args.detector, blur_sigma_px=args.blur_px)
     write_target(args.out, tgt)
     print(f"taught {tgt.n_lines} line(s) over {tgt.n_frames} frame(s) → {args.out}", file=sys.stderr)
     for i in range(tgt.n_lines):
@@ -94,4 +94,6 @@ def register(subparsers) -> None:
     p.add_argument("--min-length", type=float, default=40.0, help="minimum segment length (px)")
     p.add_argument("--max-lines", type=int, default=8, help="keep the longest stereo lines (default 8)")
     p.add_argument("--detector", default="lsd", choices=("lsd", "fld", "edlines", "canny_ransac"))
+    p.add_argument("--blur-px", type=float, default=1.0,
+                   help="largest optical blur σ the sub-pixel tracker expects (px; the same for track)")
     p.set_defaults(func=run)

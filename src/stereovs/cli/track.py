@@ -63,7 +63,8 @@ def run(args) -> int:
     target = read_target(args.target)
     settings = StreamSettings(law=args.law, law_options=_law_options(args.law_option), gain=args.gain,
                               detector=args.detector, min_length_px=args.min_length,
-                              search_radius_px=args.search_radius, max_rotation_deg=args.max_rotation_deg,
+                              search_radius_px=args.search_radius, blur_sigma_px=args.blur_px,
+                              max_rotation_deg=args.max_rotation_deg,
                               max_translation_m=args.max_translation_m)
     if not (args.control_period > 0):
         raise ConfigError(f"--control-period: must be positive (s), got {args.control_period}")
@@ -176,6 +177,8 @@ def register(subparsers) -> None:
     p.add_argument("--max-rotation-deg", type=float, default=40.0, help="association: largest rotation from the taught view")
     p.add_argument("--max-translation-m", type=float, default=0.3, help="association: largest translation from the taught view")
     p.add_argument("--search-radius", type=float, default=6.0, help="tracker search radius (px)")
+    p.add_argument("--blur-px", type=float, default=1.0,
+                   help="largest optical blur σ the sub-pixel tracker expects (px; as for teach)")
     p.add_argument("--min-length", type=float, default=40.0, help="minimum detected segment length (px)")
     p.add_argument("--detector", default="lsd", choices=("lsd", "fld", "edlines", "canny_ransac"))
     p.add_argument("--max-linear-speed", type=float, default=0.1, help="safety: speed limit (m/s)")

@@ -92,7 +92,7 @@ class StreamSettings:
     detector: str = "lsd"
     min_length_px: float = 40.0
     search_radius_px: float = 6.0
-    blur_sigma_px: float = 1.5
+    blur_sigma_px: float = 1.0
     min_conditioning: float = 0.05
     max_rotation_deg: float = 40.0
     max_translation_m: float = 0.3

@@ -29,6 +29,7 @@ from stereovs.geometry.vec import dot, norm
 from stereovs.vision.grey import grey
 from stereovs.vision.pipeline import StereoLines, StereoLineTracker
 from stereovs.vision.target import TaughtTarget
+from stereovs.vision.track import TrackConfig
 
 __all__ = ["teach", "detect_start", "DEFAULT_MAX_FRAMES"]
 
@@ -87,16 +88,21 @@ def detect_start(tracker: StereoLineTracker, calib, left, right, smooth_sigma_px
 
 def teach(frames: Iterable, calibration, *, max_frames: int | None = DEFAULT_MAX_FRAMES,
           min_conditioning: float = 0.03, min_length: float = 40.0, max_lines: int | None = 8,
-          source: str = "", detector: str = "lsd") -> TaughtTarget:
+          source: str = "", detector: str = "lsd", blur_sigma_px: float = 1.0) -> TaughtTarget:
     """Teach the target from stereo frames (objects with ``ok``, ``left``, ``right``) at the desired pose.
 
     ``calibration``: a :class:`StereoCalibration` or a :class:`StereoRig`; ``max_frames``:
     good frames averaged (None: all); ``max_lines``: the longest stereo lines kept at
-    detection. Raises ConfigError when no frame is usable or fewer than two lines remain.
+    detection; ``blur_sigma_px``: the largest optical blur the sub-pixel tracker expects
+    (:class:`TrackConfig` ``blur_sigma``; use the same value to track). Raises ConfigError when
+    no frame is usable or fewer than two lines remain.
     """
     if max_frames is not None and (isinstance(max_frames, bool) or int(max_frames) < 1):
         raise ConfigError(f"teach: --frames must be a positive integer, got {max_frames!r}")
-    tracker = StereoLineTracker(calibration, detector=detector, min_length=min_length, max_lines=max_lines)
+    if isinstance(blur_sigma_px, bool) or not (0 <= float(blur_sigma_px) <= 10):
+        raise ConfigError(f"teach: blur_sigma_px must be in [0, 10] px, got {blur_sigma_px!r}")
+    tracker = StereoLineTracker(calibration, TrackConfig(blur_sigma=float(blur_sigma_px)), detector=detector,
+                                min_length=min_length, max_lines=max_lines)
     rig = tracker.rig
     ll, lr, segl, segr, cond, seen = [], [], [], [], [], []
     n_good, skipped = 0, []
