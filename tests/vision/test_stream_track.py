@@ -24,7 +24,8 @@ from stereovs.vision import recording
 from stereovs.vision.sources import StereoFrame
 from stereovs.vision.stream_associate import associate_lines
 from stereovs.vision.stream_pose import jacobian, refine_pose, residuals
-from stereovs.vision.stream_run import RobotLink, run_stream
+from stereovs.robot.stream_link import RobotLink
+from stereovs.vision.stream_run import run_stream
 from stereovs.vision.stream_track import StreamSettings, StreamTracker
 from stereovs.vision.teach import teach
 from tests.vision import stream_sequences as ss

@@ -15,7 +15,6 @@ import html
 import io
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,9 +23,8 @@ from stereovs.campaign import stats
 from stereovs.campaign.chunks import COLUMNS
 from stereovs.campaign.folder import write_text_atomic
 from stereovs.campaign.provenance import code_hash
+from stereovs.campaign.result import CampaignResult
 
-if TYPE_CHECKING:  # the runner imports this module to write its report, never the other way
-    from stereovs.campaign.runner import CampaignResult
 
 _COLORS = {
     "converged_at_goal": "#2ca02c", "converged_elsewhere": "#ff7f0e", "local_minimum": "#9467bd",

@@ -31,7 +31,7 @@ import signal
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,7 @@ from stereovs.campaign.chunks import (  # noqa: F401  (the runner's public names
     COLUMNS, FLOAT_COLUMNS, Chunk, chunk_path, collect, plan, read_chunk, run_chunk, stored_chunks, write_chunk,
 )
 from stereovs.campaign.progress import Progress
+from stereovs.campaign.result import CampaignResult
 from stereovs.campaign.provenance import code_hash
 from stereovs.campaign.spec import CampaignSpec
 from stereovs.errors import ConfigError
@@ -110,66 +111,6 @@ class RunOptions:
     @property
     def n_workers(self) -> int:
         return self.workers or os.cpu_count() or 1
-
-
-@dataclass
-class CampaignResult:
-    """What :func:`run_campaign` did: per-law columns (runs on disk, sorted by run), failures,
-    and how the chunks were obtained."""
-
-    spec: CampaignSpec
-    out: Path
-    columns: dict[str, dict[str, np.ndarray]]
-    failed_chunks: list[dict] = field(default_factory=list)
-    retried_chunks: list[dict] = field(default_factory=list)
-    chunks_total: int = 0
-    chunks_resumed: int = 0
-    chunks_computed: int = 0
-    run_steps_computed: int = 0
-    elapsed_s: float = 0.0
-    engine: dict = field(default_factory=dict)
-
-    @property
-    def complete(self) -> bool:
-        return not self.failed_chunks
-
-    @property
-    def run_steps_per_s(self) -> float:
-        return self.run_steps_computed / self.elapsed_s if self.elapsed_s > 0 else float("nan")
-
-
-@dataclass
-class CampaignResult:
-    """What :func:`run_campaign` did: per-law columns (runs on disk, sorted by run), failures,
-    runs missing, and how the chunks were obtained."""
-
-    spec: CampaignSpec
-    out: Path
-    columns: dict[str, dict[str, np.ndarray]]
-    failed_chunks: list[dict] = field(default_factory=list)
-    retried_chunks: list[dict] = field(default_factory=list)
-    chunks_total: int = 0
-    chunks_resumed: int = 0
-    chunks_computed: int = 0
-    run_steps_computed: int = 0
-    elapsed_s: float = 0.0
-    engine: dict = field(default_factory=dict)
-    summary: dict | None = None
-
-    @property
-    def runs_missing(self) -> int:
-        """Runs of the campaign not on disk (failed chunks, or removed by someone else)."""
-        if not self.columns:
-            return self.spec.runs * len(self.spec.laws)
-        return sum(self.spec.runs - int(self.columns[law]["run"].size) for law in self.spec.laws)
-
-    @property
-    def complete(self) -> bool:
-        return not self.failed_chunks and self.runs_missing == 0
-
-    @property
-    def run_steps_per_s(self) -> float:
-        return self.run_steps_computed / self.elapsed_s if self.elapsed_s > 0 else float("nan")
 
 
 def run_fingerprint(spec: CampaignSpec) -> str:

@@ -56,7 +56,8 @@ def _safety(args, engine, robot):
 
 def run(args) -> int:
     from stereovs.vision import stream_outputs as so
-    from stereovs.vision.stream_run import RobotLink, open_robot, run_stream
+    from stereovs.robot.stream_link import RobotLink, open_robot
+    from stereovs.vision.stream_run import run_stream
     from stereovs.vision.stream_track import StreamSettings, StreamTracker
     from stereovs.vision.target import read_target
 
@@ -163,7 +164,7 @@ def _summary(args, target, engine, res, link, source, calib, written_at) -> dict
 
 
 def register(subparsers) -> None:
-    from stereovs.vision.stream_run import ROBOT_NAMES
+    from stereovs.robot.stream_link import ROBOT_NAMES
 
     p = subparsers.add_parser("track", help="servo on a stereo stream: associate, track, run a law (optionally a robot)")
     add_source_arguments(p)

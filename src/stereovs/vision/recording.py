@@ -92,6 +92,9 @@ LEFT_INFO, RIGHT_INFO = "/stereo/left/camera_info", "/stereo/right/camera_info"
 #: backend's default quality (that backend ignores ``VIDEOWRITER_PROP_QUALITY``: same bytes at
 #: 50, 95 and 100; the built-in ``CAP_OPENCV_MJPEG`` writer honours it but writes grey frames
 #: that FFmpeg cannot decode).
+#: entry-point group of the renderers other than the software one (``renderer = "mujoco"``)
+RENDERERS_GROUP = "stereovs.recording_renderers"
+
 VIDEO_CODECS = {"ffv1": ("FFV1", ".mkv"), "mjpg": ("MJPG", ".avi")}
 _FORMATS = ("folder", "video", "bag", "mcap")
 
@@ -193,12 +196,13 @@ def _smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-def _T_desired_object(cfg) -> np.ndarray:
+def desired_object_pose(cfg) -> np.ndarray:
+    """``T_desired_object`` (4×4): the triangle facing the rig at ``cfg.depth_m``, 0.1 m right of the left camera (in front of the rig midpoint)."""
     return se3.make(np.eye(3), np.array([0.1, 0.0, cfg.depth_m]))
 
 
 def _T_desired_start(cfg) -> np.ndarray:
-    c = _T_desired_object(cfg)[:3, 3]
+    c = desired_object_pose(cfg)[:3, 3]
     R0 = so3.from_rotvec_deg(np.array(cfg.start_rotation_deg))
     return se3.make(R0, c - R0 @ c + np.array(cfg.start_offset_m))
 
@@ -244,7 +248,7 @@ def _texture(cfg, rng):
 def _background(cfg, cam: Camera, T_cur_des, tex, m_per_texel):
     """The textured plane (in the desired frame at ``depth + gap``, centred on the object) in ``cam``."""
     n = tex.shape[0]
-    c = _T_desired_object(cfg)[:3, 3] + np.array([0.0, 0.0, cfg.background_gap_m])
+    c = desired_object_pose(cfg)[:3, 3] + np.array([0.0, 0.0, cfg.background_gap_m])
     o = c - np.array([0.5, 0.5, 0.0]) * n * m_per_texel
     R_cd, t_cd = se3.split(T_cur_des)
     R = cam.R @ R_cd
@@ -256,7 +260,7 @@ def _background(cfg, cam: Camera, T_cur_des, tex, m_per_texel):
 
 def _compose(cfg, cam, T_des_cur, tri, occ, tex, gain_k, occluded):
     T_cur_des = se3.inverse(T_des_cur)
-    T_cur_obj = T_cur_des @ _T_desired_object(cfg)
+    T_cur_obj = T_cur_des @ desired_object_pose(cfg)
     tri_c = tri.transformed(T=T_cur_obj)
     cov = rd.render(cam, tri_c, foreground=1.0, background=0.0, dtype=np.float64)
     img = (_background(cfg, cam, T_cur_des, *tex) if tex is not None else np.full(cov.image.shape, cfg.background))
@@ -267,38 +271,27 @@ def _compose(cfg, cam, T_des_cur, tri, occ, tex, gain_k, occluded):
     return img * gain_k, cov
 
 
-class _MujocoPair:
-    """The triangle rendered by MuJoCo (:class:`stereovs.robot.mujoco_scene.MujocoStereoRenderer`,
-    free cameras, the "polygon" look: the triangle on a dark plate on a grey table). The
-    MuJoCo scene uses the thesis rig (origin midway): ``T_mid_obj = T_left_mid⁻¹ T_left_obj``."""
+def _pair_renderer(cfg, tri):
+    """The renderer of both images for ``cfg.renderer`` other than ``"software"``: a class registered
+    in the entry-point group :data:`RENDERERS_GROUP` (``"mujoco"``:
+    :class:`stereovs.robot.mujoco_recording.MujocoPair`), built as ``cls(cfg, tri)``; called with
+    ``T_des_cur`` it returns the two float images, and ``close()`` releases it."""
+    from importlib.metadata import entry_points
 
-    def __init__(self, cfg, tri):
-        from stereovs.robot import mujoco_scene as ms
-        from stereovs.sim import scenario
-
-        P = tri.polygons[0]
-        lines = [[P[i].tolist(), P[(i + 1) % 3].tolist()] for i in range(3)]
-        pose = {"translation": [0.0, 0.0, float(cfg.depth_m)]}
-        sc = scenario.from_dict({"law": "pbvs-euclidean", "object": {"lines": lines}, "initial": pose, "desired": pose,
-                                 "measurement": {"mode": "mujoco", "object_style": "polygon", "arm": False}},
-                                source="recording (MuJoCo scene)")
-        look = ms.Look(style="polygon", foreground_grey=cfg.foreground, background_grey=cfg.background, blur_px=0.0)
-        self.renderer = ms.MujocoStereoRenderer(sc, look=look)
-        self.segments = sc.object.segments
-        self.cfg = cfg
-
-    def __call__(self, T_des_cur):
-        T_left_obj = se3.inverse(T_des_cur) @ _T_desired_object(self.cfg)
-        T_obj_mid = se3.inverse(se3.inverse(T_LEFT_MID) @ T_left_obj)
-        return [im.astype(float) for im in self.renderer.render(T_obj_mid, self.segments, 0)]
-
-    def close(self):
-        self.renderer.close()
+    eps = {ep.name: ep for ep in entry_points(group=RENDERERS_GROUP)}
+    if cfg.renderer not in eps:
+        raise ConfigError(f"recording: renderer: {cfg.renderer!r} is not installed (entry points of "
+                          f"{RENDERERS_GROUP}: {', '.join(sorted(eps)) or 'none'})")
+    try:
+        cls = eps[cfg.renderer].load()
+    except ImportError as exc:
+        raise ConfigError(f"recording: renderer: {cfg.renderer!r} is not available in this installation ({exc})") from None
+    return cls(cfg, tri)
 
 
 def _frame_images(cfg, rig, k, tri, occ, tex, rng, mj=None):
     """The two uint8 images of frame ``k`` (fractional ``k`` allowed) and the object's views at
-    ``k``; ``mj`` a :class:`_MujocoPair` renders the images instead of the software renderer."""
+    ``k``; ``mj`` (:func:`_pair_renderer`) renders the images instead of the software renderer."""
     m = int(cfg.motion_blur_substeps)
     taus = [k] if m == 1 else k + cfg.shutter * (np.arange(m) / (m - 1) - 0.5)
     taus = np.clip(taus, 0, cfg.n_frames - 1)
@@ -363,7 +356,7 @@ class Truth:
             "format": "stereovs-recording-1",
             "rig_frame": "left camera; T_left_mid = translation (+0.1, 0, 0) from the thesis rig (origin midway)",
             "T_left_mid": T_LEFT_MID.tolist(),
-            "T_desired_object": _T_desired_object(self.config).tolist(),
+            "T_desired_object": desired_object_pose(self.config).tolist(),
             "K": self.rig.left.K.tolist(), "baseline_m": self.rig.baseline,
             "T_right_left": se3.make(self.rig.right.R, self.rig.right.t).tolist(),
             "image_size": [self.rig.left.width, self.rig.left.height],
@@ -421,7 +414,7 @@ def generate(config: RecordingConfig | None = None) -> Recording:
     tex = _texture(cfg, np.random.default_rng([cfg.seed, 1])) if cfg.texture else None
     n = cfg.n_frames
     L, R, views, occl = [], [], [], []
-    mj = _MujocoPair(cfg, tri) if cfg.renderer == "mujoco" else None
+    mj = _pair_renderer(cfg, tri) if cfg.renderer != "software" else None
     try:
         for k in range(n):
             (l, r), vw, _, o = _frame_images(cfg, rig, k, tri, occ, tex, rng, mj)
