@@ -250,6 +250,29 @@ def test_the_screw_reduces_the_true_error(name):
     assert checked >= 20
 
 
+def test_the_pose_law_screw_is_the_pbvs_law_of_the_reported_pose():
+    """The law uses the frame's own pose (``FrameResult.T_des_cur``, the one in frames.csv) instead
+    of estimating it again: V_mid = −λ Rᵀ t_mid, Ω = −λ θu(R) in the frame midway between the
+    optical centres (T_mid = [R, R c + t − c]), moved to the rig frame, V = V_mid + c × Ω."""
+    rec = rec_of("clean")
+    rig = rec.truth.rig
+    lam = 0.4
+    eng = StreamTracker(rig, taught(rec), StreamSettings(law="pbvs-euclidean", gain=lam))
+    c = 0.5 * (rig.left.center + rig.right.center)
+    checked = 0
+    for f in frames_of(rec)[:12]:
+        r = eng.process(f)
+        if r.status not in ("tracking", "recovered"):
+            continue
+        R, t = r.T_des_cur[:3, :3], r.T_des_cur[:3, 3]
+        t_mid = R @ c + t - c
+        W = -lam * so3.log(R)
+        V = -lam * R.T @ t_mid + np.cross(c, W)
+        np.testing.assert_allclose(r.twist, np.concatenate([V, W]), atol=1e-12)
+        checked += 1
+    assert checked >= 10
+
+
 RIGID_LAWS = [n for n in registry.names() if not registry.get(n).articulated]
 
 

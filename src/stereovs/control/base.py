@@ -84,6 +84,11 @@ class Observation:
     ``conditioning (B, n)``: sine of the angle between the interpretation planes.
     ``l_left, l_right (B, n, 3)``: measured image lines (pixels), signs aligned with the
     target's image lines. ``fits_left, fits_right``: the line fits (for pose refinement), or None.
+    ``T_des_cur (B, 4, 4)`` or None: the pose of the current rig frame in the desired one, when
+    the measurer has already estimated it from these lines against the target, in the same
+    frames (the stream tracker's pose, refined on the image residuals); the laws that need the
+    Euclidean pose use it rather than estimating it again (NaN rows: not estimated). The
+    simulator's measurers leave it None.
     """
 
     v: np.ndarray
@@ -94,6 +99,7 @@ class Observation:
     l_right: np.ndarray
     fits_left: ImageLineFit | None = None
     fits_right: ImageLineFit | None = None
+    T_des_cur: np.ndarray | None = None
 
     @property
     def batch(self) -> int:

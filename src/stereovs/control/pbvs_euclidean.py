@@ -23,7 +23,13 @@ from stereovs.geometry.vec import norm
 
 def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=None, refine: bool = False):
     """``T_des_cur`` from the observation (lines not valid get zero weight); returns a PoseEstimate-like tuple
-    ``(R, t, valid)``. Shared by the laws that need the Euclidean pose."""
+    ``(R, t, valid)``. Shared by the laws that need the Euclidean pose. The measurer's own estimate
+    ``obs.T_des_cur`` is used when it gives one (against the law's target, without refinement)."""
+    if obs.T_des_cur is not None and v_ref is None and w_ref is None and not refine:
+        T = np.asarray(obs.T_des_cur, float)
+        valid = np.all(np.isfinite(T), axis=(-2, -1))
+        T = np.where(valid[..., None, None], T, np.eye(4))
+        return T[..., :3, :3], T[..., :3, 3], valid
     v_ref = law.target.v if v_ref is None else v_ref
     w_ref = law.target.w if w_ref is None else w_ref
     wts = obs.valid.astype(float)

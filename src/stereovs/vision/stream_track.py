@@ -270,7 +270,7 @@ class StreamTracker:
             self.tracking = self.ever_tracked = True
         valid, v, w, T, dropped = good
         self._remember(ts, T)
-        out = self._law(res, valid, v, w)
+        out = self._law(res, valid, v, w, T)
         singular = bool(out.singular[0])
         if dropped:
             why = "; ".join(x for x in (why, "dropped by the pose check: " + ", ".join(map(str, dropped))) if x)
@@ -416,7 +416,8 @@ class StreamTracker:
         good = int((~res.lost).sum())
         return f"{good} good line(s), the law needs {self.need_lines}" + (f"; {', '.join(bad)}" if bad else "")
 
-    def _law(self, res: StereoLines, valid, v, w):
+    def _law(self, res: StereoLines, valid, v, w, T_des_cur):
+        """The law's command on the tracked lines, given the frame's pose ``T_des_cur`` (rig frame)."""
         k = self.law_lines
         ok = valid[k]
         nan = np.where(ok[:, None], 0.0, np.nan)
@@ -429,9 +430,13 @@ class StreamTracker:
             fl, fr = (ImageLineFit(**{key: val[k][None] for key, val in tracked_fits(q).items()})
                       for q in (res.quality_left, res.quality_right))
         c = self._c_mid
+        # the pose in the midpoint frame (X_rig = X_mid + c): T_mid = [R, R c + t − c]
+        T_mid = np.array(T_des_cur, float)
+        T_mid[:3, 3] += T_mid[:3, :3] @ c - c
         obs = Observation(v=(v[k] + nan)[None], w=(w[k] - cross(c, v[k]) + nan)[None], valid=ok[None],
                           conditioning=np.where(ok, res.conditioning[k], 0.0)[None],
-                          l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr)
+                          l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr,
+                          T_des_cur=T_mid[None])
         out, self.law_state = self.law.step(obs, self.law_state)
         # the screw of the midpoint frame in the rig frame: V = V_mid + c × Ω (same Ω)
         tw = out.twist.copy()
