@@ -26,6 +26,7 @@ import numpy as np
 
 from stereovs.errors import ConfigError, StereovsError
 from stereovs.geometry.vec import dot, norm
+from stereovs.vision import stereo_match
 from stereovs.vision.grey import grey
 from stereovs.vision.pipeline import StereoLines, StereoLineTracker
 from stereovs.vision.target import TaughtTarget
@@ -37,22 +38,12 @@ __all__ = ["teach", "detect_start", "DEFAULT_MAX_FRAMES"]
 DEFAULT_MAX_FRAMES = 10
 
 
-def _stereo_match():
-    """The real-image stereo matcher module, or None while it is not installed."""
-    try:
-        from stereovs.vision import stereo_match
-    except ImportError:
-        return None
-    return stereo_match if hasattr(stereo_match, "detect_stereo_lines") else None
-
-
 def detect_start(tracker: StereoLineTracker, calib, left, right, smooth_sigma_px: float = 1.0) -> StereoLines:
     """(Re)start ``tracker`` on every stereo line of a frame (no model): detection + stereo matching.
 
-    With :func:`stereovs.vision.stereo_match.detect_stereo_lines` available, its matched pairs
-    seed the tracker (their polarities kept); otherwise :meth:`StereoLineTracker.initialise`
-    detects and matches the segments itself. The lines are oriented with the brighter side
-    on the positive side of the left image line. ``smooth_sigma_px`` > 0: the detection runs on
+    The matched pairs of :func:`stereovs.vision.stereo_match.detect_stereo_lines` (the same
+    path as ``stereovs detect``) seed the tracker, their polarities kept. The lines are
+    oriented with the brighter side on the positive side of the left image line. ``smooth_sigma_px`` > 0: the detection runs on
     copies smoothed by a Gaussian of that σ (LSD breaks noisy edges into pieces), then the
     lines are measured again by the sub-pixel tracker in the images as given.
     """
@@ -63,27 +54,24 @@ def detect_start(tracker: StereoLineTracker, calib, left, right, smooth_sigma_px
         sl, sr = (cv2.GaussianBlur(grey(im), (ks, ks), smooth_sigma_px) for im in (left, right))
         res = detect_start(tracker, calib, sl, sr, 0.0)
         return tracker.update(left, right) if len(res) else res
-    sm = _stereo_match()
-    if sm is not None:
-        W, H = tracker.rig.left.width, tracker.rig.left.height
-        settings = sm.StereoMatchSettings.for_image(W, H, min_length_px=tracker.min_length, max_lines=tracker.max_lines,
-                                                    detector=tracker.detector)
-        found = sm.detect_stereo_lines(calib, left, right, settings)
-        seg_l = np.asarray(found.seg_left, float).reshape(-1, 2, 2)
-        if len(seg_l) == 0:
-            return tracker.initialise(left, right, model_image_segments=(np.zeros((0, 2, 2)), np.zeros((0, 2, 2))))
-        pol_l = np.asarray(found.polarity_left, float)
-        pol_r = np.asarray(found.polarity_right, float)
-        seg_r = np.asarray(found.seg_right, float).reshape(-1, 2, 2)
-        # orient each pair with the brighter side positive in the left image
-        flip = pol_l < 0
-        seg_l = np.where(flip[:, None, None], seg_l[:, ::-1], seg_l)
-        seg_r = np.where(flip[:, None, None], seg_r[:, ::-1], seg_r)
-        pol_r = np.where(flip, -pol_r, pol_r)
-        pol_l = np.abs(pol_l)
-        return tracker.initialise(left, right, model_image_segments=(seg_l, seg_r),
-                                  polarity=(np.sign(pol_l), np.sign(pol_r)), max_distance=5.0)
-    return tracker.initialise(left, right)
+    W, H = tracker.rig.left.width, tracker.rig.left.height
+    settings = stereo_match.StereoMatchSettings.for_image(W, H, min_length_px=tracker.min_length,
+                                                          max_lines=tracker.max_lines, detector=tracker.detector)
+    found = stereo_match.detect_stereo_lines(calib, left, right, settings)
+    seg_l = np.asarray(found.seg_left, float).reshape(-1, 2, 2)
+    if len(seg_l) == 0:
+        return tracker.initialise(left, right, model_image_segments=(np.zeros((0, 2, 2)), np.zeros((0, 2, 2))))
+    pol_l = np.asarray(found.polarity_left, float)
+    pol_r = np.asarray(found.polarity_right, float)
+    seg_r = np.asarray(found.seg_right, float).reshape(-1, 2, 2)
+    # orient each pair with the brighter side positive in the left image
+    flip = pol_l < 0
+    seg_l = np.where(flip[:, None, None], seg_l[:, ::-1], seg_l)
+    seg_r = np.where(flip[:, None, None], seg_r[:, ::-1], seg_r)
+    pol_r = np.where(flip, -pol_r, pol_r)
+    pol_l = np.abs(pol_l)
+    return tracker.initialise(left, right, model_image_segments=(seg_l, seg_r),
+                              polarity=(np.sign(pol_l), np.sign(pol_r)), max_distance=5.0)
 
 
 def teach(frames: Iterable, calibration, *, max_frames: int | None = DEFAULT_MAX_FRAMES,
