@@ -21,10 +21,9 @@ import numpy as np
 from stereovs import jsonio
 from stereovs.campaign import stats
 from stereovs.campaign.chunks import COLUMNS
-from stereovs.campaign.folder import write_text_atomic
 from stereovs.campaign.provenance import code_hash
 from stereovs.campaign.result import CampaignResult
-
+from stereovs.files import write_text_atomic
 
 _COLORS = {
     "converged_at_goal": "#2ca02c", "converged_elsewhere": "#ff7f0e", "local_minimum": "#9467bd",

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 
 from stereovs.errors import ConfigError
+from stereovs.files import write_text_atomic
 
 
 def _name_max(folder: Path) -> int:
@@ -97,15 +98,5 @@ def os_error_message(exc: OSError) -> str:
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (uniquely named temporary file in the same
-    folder, then ``os.replace``)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write ``text`` to ``path`` atomically (:func:`stereovs.files.write_text_atomic`)."""
+    return write_text_atomic(Path(path), text)
