@@ -67,11 +67,14 @@ def _rig(width, height):
 
 def _scene(n_lines):
     """3 lines: the thesis triangle frontal at 1 m before the rig's midpoint, tilted 10°; 7 lines: a
-    smaller triangle beside a rectangle (both inside the two images' common field at 1 m)."""
+    smaller triangle beside a rectangle, both inside the two images' common field with ≥ 40 px
+    to spare at 1 m, so that all 7 lines stay in both images along the whole approach (an
+    earlier layout had a rectangle edge leave the left image in 31 of 150 frames, which timed
+    re-detection attempts rather than 7 tracked lines)."""
     if n_lines == 3:
         return rd.triangle(0.1).transformed(T=se3.make(so3.exp(np.radians([10.0, 0, 0])), np.array([0.1, 0.0, 1.0])))
-    tri = rd.triangle(0.07).transformed(T=se3.make(np.eye(3), np.array([0.04, 0.0, 1.0])))
-    rect = rd.rectangle(0.09, 0.06, 30.0).transformed(T=se3.make(np.eye(3), np.array([0.18, 0.01, 1.0])))
+    tri = rd.triangle(0.06).transformed(T=se3.make(np.eye(3), np.array([0.05, 0.0, 1.0])))
+    rect = rd.rectangle(0.08, 0.05, 30.0).transformed(T=se3.make(np.eye(3), np.array([0.165, 0.01, 1.0])))
     return rd.PlanarObject((tri.polygons[0], rect.polygons[0]), (None, None), "tri+rect")
 
 
@@ -122,6 +125,7 @@ def latency(width, height, n_lines, frames) -> dict:
             "ms_median": float(np.median(track)), "ms_p99": float(np.percentile(track, 99)), "ms_max": float(track.max()),
             "cpu_ms_median": float(np.median(cpu[1:])), "cpu_ms_p99": float(np.percentile(cpu[1:], 99)),
             "fps": float(1000.0 / track.mean()), "acquire_ms": float(lat[0]),
+            "lines_tracked_min": int(min(r.n_lines for r in res[1:])),
             "status_counts": {s: status.count(s) for s in sorted(set(status))}}
 
 
