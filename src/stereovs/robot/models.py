@@ -1,7 +1,7 @@
 """Arm models as data: the Adept Viper 650 (the thesis robot, §3.1.5) and Viper 850.
 
-Source: the project's facts file (``/work/shared/notes/facts-from-peers.md``, Adept/ViSP
-figures), standard DH, metres and radians:
+Source: Adept's Viper 650/850 figures as ViSP publishes them, copied with the limits into
+``docs/robot.md`` ("The Viper 650 and 850"); standard DH, metres and radians:
 
 ====== ======= ======= ====== ==========
 joint  a [m]   d [m]   α      θ

@@ -15,7 +15,7 @@ Optional extra ``stereovs[mujoco]``. Everything is generated in code (no asset f
 * flat, emission-only materials (no lights, no shadows): edges are crisp steps between
   grey levels.
 
-Conventions handled here (``/work/shared/notes/facts-from-peers.md``):
+Conventions handled here (MuJoCo's documented conventions, listed in ``docs/robot.md``):
 
 * MuJoCo cameras look along −z with y up; ours look along +z with y down: the MuJoCo camera
   frame is ``R_rig_cam · diag(1, −1, −1)``;
