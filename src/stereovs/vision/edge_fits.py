@@ -17,16 +17,22 @@ FIT_SHAPES = {"line": (3,), "centroid": (2,), "direction": (2,), "spread": (), "
 
 def tracked_fits(q) -> dict:
     """ImageLineFit fields ``(M, …)`` of the tracked edges: the inlier points about the tracked line."""
-    inl = q.inliers & np.all(np.isfinite(q.points), -1)
-    P = np.where(inl[..., None], q.points, 0.0)
-    wt = inl.astype(float)
-    n = wt.sum(-1)
+    pts = q.points
+    inl = q.inliers & np.isfinite(pts[..., 0]) & np.isfinite(pts[..., 1])
+    P = np.where(inl[..., None], pts, 0.0)
+    n = inl.sum(-1).astype(float)  # the count (exact: an integer)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = P.sum(-2) / n[:, None]
         l = q.lines
-        d = np.stack([l[:, 1], -l[:, 0]], -1)
-        along = np.where(inl, np.einsum("mnk,mk->mn", P - c[:, None], d), 0.0)
-        spread = np.sqrt(np.sum(along**2, -1) / n)
+        d = np.empty((len(l), 2))
+        d[:, 0] = l[:, 1]
+        np.negative(l[:, 0], out=d[:, 1])
+        # abscissa along the line, by components (the two-term sum of an einsum over k)
+        along = (P[..., 0] - c[:, 0:1]) * d[:, 0:1]
+        along += (P[..., 1] - c[:, 1:2]) * d[:, 1:2]
+        np.copyto(along, 0.0, where=~inl)
+        along *= along
+        spread = np.sqrt(along.sum(-1) / n)
     return {"line": l, "centroid": c, "direction": d, "spread": spread, "count": n, "residual_rms": q.rms}
 
 
