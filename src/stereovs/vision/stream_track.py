@@ -230,6 +230,8 @@ class StreamTracker:
         self._P = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
+        self._cos_refine = float(np.cos(np.radians(1.0)))  # a refined pose within 1° of the linear one is kept
+        self._fit_cache: tuple[Any, Any] = (None, None)  # (StereoLines, its tracked fits): built once per frame
 
     # --- one frame ---------------------------------------------------------------------
     def process(self, frame) -> FrameResult:
@@ -377,7 +379,7 @@ class StreamTracker:
             if s.refine_pose:
                 Tr = self._refine(res, valid, T)
                 cos_a = 0.5 * (np.sum(Tr[:3, :3] * T[:3, :3]) - 1.0)  # cos of the angle between the rotations
-                if cos_a >= np.cos(np.radians(1.0)) and np.sum((Tr[:3, 3] - T[:3, 3]) ** 2) <= 1e-4:
+                if cos_a >= self._cos_refine and np.sum((Tr[:3, 3] - T[:3, 3]) ** 2) <= 1e-4:
                     T = Tr
             R, t = T[:3, :3], T[:3, 3]
             Rv = v @ R.T
@@ -400,11 +402,17 @@ class StreamTracker:
     def _refine(self, res: StereoLines, valid, T0) -> np.ndarray:
         """Gauss–Newton on the image residuals of the good lines (:func:`stream_pose.refine_pose`)."""
         k = np.flatnonzero(valid)
-        fl, fr = (ImageLineFit(**{key: val[k] for key, val in tracked_fits(q).items()})
-                  for q in (res.quality_left, res.quality_right))
+        fl, fr = (ImageLineFit(**{key: val[k] for key, val in f.items()}) for f in self._fits(res))
         T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
                               iterations=self.settings.refine_iterations, cameras=self._cams, check_last=False)
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
+
+    def _fits(self, res: StereoLines):
+        """The tracked fits (:func:`tracked_fits`) of both images of a frame, built once per frame
+        (the pose refinement's attempts and the law read the same ones)."""
+        if self._fit_cache[0] is not res:
+            self._fit_cache = (res, (tracked_fits(res.quality_left), tracked_fits(res.quality_right)))
+        return self._fit_cache[1]
 
     def _spread_ok(self, valid) -> bool:
         vv = self.target.v[valid]
@@ -427,8 +435,7 @@ class StreamTracker:
         lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
         fl = fr = None
         if self.law.needs_fits:
-            fl, fr = (ImageLineFit(**{key: val[k][None] for key, val in tracked_fits(q).items()})
-                      for q in (res.quality_left, res.quality_right))
+            fl, fr = (ImageLineFit(**{key: val[k][None] for key, val in f.items()}) for f in self._fits(res))
         c = self._c_mid
         # the pose in the midpoint frame (X_rig = X_mid + c): T_mid = [R, R c + t − c]
         T_mid = np.array(T_des_cur, float)
