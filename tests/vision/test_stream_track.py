@@ -535,3 +535,14 @@ def test_linear_pose_equals_the_batched_pose_estimate(seed, n, drop):
     assert est.valid and mine is not None
     assert np.allclose(mine[:3, :3], est.R, atol=1e-9) and np.allclose(mine[:3, 3], est.t, atol=1e-9)
     assert linear_pose(v_ref[:1].repeat(2, 0), w_ref[:1].repeat(2, 0), v[:1].repeat(2, 0), w[:1].repeat(2, 0), np.ones(2)) is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6), st.sampled_from([1e-7, 1e-5, 1e-3, 0.1, 1.0, 3.0]))
+def test_refine_step_exponential_is_se3_exp_bit_for_bit(x, scale):
+    """The Gauss–Newton step's scalar SE(3) exponential (stream_pose._exp_one) gives the bits of
+    se3.exp, on both sides of its Taylor threshold (θ = 1e-4)."""
+    from stereovs.vision.stream_pose import _exp_one
+
+    delta = np.array(x) * scale
+    assert np.array_equal(_exp_one(delta), se3.exp(delta))

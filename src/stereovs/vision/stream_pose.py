@@ -25,12 +25,14 @@ Jacobian instead:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from stereovs.geometry import se3, so3
+from stereovs.geometry import so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
-from stereovs.geometry.vec import cross
+from stereovs.geometry.vec import cross, det3
 
 __all__ = ["residuals", "jacobian", "refine_pose", "linear_pose"]
 
@@ -46,7 +48,8 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     U, sv, Vt = np.linalg.svd(C)
     if sv[1] <= 1e-6 * max(sv[0], 1e-300):
         return None
-    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
+    # U, Vt are orthogonal (det ±1): the sign of the triple products is that of np.linalg.det
+    d = np.sign(float(det3(U) * det3(Vt))) or 1.0
     R = (U * np.array([1.0, 1.0, d])) @ Vt
     A = np.sum(wv) * np.eye(3) - (wv * v_ref).T @ v_ref
     b = np.sum(wv * cross(v_ref, w_ref - w_cur @ R.T), axis=0)
@@ -104,6 +107,37 @@ def _evaluate(T, v_ref, w_ref, AB, P, sw, with_jacobian: bool = True):
     return r, J.reshape(-1, 6)
 
 
+def _exp_one(delta) -> np.ndarray:
+    """:func:`stereovs.geometry.se3.exp` of one twist ``δ = (V, Ω)`` (6,), by scalar arithmetic:
+    the same formulas in the same order (Rodrigues, the left Jacobian, Taylor series below
+    θ = 1e-4); the batched function's per-call overhead is most of its cost for one twist."""
+    V0, V1, V2, x, y, z = (float(e) for e in delta)
+    th2 = x * x + y * y + z * z
+    th = math.sqrt(th2)
+    if th < 1e-4:
+        a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+        b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+        bj, cj = 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        s, c = math.sin(th), math.cos(th)
+        a, b = s / th, (1.0 - c) / (th * th)
+        bj, cj = b, (th - s) / (th**3)
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    bxx, byy, bzz = bx * x, by * y, bz * z
+    # t = J V = V + b Ω × V + c (Ω (Ω·V) − θ² V)
+    wv = x * V0 + y * V1 + z * V2
+    c0, c1, c2 = y * V2 - z * V1, z * V0 - x * V2, x * V1 - y * V0
+    t0 = V0 + bj * c0 + cj * (x * wv - th2 * V0)
+    t1 = V1 + bj * c1 + cj * (y * wv - th2 * V1)
+    t2 = V2 + bj * c2 + cj * (z * wv - th2 * V2)
+    return np.array([[1.0 - (byy + bzz), bxy - az, bxz + ay, t0],
+                     [bxy + az, 1.0 - (bxx + bzz), byz - ax, t1],
+                     [bxz - ay, byz + ax, 1.0 - (bxx + byy), t2],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
 def residuals(T, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_right: ImageLineFit) -> np.ndarray:
     """Weighted image residuals ``(4 n,)`` (px; order: camera, line, virtual point) at ``T = T_des_cur``."""
     return _evaluate(T, v_ref, w_ref, _cameras(rig), *_points(fits_left, fits_right), with_jacobian=False)[0]
@@ -142,7 +176,7 @@ def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_
             break
         if not np.all(np.isfinite(delta)):
             break
-        Tn = T @ se3.exp(delta)
+        Tn = T @ _exp_one(delta)
         if it == n_it - 1 and not check_last:
             T = Tn
             used += 1
