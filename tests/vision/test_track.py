@@ -140,3 +140,15 @@ def test_lines_of_several_images_in_any_order_equal_one_image_at_a_time(rig, sce
         np.testing.assert_array_equal(one.n_inliers, ref.n_inliers)
         np.testing.assert_array_equal(one.inliers, ref.inliers[:, :n])
         assert not ref.inliers[:, n:].any()
+
+
+def test_argmax_rows_is_numpy_argmax_over_axis_0():
+    """The edge search's argmax over the step rows gives np.argmax's indices, ties to the first
+    row, with -inf, signed zeros and NaN columns."""
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        X = rng.integers(-3, 4, (int(rng.integers(1, 16)), int(rng.integers(1, 400)))).astype(np.float32)
+        X[rng.random(X.shape) < 0.2 * (trial % 2)] = -np.inf
+        X[rng.random(X.shape) < 0.1 * (trial % 3 == 0)] = -0.0
+        X[rng.random(X.shape) < 0.03 * (trial % 5 == 0)] = np.nan
+        assert np.array_equal(tr._argmax_rows(X), np.argmax(X, 0)), trial

@@ -210,6 +210,21 @@ def _uniform_planes(occluders, M):
     return np.where(used[..., None, None], planes, 0.0), used
 
 
+def _argmax_rows(X) -> np.ndarray:
+    """``np.argmax(X, axis=0)`` of a short, wide 2D array (the same indices, ties to the first):
+    the column maxima, then the first row reaching them, row by row (numpy's argmax over a
+    leading axis works column by column, several times slower on ``(2S + 2, M·N)``). Columns
+    with a NaN (their maximum is NaN, no row reaches it) are left to np.argmax."""
+    mx = X.max(0)
+    jd = np.full(X.shape[1], len(X), np.intp)
+    for j in range(len(X) - 1, -1, -1):
+        np.copyto(jd, j, where=X[j] == mx)
+    miss = jd == len(X)
+    if miss.any():
+        jd[miss] = np.argmax(X[:, miss], 0)
+    return jd
+
+
 def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
     """Edge points for every sample of every line; returns points, valid, contrast, n_expected,
     vis_len (px in the image), open_len (px in the image and outside the occluders), sign.
@@ -277,7 +292,9 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
         src = img.reshape(-1)
         nz = np.flatnonzero(sel)
         if nz[-1] - nz[0] + 1 == len(nz):  # contiguous block of lines (the usual layout)
-            G[nz[0] : nz[-1] + 1] = src[flat[nz[0] : nz[-1] + 1]]
+            # every index is inside the image (crossing profiles were clipped above): "clip"
+            # only skips the bounds buffering of np.take
+            np.take(src, flat[nz[0] : nz[-1] + 1], out=G[nz[0] : nz[-1] + 1], mode="clip")
         else:
             G[sel] = src[flat[sel]]
     P = np.empty((K, M, N), np.float32)  # (K, M, N): every step below runs over all samples at once
@@ -332,7 +349,7 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     def at(X, idx):  # X[idx, line, sample] per sample, by flat indexing
         return X.reshape(-1)[idx * R + ar]
 
-    jd = np.argmax(D.reshape(len(D), R), 0).reshape(M, N)  # 2D: faster than over a 3D axis 0
+    jd = _argmax_rows(D.reshape(len(D), R)).reshape(M, N)
     Dmax = at(D, jd)
     jc = jd + j0
     # estimator window [aw, bw]: with jc ∈ [h − S − 1, h + S], 1 ≤ aw ≤ bw ≤ K − 2 (h covers it)
