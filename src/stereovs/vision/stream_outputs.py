@@ -98,18 +98,9 @@ def plot_run(out_dir, results: list[FrameResult]) -> list[Path]:
         ax[1].plot(t, np.degrees(tw[:, 3 + k]), label=name)
     ax[0].set_ylabel("V (m/s)")
     ax[1].set_ylabel("Ω (deg/s)")
-    ax[1].set_xlabel("time (s)")
     for a in ax:
-        a.grid(alpha=0.3)
         a.legend(loc="upper right", fontsize=8, ncol=3)
-        for x in t[other]:
-            a.axvline(x, color="0.8", lw=0.8, zorder=0)
-    ax[0].set_title("velocity screw (rig frame); grey: frames not tracking")
-    fig.tight_layout()
-    p = out / "screw.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_finish(plt, fig, ax, t[other], "velocity screw (rig frame); grey: frames not tracking", out / "screw.png"))
     cols = np.array([pose_columns(r.T_des_cur) for r in results])
     tn = np.linalg.norm(cols[:, :3], axis=1) * 1e3
     th = np.linalg.norm(cols[:, 3:], axis=1)
@@ -118,20 +109,26 @@ def plot_run(out_dir, results: list[FrameResult]) -> list[Path]:
     ax[1].plot(t, th, ".-")
     ax[0].set_ylabel("|t| (mm)")
     ax[1].set_ylabel("θ (deg)")
-    ax[1].set_xlabel("time (s)")
     for a in ax:
-        a.grid(alpha=0.3)
         if np.any(np.isfinite(a.lines[0].get_ydata()) & (a.lines[0].get_ydata() > 0)):
             a.set_yscale("log")
-        for x in t[other]:
-            a.axvline(x, color="0.8", lw=0.8, zorder=0)
-    ax[0].set_title("estimated T_desired_current (the error the law drives to zero)")
-    fig.tight_layout()
-    p = out / "pose.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_finish(plt, fig, ax, t[other], "estimated T_desired_current (the error the law drives to zero)",
+                         out / "pose.png"))
     return paths
+
+
+def _finish(plt, fig, ax, marks, title: str, path: Path) -> Path:
+    """Time axis label, grid, a grey line at each frame not tracking, title; save and close."""
+    ax[-1].set_xlabel("time (s)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        for x in marks:
+            a.axvline(x, color="0.8", lw=0.8, zorder=0)
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 _COLOURS = [(0, 200, 255), (0, 255, 0), (255, 128, 0), (255, 0, 255), (0, 255, 255), (128, 128, 255), (255, 255, 0),
