@@ -92,9 +92,12 @@ def test_state_vector_kinematics_match_finite_differences(seg, rig_name, V, W):
     tw = 0.5 * np.concatenate([V, W])
     h = 1e-6
     so, sv, ok = _state(rig, v, w, g)
+    # a line coplanar with both optical centres (conditioning 0, §2.3.6) has no state vector: the
+    # kinematics are checked where it is defined (hypothesis found such a line for the verged rig)
+    assume(bool(ok))
     sop, svp, okp = _state(rig, *_moved(v, w, tw, h), g)
     som, svm, okm = _state(rig, *_moved(v, w, tw, -h), g)
-    assert ok and okp and okm
+    assert okp and okm
     fd = np.concatenate([sop - som, svp - svm]) / (2 * h)
     pred = svs.interaction(so, sv, g) @ tw
     # central differences also carry a rounding error ~ eps·|s|/h (≈ 1e-10·|s| here)
