@@ -1,5 +1,6 @@
 # Two entry points that do all the set-up on a fresh machine:
-#   make demo   — build .venv, install stereovs, run the main job
+#   make demo   — install the Debian packages it needs (when missing), build .venv, install
+#                 stereovs, run the main job
 #   make test   — install the Debian packages the suite needs (when missing), build .venv
 #                 with the dev extras, run the whole test suite
 PYTHON ?= python3
@@ -18,11 +19,12 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
+	bash .ci/system-deps demo
 	$(PY) -m stereovs reproduce --out out/reproduce
 
 # Mesa (off-screen MuJoCo) and chromium (the HTML report in a browser); a no-op when present
 system-deps:
-	bash .ci/system-deps
+	bash .ci/system-deps test
 
 test: system-deps $(STAMP)
 	MPLBACKEND=Agg $(PY) -m pytest -q

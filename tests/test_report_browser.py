@@ -42,14 +42,23 @@ def _probe(pw, profile: Path, page_path: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
+    _require_chromium()
     out = tmp_path_factory.mktemp("report") / "reproduce"
     argv = ["reproduce", "--out", str(out)] + [a for name in SCENARIOS for a in ("--only", name)]
     assert main(argv) == 0
     return out
 
 
+def _require_chromium() -> None:
+    """The browser is a system component: checked explicitly, named when missing, never skipped."""
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} not found: this test needs Debian's chromium; run make system-deps "
+                    f"(or: sudo apt-get install -y --no-install-recommends chromium)")
+
+
 def test_chromium_is_the_debian_one():
-    assert Path(CHROMIUM).is_file() and shutil.which("chromium") is not None
+    _require_chromium()
+    assert shutil.which("chromium") is not None
 
 
 def test_every_image_of_the_report_loads_without_a_console_error(report, tmp_path):

@@ -13,6 +13,7 @@ import pytest
 from stereovs.errors import ConfigError
 from stereovs.geometry import se3, so3
 from stereovs.robot import viper650, viper850
+from stereovs.robot import gl_libraries
 from stereovs.robot import mujoco_scene as ms
 from stereovs.sim import scenario as S
 from stereovs.sim.engine import simulate
@@ -179,6 +180,8 @@ def test_velocity_actuators_drive_the_joints():
 
 def test_the_osmesa_backend_renders_the_same_images(tmp_path):
     other = "osmesa" if GL == "egl" else "egl"
+    missing = gl_libraries.missing_packages(other)  # checked here, named, never skipped
+    assert not missing, f"the {other!r} GL back-end needs {missing}: run make system-deps"
     code = (
         "import numpy as np, sys, json\n"
         "from stereovs.robot import mujoco_scene as ms\n"

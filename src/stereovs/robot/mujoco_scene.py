@@ -51,6 +51,7 @@ import numpy as np
 from stereovs.errors import ConfigError, StereovsError
 from stereovs.geometry import se3
 from stereovs.geometry.stereo import StereoRig
+from stereovs.robot import gl_libraries
 from stereovs.robot.dh import DHRobot, dh_matrix
 from stereovs.robot.ik import IKError, solve_ik
 from stereovs.sim import ports
@@ -125,6 +126,7 @@ def import_mujoco(gl: str):
     back-end is an error (set the environment variable before anything imports mujoco).
     """
     if "mujoco" not in sys.modules:
+        gl_libraries.require(gl)  # a missing libEGL/libOSMesa named here, not deep inside PyOpenGL
         os.environ["MUJOCO_GL"] = gl
         os.environ["PYOPENGL_PLATFORM"] = gl
     try:
