@@ -36,6 +36,7 @@ from abc import abstractmethod
 
 import numpy as np
 
+from stereovs.control import lsq
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.features import stacking
 
@@ -65,20 +66,12 @@ def solve(L, e, valid_rows, rcond):
     """``x = L⁺ e`` per run with rows masked; returns ``(x (B, 6), singular (B,))``.
 
     ``L (B, m, 6)``, ``e (B, m)``, ``valid_rows (B, m)``. Non-finite entries in valid rows make
-    the run singular.
+    the run singular. Solved by :func:`stereovs.control.lsq.lstsq` (normal equations by
+    components, certified, the SVD for the runs it cannot certify): the same ``singular``
+    decision as the SVD rule ``σ_min/σ_max < rcond``.
     """
-    finite = np.all(np.isfinite(L), axis=-1) & np.isfinite(e)
-    bad_rows = valid_rows & ~finite
-    use = valid_rows & finite
-    Lm = np.where(use[..., None], L, 0.0)
-    em = np.where(use, e, 0.0)
-    U, S, Vt = np.linalg.svd(Lm, full_matrices=False)
-    smax = S[:, 0]
-    ratio = np.where(smax > 0, S[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
-    singular = (ratio < rcond) | np.any(bad_rows, axis=1)
-    Sinv = np.where(singular[:, None], 0.0, 1.0 / np.where(S > 0, S, 1.0))
-    x = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bmj,bm->bj", U, em))
-    return x, singular
+    sol = lsq.lstsq(L, e, valid_rows, rcond)
+    return sol.x, sol.singular
 
 
 class IBVSLaw(ControlLaw):

@@ -1,0 +1,252 @@
+"""Batched least-squares solves of small systems: ``x = L⁺ e`` for ``B`` stacked matrices ``L (B, m, p)``.
+
+The control laws solve, at every iteration and for every run, an overdetermined system
+``L x ≈ e`` with ``p = 6`` unknowns (the screw) and ``m`` rows (the stacked task). numpy's
+batched SVD does it accurately but slowly (one LAPACK call per run, ~10 µs each). This
+module solves the same problem through the *normal equations*::
+
+    (Lᵀ L) x = Lᵀ e,        Lᵀ L = Rᵀ R   (Cholesky, R upper triangular)
+
+with the ``p × p`` Cholesky factorisation, the triangular solves and the triangular inverse
+written by components over the batch: every entry of ``R`` is an array ``(B,)`` and every
+step one numpy operation on all the runs at once, as :mod:`stereovs.geometry.vec` does for
+3×3 systems. The Gram matrix and ``Lᵀ e`` are one batched matrix product each.
+
+Accuracy and the singular stop. The normal equations square the condition number: the
+relative error of ``x`` grows like ``κ² ε`` (``κ = σ_max/σ_min``, ``ε`` the machine epsilon)
+where the SVD pseudo-inverse's grows like ``κ ε`` (``tests/control/test_lsq.py`` shows both
+against an exact rational reference as ``κ`` grows). :func:`lstsq` therefore
+
+* refines the solution once (the *corrected semi-normal equations*, Björck 1987:
+  ``r = e − L x``, ``x += (RᵀR)⁻¹ Lᵀ r``), which brings the error back near the SVD's for
+  ``κ² ε ≪ 1``;
+* certifies, per run, that the matrix is well conditioned: with ``G = LᵀL = RᵀR``,
+  ``λ_max(G) ≤ tr G`` and ``λ_min(G) ≥ 1 / tr G⁻¹ = 1 / ‖R⁻¹‖_F²``, so::
+
+      σ_min/σ_max ≥ ρ_lo = 1 / √(tr G · ‖R⁻¹‖_F²)          (ρ_lo ≥ (σ_min/σ_max) / p)
+
+  a run is solved by the Cholesky path only when ``ρ_lo ≥ max(2 rcond, ρ_floor)`` with
+  ``ρ_floor = (m + p) √(1000 ε)`` (≈ 1e-5 for ``m = 18``): there rounding in ``G`` and in
+  its factorisation moves ``λ_min`` by less than a few per cent, so the SVD rule
+  ``σ_min/σ_max < rcond`` (:func:`pinv_svd`) certainly says "not singular" too;
+* solves every other run — not certified, a non-finite entry, a rank-deficient matrix —
+  with :func:`pinv_svd`, the SVD rule itself, on that subset only (LAPACK works matrix by
+  matrix, so the subset gives the same bits as the whole batch).
+
+So the ``singular`` decision is exactly the SVD rule's, and ``x`` agrees with the SVD
+pseudo-inverse to the accuracy of the solves (≈ ``κ ε``), not bit for bit.
+
+Damped least squares (:func:`damped`): ``x = (LᵀL + μ I)⁻¹ Lᵀ e``, the minimiser of
+``‖L x − e‖² + μ ‖x‖²`` (Levenberg–Marquardt; Nakamura & Hanafusa 1986 for robot
+kinematics), is the usual remedy near singular configurations: it bounds ``‖x‖ ≤ ‖e‖·‖L‖/μ``
+and biases the solution by ``O(μ/σ_min²)``. The laws that must reproduce the pseudo-inverse
+(the IBVS laws of §4.2) do not damp; it is here for laws that choose to.
+
+Row masks: ``valid_rows (B, m)`` (True: the row counts). Invalid rows are replaced by zero
+rows before anything else; a valid row with a non-finite entry makes the run singular
+(``x = 0``), as in :func:`pinv_svd`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereovs.errors import GeometryError
+
+#: Default threshold on σ_min/σ_max below which a matrix counts as singular.
+RCOND = 1e-7
+#: Safety factor between the certified lower bound of σ_min/σ_max and ``rcond``.
+CERTIFY_MARGIN = 2.0
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of :func:`lstsq`, batch-first.
+
+    ``x (B, p)``: ``L⁺ e`` (zero where singular); ``singular (B,)``: the SVD rule
+    ``σ_min/σ_max < rcond`` or a non-finite valid row; ``by_svd (B,)``: runs solved by the SVD
+    fallback (not certified well conditioned); ``ratio_lower (B,)``: the certified lower bound
+    ``ρ_lo`` of ``σ_min/σ_max`` (NaN where the Cholesky factorisation failed).
+    """
+
+    x: np.ndarray
+    singular: np.ndarray
+    by_svd: np.ndarray
+    ratio_lower: np.ndarray
+
+
+def _check(L, e, valid_rows):
+    L = np.asarray(L, dtype=float)
+    e = np.asarray(e, dtype=float)
+    if L.ndim != 3 or e.shape != L.shape[:2]:
+        raise GeometryError(f"lsq: L must be (B, m, p) and e (B, m), got L {L.shape} and e {e.shape}")
+    if valid_rows is None:
+        valid_rows = np.ones(e.shape, bool)
+    valid_rows = np.asarray(valid_rows, bool)
+    if valid_rows.shape != e.shape:
+        raise GeometryError(f"lsq: valid_rows must be {e.shape} like e, got {valid_rows.shape}")
+    return L, e, valid_rows
+
+
+def mask_rows(L, e, valid_rows=None):
+    """``(Lm, em, bad)``: invalid or non-finite rows zeroed; ``bad (B,)`` where a valid row is not finite."""
+    L, e, valid_rows = _check(L, e, valid_rows)
+    finite = np.all(np.isfinite(L), axis=-1) & np.isfinite(e)
+    bad = np.any(valid_rows & ~finite, axis=1)
+    use = valid_rows & finite
+    return np.where(use[..., None], L, 0.0), np.where(use, e, 0.0), bad
+
+
+def pinv_svd(L, e, valid_rows=None, rcond: float = RCOND) -> tuple[np.ndarray, np.ndarray]:
+    """The reference: ``x = L⁺ e`` by numpy's SVD per run, ``(x (B, p), singular (B,))``.
+
+    ``singular`` where ``σ_min/σ_max < rcond`` (``σ_max = 0`` counts as ratio 0) or a valid
+    row is not finite; ``x = 0`` there.
+    """
+    Lm, em, bad = mask_rows(L, e, valid_rows)
+    p = Lm.shape[-1]
+    if Lm.shape[0] == 0:
+        return np.zeros((0, p)), np.zeros(0, bool)
+    U, S, Vt = np.linalg.svd(Lm, full_matrices=False)
+    smax = S[:, 0]
+    ratio = np.where(smax > 0, S[:, -1] / np.where(smax > 0, smax, 1.0), 0.0)
+    singular = (ratio < rcond) | bad
+    Sinv = np.where(singular[:, None], 0.0, 1.0 / np.where(S > 0, S, 1.0))
+    x = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bmj,bm->bj", U, em))
+    return x, singular
+
+
+# --- by components: arrays (p, p, B) / (p, B), one numpy operation per entry or row ------------
+def _cholesky_c(Gc):
+    """Upper ``R`` with ``RᵀR = G`` for ``Gc (p, p, B)``; NaN columns where ``G`` is not positive definite."""
+    p = Gc.shape[0]
+    R = np.zeros_like(Gc)
+    for j in range(p):
+        acc = Gc[j, j:].copy()
+        for k in range(j):
+            acc -= R[k, j] * R[k, j:]
+        d = np.sqrt(acc[0])
+        R[j, j] = d
+        if j + 1 < p:
+            np.divide(acc[1:], d, out=R[j, j + 1:])
+    return R
+
+
+def _solve_c(R, bc):
+    """``x`` with ``RᵀR x = b`` for ``R (p, p, B)`` upper, ``bc (p, B)`` (forward then back substitution)."""
+    p = R.shape[0]
+    y = bc.copy()
+    for i in range(p):
+        y[i] /= R[i, i]
+        if i + 1 < p:
+            y[i + 1:] -= R[i, i + 1:] * y[i]
+    for i in reversed(range(p)):
+        y[i] /= R[i, i]
+        if i:
+            y[:i] -= R[:i, i] * y[i]
+    return y
+
+
+def _inverse_frobenius2_c(R):
+    """``‖R⁻¹‖_F²`` for ``R (p, p, B)`` upper (back substitution on the identity)."""
+    p = R.shape[0]
+    X = np.zeros_like(R)
+    for i in range(p):
+        X[i, i] = 1.0
+    for i in reversed(range(p)):
+        X[i, i:] /= R[i, i]
+        if i:
+            X[:i, i:] -= R[:i, i, None] * X[i, i:]
+    return np.sum(np.square(X).reshape(p * p, -1), axis=0)
+
+
+def _to_c(M):
+    """``(B, p, p)`` → contiguous ``(p, p, B)``; ``(B, p)`` → ``(p, B)``."""
+    return np.ascontiguousarray(np.moveaxis(M, 0, -1))
+
+
+def gram(L, e) -> tuple[np.ndarray, np.ndarray]:
+    """``(LᵀL (B, p, p), Lᵀe (B, p))`` of ``L (B, m, p)``, ``e (B, m)``: one batched product each."""
+    L = np.asarray(L, dtype=float)
+    Lt = np.ascontiguousarray(np.swapaxes(L, 1, 2))
+    return Lt @ L, (Lt @ np.asarray(e, dtype=float)[..., None])[..., 0]
+
+
+def cholesky(G) -> np.ndarray:
+    """Upper Cholesky factors ``R (B, p, p)``, ``RᵀR = G``, of symmetric positive definite ``G (B, p, p)``
+    (read from the upper triangle); NaN where ``G`` is not positive definite."""
+    G = np.asarray(G, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.moveaxis(_cholesky_c(_to_c(G)), -1, 0)
+
+
+def solve_spd(G, b) -> np.ndarray:
+    """``x = G⁻¹ b`` for symmetric positive definite ``G (B, p, p)``, ``b (B, p)``, by Cholesky
+    (NaN where ``G`` is not positive definite)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        R = _cholesky_c(_to_c(np.asarray(G, dtype=float)))
+        return _solve_c(R, _to_c(np.asarray(b, dtype=float))).T
+
+
+def ratio_lower_bound(G) -> np.ndarray:
+    """``ρ_lo = 1/√(tr G · tr G⁻¹) ≤ σ_min/σ_max`` of ``L`` with ``G = LᵀL (B, p, p)``; NaN where
+    ``G`` is not positive definite. ``ρ_lo ≥ (σ_min/σ_max)/p``."""
+    Gc = _to_c(np.asarray(G, dtype=float))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return _ratio_lower_c(Gc, _cholesky_c(Gc))
+
+
+def _ratio_lower_c(Gc, R):
+    p = Gc.shape[0]
+    tr = Gc[0, 0].copy()
+    for i in range(1, p):
+        tr += Gc[i, i]
+    return 1.0 / np.sqrt(tr * _inverse_frobenius2_c(R))
+
+
+def certify_floor(m: int, p: int) -> float:
+    """Smallest ``ρ_lo`` trusted by :func:`lstsq` for ``m × p`` matrices: ``(m + p) √(1000 ε)``."""
+    return (m + p) * float(np.sqrt(1000.0 * np.finfo(float).eps))
+
+
+def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1) -> Solution:
+    """``x = L⁺ e`` per run by the normal equations, certified and refined (module docstring).
+
+    ``L (B, m, p)``, ``e (B, m)``, ``valid_rows (B, m)`` (default: all rows). The ``singular``
+    decision is the SVD rule of :func:`pinv_svd` with ``rcond``; ``refine`` corrected
+    semi-normal steps (0 = plain normal equations).
+    """
+    L, e, valid_rows = _check(L, e, valid_rows)
+    Lm, em, bad = mask_rows(L, e, valid_rows)
+    B, m, p = Lm.shape
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        Lt = np.ascontiguousarray(np.swapaxes(Lm, 1, 2))
+        Gc = _to_c(Lt @ Lm)
+        R = _cholesky_c(Gc)
+        xc = _solve_c(R, _to_c((Lt @ em[..., None])[..., 0]))
+        for _ in range(refine):
+            r = em - (Lm @ xc.T[..., None])[..., 0]
+            xc += _solve_c(R, _to_c((Lt @ r[..., None])[..., 0]))
+        lo = _ratio_lower_c(Gc, R)
+        fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & ~bad & np.all(np.isfinite(xc), axis=0)
+    x = xc.T.copy()
+    singular = np.zeros(B, bool)
+    slow = ~fast
+    if slow.any():
+        x[slow], singular[slow] = pinv_svd(L[slow], e[slow], valid_rows[slow], rcond)
+    return Solution(x=x, singular=singular, by_svd=slow, ratio_lower=lo)
+
+
+def damped(L, e, mu: float, valid_rows=None) -> np.ndarray:
+    """Damped least squares ``x = (LᵀL + μ I)⁻¹ Lᵀ e`` (``μ > 0``, units of ``L²``), ``(B, p)``:
+    the minimiser of ``‖L x − e‖² + μ ‖x‖²``, finite for any ``L`` (rank-deficient included).
+    Invalid or non-finite rows are dropped (zeroed), not flagged."""
+    if not (np.isfinite(mu) and mu > 0):
+        raise GeometryError(f"lsq.damped: the damping μ must be a positive number, got {mu!r}")
+    Lm, em, _ = mask_rows(L, e, valid_rows)
+    G, b = gram(Lm, em)
+    p = G.shape[-1]
+    G = G + mu * np.eye(p)
+    return solve_spd(G, b)
