@@ -36,12 +36,13 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.features import svs_state as svs
+from stereovs.control import rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.svs_sequential import (
     ROBUST_OPTIONS,
     check_robust_options,
     desired_state,
-    direction_rank,
+    direction_rank_at_most,
     robust_state,
     stack,
 )
@@ -84,7 +85,7 @@ class SVSDecoupled(ControlLaw):
         B = so.shape[0]
         eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
         e = np.where(ok, svs.half_squared_distance(sv, g) - self.s_des, 0.0)
-        H = np.where(ok[..., None], svs.distance_interaction(so, sv, g), 0.0)
+        H = np.where(ok[..., None], svs.distance_interaction(so, sv, g, v=v), 0.0)
         tol = self.opts["rank_tolerance"]
         # a line masked near the singular configuration leaves H rank-deficient for a while: the
         # translation then moves only in the directions the other lines observe (minimum norm)
@@ -93,10 +94,18 @@ class SVSDecoupled(ControlLaw):
         truncating = masked | (cut > 0)
         # fewer than three lines (not masked) cannot fix the translation: singular as in the thesis
         few = (np.sum(ok, axis=1) < 3) & ~masked
-        singular = (direction_rank(v, ok) <= tol) | ((svs.rank_ratio(H) <= tol) & ~truncating) | few | ~np.any(ok, axis=1)
-        HO = stack(svs.rotation_interaction(so, g), ok)
-        W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular)
-        V = -self.gains.translation * svs.least_squares(H, e, singular, rcond=max(tol, cut))
+        singular = direction_rank_at_most(v, ok, tol) | few | ~np.any(ok, axis=1)
+        thesis = ~truncating  # the rank test of H decides only where no truncation applies
+        if thesis.any():
+            idx = np.flatnonzero(thesis)
+            singular[idx] |= rank_decisions.rank_ratio_at_most(H[idx], tol, svs.rank_ratio)
+        W = -self.gains.rotation * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
+        V = -self.gains.translation * np.zeros((B, 3))
+        if not singular.all():
+            i = np.flatnonzero(~singular)  # H_Ω built for the runs solved only (the same rows)
+            HO = stack(svs.rotation_interaction(so[i], g), ok[i])
+            W[i] = -self.gains.rotation * svs.least_squares_all(HO, eO[i].reshape(i.size, -1))
+            V[i] = -self.gains.translation * svs.least_squares_all(H[i], e[i], rcond=max(tol, cut))
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
         out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)

@@ -65,6 +65,7 @@ from dataclasses import replace
 import numpy as np
 
 from stereovs.features import svs_state as svs
+from stereovs.control import rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
 from stereovs.geometry import so3
@@ -111,8 +112,18 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
 
 def direction_rank(v, ok) -> np.ndarray:
     """``σ_min/σ_max`` of the stacked ``[v_i]×`` of the valid lines (0 for parallel lines)."""
+    return svs.rank_ratio(_stacked_skew(v, ok))
+
+
+def _stacked_skew(v, ok) -> np.ndarray:
     Sv = np.where(ok[..., None, None], so3.skew(v), 0.0)
-    return svs.rank_ratio(Sv.reshape(v.shape[0], -1, 3))
+    return Sv.reshape(v.shape[0], -1, 3)
+
+
+def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
+    """``direction_rank(v, ok) <= tol`` (B,), the same decisions, without the batched SVD
+    (:func:`stereovs.control.rank_decisions.rank_ratio_at_most` on the stacked ``[v_i]×``)."""
+    return rank_decisions.rank_ratio_at_most(_stacked_skew(v, ok), tol, svs.rank_ratio)
 
 
 def stack(A, ok) -> np.ndarray:
@@ -194,7 +205,7 @@ class SVSSequential(ControlLaw):
         eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
         eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
         B = eO.shape[0]
-        singular = ~np.any(ok, axis=1) | (direction_rank(v, ok) <= self.opts["rank_tolerance"])
+        singular = ~np.any(ok, axis=1) | direction_rank_at_most(v, ok, self.opts["rank_tolerance"])
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
         nV = np.linalg.norm(eV.reshape(B, -1), axis=1)
 
@@ -216,10 +227,15 @@ class SVSSequential(ControlLaw):
         rot = phase == 0
 
         # --- commands ---
-        HO = stack(svs.rotation_interaction(so, g), ok)
-        HV = stack(svs.translation_interaction(so, g), ok)
-        W = -self.gains.rotation * svs.least_squares(HO, eO.reshape(B, -1), singular | ~rot)
-        V = -self.gains.translation * svs.least_squares(HV, eV.reshape(B, -1), singular | rot)
+        # each run solves one phase: its matrix is built for that run only (the same rows)
+        W = -self.gains.rotation * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
+        V = -self.gains.translation * np.zeros((B, 3))
+        for out_, interaction, e, gain, runs in ((W, svs.rotation_interaction, eO, self.gains.rotation, ~singular & rot),
+                                                 (V, svs.translation_interaction, eV, self.gains.translation, ~singular & ~rot)):
+            if runs.any():
+                i = np.flatnonzero(runs)
+                H = stack(interaction(so[i], g), ok[i])
+                out_[i] = -gain * svs.least_squares_all(H, e[i].reshape(i.size, -1))
 
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
         out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)

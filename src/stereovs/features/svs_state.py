@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereovs.errors import ConfigError
-from stereovs.geometry import so3
+from stereovs.geometry import so3, vec
 from stereovs.geometry.stereo import StereoRig
 
 #: Default minimum sine of the angle between the interpretation planes (and relative size of
@@ -122,19 +122,20 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
     kr = lr @ geom.Kt_r
     kl = ll @ geom.Kt_l
     with np.errstate(invalid="ignore", divide="ignore"):
-        ok_r = np.abs(kr) > min_conditioning * np.linalg.norm(lr, axis=-1) * np.linalg.norm(geom.Kt_r)
-        ok_l = np.abs(kl) > min_conditioning * np.linalg.norm(ll, axis=-1) * np.linalg.norm(geom.Kt_l)
+        # vec.norm / vec.cross: the bits of np.linalg.norm / np.cross (same operations, same order)
+        ok_r = np.abs(kr) > min_conditioning * vec.norm(lr) * np.linalg.norm(geom.Kt_r)
+        ok_l = np.abs(kl) > min_conditioning * vec.norm(ll) * np.linalg.norm(geom.Kt_l)
         lr = lr / np.where(ok_r, -kr, np.nan)[..., None]  # l_rᵀ K_r t_r = −1
         ll = ll / np.where(ok_l, kl, np.nan)[..., None]  # l_lᵀ K_l t_l = +1
         hl = ll @ geom.H_inf  # H∞ᵀ l_l (row form)
-        S1 = np.cross(hl, lr)
+        S1 = vec.cross(hl, lr)
         S2 = lr + hl
         v_raw = geom.m * (S1 @ geom.M_r_inv.T)
-        q = np.linalg.norm(v_raw, axis=-1)
+        q = vec.norm(v_raw)
         # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r
         nr = lr @ geom.M_r
         nl = hl @ geom.M_r
-        cond = q / (np.linalg.norm(nr, axis=-1) * np.linalg.norm(nl, axis=-1))
+        cond = q / (vec.norm(nr) * vec.norm(nl))
         valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
         qs = np.where(valid, q, np.nan)[..., None]
         if return_conditioning:
@@ -215,11 +216,15 @@ def half_squared_distance(s_v, geom: SVSGeometry) -> np.ndarray:
     return 0.5 * np.sum(k * k, axis=-1)
 
 
-def distance_interaction(s_omega, s_v, geom: SVSGeometry) -> np.ndarray:
+def distance_interaction(s_omega, s_v, geom: SVSGeometry, v=None) -> np.ndarray:
     """Rows ``h (..., 3)`` with ``ṡ = h·V`` for ``s = ½‖K_rᵀ s_V‖²``: ``h = −u``, ``u = v × w``
-    from eq. 4.9–4.10 (eq. 4.18 prints ``+u``). ``ṡ`` does not depend on Ω at all."""
-    v, w = lines_from_state(s_omega, s_v, geom)
-    return -np.cross(v, w)
+    from eq. 4.9–4.10 (eq. 4.18 prints ``+u``). ``ṡ`` does not depend on Ω at all.
+    ``v``: the directions ``m M_r⁻¹ s_Ω`` when already computed (the same values)."""
+    if v is None:
+        v, w = lines_from_state(s_omega, s_v, geom)
+    else:
+        w = np.asarray(s_v, float) @ geom.M_r
+    return -vec.cross(v, w)
 
 
 def rank_ratio(A) -> np.ndarray:
@@ -243,8 +248,15 @@ def least_squares(A, b, singular, rcond: float = 0.0) -> np.ndarray:
     use = ~np.asarray(singular, bool)
     if not use.any():
         return x
-    U, S, Vt = np.linalg.svd(np.nan_to_num(A[use]), full_matrices=False)
+    x[use] = least_squares_all(A[use], b[use], rcond)
+    return x
+
+
+def least_squares_all(A, b, rcond: float = 0.0) -> np.ndarray:
+    """``A⁺ b`` for every run of ``A (B, p, 3)``, ``b (B, p)`` (:func:`least_squares` without
+    the mask: the same operations, so the same bits, for a law that builds ``A`` only for the
+    runs it solves)."""
+    U, S, Vt = np.linalg.svd(np.nan_to_num(A), full_matrices=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         Sinv = np.where((S > 0) & (S > rcond * S[:, :1]), 1.0 / S, 0.0)
-    x[use] = np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, np.nan_to_num(b[use])))
-    return x
+    return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, np.nan_to_num(b)))
