@@ -20,13 +20,53 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.geometry import kinematics
+from stereovs.control import rank_decisions
+from stereovs.geometry import kinematics, vec
 
 RCOND = 1e-6
 
 
 def _mask(x, valid):
-    return np.where(valid[..., None], np.nan_to_num(x), 0.0)
+    x = np.asarray(x, float)
+    if not np.isfinite(x).all():  # nan_to_num copies even when there is nothing to replace
+        x = np.nan_to_num(x)
+    return np.where(valid[..., None], x, 0.0)
+
+
+def _normal_matrix(v, n_valid):
+    """``Σ (I − v vᵀ)`` over the valid (masked) unit directions ``v (B, n, 3)``, by components: the
+    bits of ``n I − einsum("bni,bnj->bij", v, v)`` (products summed over the lines in order)."""
+    B, n = v.shape[:2]
+    M = np.empty((B, 3, 3))
+    c = [v[:, :, i] for i in range(3)]
+    for i in range(3):
+        for j in range(i, 3):
+            s = c[i][:, 0] * c[j][:, 0] if n else np.zeros(B)
+            for k in range(1, n):
+                s = s + c[i][:, k] * c[j][:, k]
+            if i == j:
+                M[:, i, i] = n_valid - s
+            else:
+                M[:, i, j] = M[:, j, i] = 0.0 - s  # (n·0) − s: +0.0 where s = 0, as before
+    return M
+
+
+def _pinv_apply(Vt, Sinv, U, e):
+    """``einsum("bji,bj,bkj,bk->bi", Vt, Sinv, U, e)`` (``V S⁺ Uᵀ e``) by components, with the
+    einsum's products ``((Vt·S⁺)·U)·e`` accumulated in its order (lines outer, singular
+    values inner, from 0.0): the same bits at a fraction of the cost."""
+    B, n = e.shape
+    out = np.empty((B, 3))
+    r = Sinv.shape[1]
+    for i in range(3):
+        a = [Vt[:, j, i] * Sinv[:, j] for j in range(r)]
+        acc = 0.0
+        for k in range(n):
+            ek = e[:, k]
+            for j in range(r):
+                acc = (a[j] * U[:, k, j]) * ek + acc
+        out[:, i] = acc
+    return out
 
 
 def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND):
@@ -35,13 +75,15 @@ def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND)
     vd = _mask(np.broadcast_to(v_des, v.shape), valid)
     e = (v - vd).reshape(v.shape[0], -1)
     # H_Ωᵀ H_Ω = Σ [v]×ᵀ[v]× = Σ (I − v vᵀ) (unit v);  H_Ωᵀ e_Ω = Σ [v]×ᵀ (v − v*) = Σ v × v*
-    M = valid.sum(-1)[:, None, None] * np.eye(3) - np.einsum("bni,bnj->bij", v, v)
-    g = np.sum(np.cross(v, vd), axis=1)
-    ev = np.linalg.eigvalsh(M)
-    singular = ev[:, 0] <= rcond * np.maximum(ev[:, 2], 1e-300)
-    Ms = np.where(singular[:, None, None], np.eye(3), M)
-    W = -gain * np.linalg.solve(Ms, g[..., None])[..., 0]
-    return np.where(singular[:, None], 0.0, W), e, singular
+    M = _normal_matrix(v, valid.sum(-1))
+    g = np.sum(vec.cross(v, vd), axis=1)
+    # numpy's eigvalsh rule λ_min ≤ rcond·λ_max, decided without the batched eigvalsh (same decisions)
+    singular = rank_decisions.eigvalsh_singular(M, rcond)
+    W = np.zeros((v.shape[0], 3))
+    i = np.flatnonzero(~singular)
+    if i.size:  # np.linalg.solve factors each matrix alone: the solved runs give the same bits
+        W[i] = -gain * np.linalg.solve(M[i], g[i][..., None])[..., 0]
+    return W, e, singular
 
 
 def translation_matrix(v, w, valid, form: str = "squared"):
@@ -73,5 +115,5 @@ def translation_from_distances(v, w, d_des, valid, gain: float, form: str = "squ
     singular = (S.shape[1] < 3) | (S[:, -1] <= rcond * smax[:, 0])
     Sinv = np.where(S > rcond * smax, 1.0 / np.where(S > 0, S, 1.0), 0.0)
     # V = −λ H⁺ e
-    V = -gain * np.einsum("bji,bj,bkj,bk->bi", Vt, Sinv, U, e)
+    V = -gain * _pinv_apply(Vt, Sinv, U, e)
     return np.where(singular[:, None], 0.0, V), e, singular
