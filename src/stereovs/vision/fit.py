@@ -8,6 +8,8 @@ intrinsic orientation; use :func:`orient_lines` to give it one.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from stereovs.errors import GeometryError
@@ -66,23 +68,23 @@ def fit_tls(points, weights=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lines, np.where(bad, np.nan, rms), sw
 
 
-def _moments_line(F, wt):
-    """TLS lines ``(B, 3)`` from moment features ``F (B, 6, N) = (x, y, 1, x², y², xy)`` (centred
-    coordinates) and weights ``wt (B, N)``; NaN where the total weight is 0 (the caller silences
-    the floating-point warnings)."""
-    Mo = np.matmul(F, wt[..., None])[..., 0]  # (B, 6) weighted sums
-    sw = Mo[:, 2]
-    mx, my = Mo[:, 0] / sw, Mo[:, 1] / sw
-    sxx = Mo[:, 3] - sw * mx * mx
-    syy = Mo[:, 4] - sw * my * my
-    sxy = Mo[:, 5] - sw * mx * my
-    th = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    line = np.empty((len(Mo), 3))
-    np.negative(np.sin(th), out=line[:, 0])
-    np.cos(th, out=line[:, 1])
-    line[:, 2] = -(line[:, 0] * mx + line[:, 1] * my)
-    np.copyto(line, np.nan, where=~(sw > 0)[:, None])
-    return line
+def _moments_line(F, wt, out):
+    """TLS lines into ``out (B, 3)`` from moment features ``F (B, 6, N) = (x, y, 1, x², y², xy)``
+    (centred coordinates) and weights ``wt (B, N)``: one product for the weighted sums, then per
+    set in plain floats (the 2×2 scatter's major axis, ``θ = ½ atan2(2 sxy, sxx − syy)``) — at a
+    few sets, a numpy call per step would cost more than the arithmetic. Sets whose total
+    weight is 0 keep their row of ``out``."""
+    Mo = np.matmul(F, wt[..., None])[..., 0].tolist()  # (B, 6) weighted sums
+    res = out.tolist()
+    atan2, sin, cos = math.atan2, math.sin, math.cos
+    for i, (sx, sy, sw, sxx, syy, sxy) in enumerate(Mo):
+        if sw > 0:
+            mx, my = sx / sw, sy / sw
+            th = 0.5 * atan2(2.0 * (sxy - sx * my), (sxx - sx * mx) - (syy - sy * my))
+            la, lb = -sin(th), cos(th)
+            res[i] = (la, lb, -(la * mx + lb * my))
+    out[...] = res
+    return out
 
 
 def fit_tukey(
@@ -101,65 +103,79 @@ def fit_tukey(
     points with ``|r| ≥ c σ`` get weight 0. ``init`` (..., 3) is an optional starting line
     (else the plain TLS fit). Returns ``(lines, inlier mask (..., N), rms of inliers (...),
     scale (...))``; inliers are the points with a non-zero final weight.
+
+    Batch layout ``(B, N)`` over all sets at once; the MAD is a median over each set's active
+    points (sorted, inactive ones at +∞) and the weights' update runs in place: every
+    iteration is a fixed handful of numpy calls, whatever the number of sets.
     """
-    P, W0 = _check(points, weights)
+    if isinstance(points, np.ndarray) and isinstance(weights, np.ndarray) and weights.dtype == bool \
+            and points.dtype == np.float64 and points.shape[:-1] == weights.shape and points.shape[-1:] == (2,):
+        # fast path (internal callers): a mask; NaN points are inactive, left as they are in P
+        # (their features are zeroed below)
+        P, W0 = points, weights & np.isfinite(points[..., 0]) & np.isfinite(points[..., 1])
+        binary = True
+    else:
+        P, W0 = _check(points, weights)
+        binary = weights is None or np.asarray(weights).dtype == bool  # weights 0/1
     batch, N = P.shape[:-2], P.shape[-2]
     P = P.reshape(-1, N, 2)
     W0 = W0.reshape(-1, N)
     B = len(P)
-    active = W0 > 0
-    inactive = ~active
+    active = W0 if W0.dtype == bool else W0 > 0
     # centre each set on its first active point: conditioning of the moment sums
-    ref = P[np.arange(B), np.argmax(active, axis=-1)]  # (B, 2)
+    first = np.argmax(active, axis=-1)
+    rows = np.arange(B)
+    ref = P[rows, first]  # (B, 2)
     F = np.empty((B, 6, N))  # moment features (x, y, 1, x², y², xy); rows 0–2 give residuals
-    x, y = F[:, 0], F[:, 1]
-    np.subtract(P[..., 0], ref[:, 0:1], out=x)
-    np.subtract(P[..., 1], ref[:, 1:2], out=y)
-    np.copyto(x, 0.0, where=inactive)
-    np.copyto(y, 0.0, where=inactive)
+    XY = F[:, :2]
+    with np.errstate(invalid="ignore"):
+        np.subtract(P.transpose(0, 2, 1), ref[:, :, None], out=XY)
+    np.copyto(XY, 0.0, where=~active[:, None])
     F[:, 2] = 1.0
-    np.multiply(x, x, out=F[:, 3])
-    np.multiply(y, y, out=F[:, 4])
-    np.multiply(x, y, out=F[:, 5])
+    np.multiply(XY, XY, out=F[:, 3:5])
+    np.multiply(F[:, 0], F[:, 1], out=F[:, 5])
     XY1 = F[:, :3]
-
-    def residuals(line):
-        return np.matmul(line[:, None, :], XY1)[:, 0]
-
-    # median of |r| over the active points (a fixed mask): flat positions of the middle pair
+    # median of |r| over the active points (a fixed mask), from the squares (same order): the
+    # inactive ones are +∞ after the penalty, and the flat positions of each set's middle pair
+    # in the sorted rows are fixed
     n_act = active.sum(-1)
-    mid = np.stack([np.maximum((n_act - 1) // 2, 0), np.minimum(n_act // 2, N - 1)]) + np.arange(B) * N
-    none = n_act == 0
-    anynone = bool(none.any())
-    scale = np.full(B, float(min_scale))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    nl = n_act.tolist()
+    mids = np.array([max(n - 1, 0) // 2 for n in nl] + [min(n // 2, N - 1) for n in nl]) + np.tile(rows * N, 2)
+    pen = np.where(active, 0.0, np.inf)
+    ms = float(min_scale)
+    r2 = np.empty((B, N))
+    wt = np.empty((B, N))
+    kf = np.empty((B, 1))
+    k, h = -1.0 / (c * c), 0.5 * 1.4826
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         if init is None:
-            line = _moments_line(F, W0)
+            line = _moments_line(F, W0.astype(float), np.full((B, 3), np.nan))
         else:
             L = np.broadcast_to(np.asarray(init, float), batch + (3,)).reshape(-1, 3)
             line = np.concatenate([L[:, :2], (L[:, 2] + L[:, 0] * ref[:, 0] + L[:, 1] * ref[:, 1])[:, None]], -1)
+        scale = [ms] * B
         for it in range(max(int(iterations), 1)):
-            r = residuals(line)
-            ar = np.abs(r)
-            np.copyto(ar, np.inf, where=inactive)
-            ar.sort(axis=-1)
-            med = ar.reshape(-1)[mid].sum(0)
-            med *= 0.5
-            if anynone:
-                np.copyto(med, 0.0, where=none)
-            scale = np.maximum(1.4826 * med, min_scale)
-            # biweight (1 − u²)² for u = r / (c σ) < 1, else 0 (W0 is 0 on inactive points)
-            u2 = r / (c * scale[:, None])
-            u2 *= u2
-            wt = 1.0 - u2
+            r = np.matmul(line[:, None, :], XY1)[:, 0]
+            np.multiply(r, r, out=r2)
+            r2 += pen
+            md = np.sqrt(np.sort(r2, axis=-1).reshape(-1)[mids]).tolist()
+            # σ = max(1.4826 MAD, min_scale); min_scale for a set without points
+            scale = [max(h * (md[i] + md[B + i]), ms) if nl[i] else ms for i in range(B)]
+            # biweight (1 − u²)² for u = r / (c σ) < 1, else 0 (u = ∞ on inactive points)
+            kf[:, 0] = [k / (sc * sc) for sc in scale]
+            np.multiply(r2, kf, out=wt)
+            wt += 1.0
             np.maximum(wt, 0.0, out=wt)
             wt *= wt
-            wt *= W0
-            new = _moments_line(F, wt)
-            line = np.where(np.isfinite(new).all(-1)[:, None], new, line)
-        r = residuals(line)
+            if not binary:
+                wt *= W0
+            line = _moments_line(F, wt, line)  # a set whose weights all vanish keeps its line
+        scale = np.array(scale)
+        r = np.matmul(line[:, None, :], XY1)[:, 0]
         inl = active & (np.abs(r) < c * scale[:, None])
-        rms = np.sqrt(np.where(inl, r * r, 0.0).sum(-1) / inl.sum(-1))
+        r *= r
+        r *= inl
+        rms = np.sqrt(r.sum(-1) / inl.sum(-1))
     # back to image coordinates
     line = line.copy()
     line[:, 2] -= line[:, 0] * ref[:, 0] + line[:, 1] * ref[:, 1]

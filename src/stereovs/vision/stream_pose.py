@@ -32,9 +32,8 @@ import numpy as np
 from stereovs.geometry import so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
-from stereovs.geometry.vec import cross, det3
 
-__all__ = ["residuals", "jacobian", "refine_pose", "linear_pose"]
+__all__ = ["residuals", "jacobian", "refine_pose", "refine_points", "virtual_points", "linear_pose"]
 
 
 def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
@@ -42,17 +41,26 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     lines are (nearly) parallel: the estimate of :func:`stereovs.geometry.pose.estimate`
     (§3.1.1: Umeyama on the directions, least squares on the moments) for a single problem,
     by one 3×3 SVD (the batched estimate's per-call overhead is most of a stream frame's pose
-    budget; the two are checked equal in the tests). ``weights (n,)`` ≥ 0 (0 removes a line)."""
-    wv = np.asarray(weights, float)[:, None]
-    C = (wv * v_ref).T @ v_cur
+    budget; the two are checked equal in the tests). ``weights (n,)`` ≥ 0 (0 removes a line).
+
+    The moment equations ``Σ wᵢ vᵢ* × (t × vᵢ*) = Σ wᵢ vᵢ* × (wᵢ* − R wᵢ)`` (eq. 3.3) give
+    ``A t = b`` with ``A = Σ wᵢ (I − vᵢ* vᵢ*ᵀ)`` and ``b`` the axial vector of the antisymmetric
+    part of ``Σ wᵢ vᵢ* eᵢᵀ``, ``eᵢ = wᵢ* − R wᵢ`` (one 3×3 product, no per-line cross product)."""
+    Wv = np.asarray(weights, float)[:, None] * v_ref
+    C = Wv.T @ v_cur
     U, sv, Vt = np.linalg.svd(C)
     if sv[1] <= 1e-6 * max(sv[0], 1e-300):
         return None
-    # U, Vt are orthogonal (det ±1): the sign of the triple products is that of np.linalg.det
-    d = np.sign(float(det3(U) * det3(Vt))) or 1.0
-    R = (U * np.array([1.0, 1.0, d])) @ Vt
-    A = np.sum(wv) * np.eye(3) - (wv * v_ref).T @ v_ref
-    b = np.sum(wv * cross(v_ref, w_ref - w_cur @ R.T), axis=0)
+    R = U @ Vt
+    # U, Vt are orthogonal (det ±1): the sign of det(U Vt) is that of det(U) det(Vt)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
+    if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
+        R = (U * np.array([1.0, 1.0, -1.0])) @ Vt
+    A = Wv.T @ v_ref
+    G = (Wv.T @ (w_ref - w_cur @ R.T)).tolist()
+    sw = float(np.sum(weights))
+    A = np.diag([sw, sw, sw]) - A
+    b = np.array([G[1][2] - G[2][1], G[2][0] - G[0][2], G[0][1] - G[1][0]])
     try:
         t = np.linalg.solve(A, b)
     except np.linalg.LinAlgError:
@@ -60,12 +68,6 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     return T
-
-
-def _lines_current(T, v_ref, w_ref):
-    """The reference lines in the current frame: ``v = Rᵀ v*``, ``w = Rᵀ (w* − t × v*)`` (eq. 3.3–3.4 inverted)."""
-    R, t = T[:3, :3], T[:3, 3]
-    return v_ref @ R, (w_ref - cross(t, v_ref)) @ R
 
 
 def _cameras(rig: StereoRig):
@@ -79,31 +81,63 @@ def _cameras(rig: StereoRig):
     return np.stack(A), np.stack(B)
 
 
+#: ``x @ _SKEW`` is ``[x]×`` flattened row-major (``(..., 3) → (..., 9)``)
+_SKEW = np.zeros((3, 9))
+_SKEW[2, 1], _SKEW[1, 2], _SKEW[2, 3], _SKEW[0, 5], _SKEW[1, 6], _SKEW[0, 7] = -1, 1, 1, -1, -1, 1
+
+
 def _points(fits_left: ImageLineFit, fits_right: ImageLineFit):
     """Homogeneous virtual points ``(2, n, 2, 3)`` and their weights ``(2, n)`` (cameras, lines)."""
-    P = np.stack([fits_left.virtual_points(), fits_right.virtual_points()])
-    P = np.concatenate([P, np.ones(P.shape[:-1] + (1,))], -1)
-    sw = np.sqrt(np.stack([fits_left.count, fits_right.count]) / 2.0)
-    return P, sw
+    return virtual_points([fits_left.centroid, fits_right.centroid], [fits_left.direction, fits_right.direction],
+                          [fits_left.spread, fits_right.spread], [fits_left.count, fits_right.count])
+
+
+def virtual_points(centroid, direction, spread, count):
+    """Homogeneous virtual points ``(..., 2, 3)`` (:meth:`ImageLineFit.virtual_points`: ``centroid ∓
+    spread·direction``) and their weights ``√(count/2)`` from fit fields with any leading shape."""
+    c, d = np.asarray(centroid, float), np.asarray(direction, float)
+    off = np.asarray(spread, float)[..., None] * d
+    P = np.empty(c.shape[:-1] + (2, 3))
+    np.subtract(c, off, out=P[..., 0, :2])
+    np.add(c, off, out=P[..., 1, :2])
+    P[..., 2] = 1.0
+    return P, np.sqrt(np.asarray(count, float) * 0.5)
 
 
 def _evaluate(T, v_ref, w_ref, AB, P, sw, with_jacobian: bool = True):
-    """Residuals ``(4 n,)`` and (optionally) their Jacobian ``(4 n, 6)``, both cameras at once."""
+    """Residuals ``(4 n,)`` and (optionally) their Jacobian ``(4 n, 6)``, both cameras at once.
+
+    Row form, few numpy calls: the lines in the current frame ``[w | v] = [w* | v*] M`` with
+    ``M = [[R, 0], [−[t]×ᵀ R, R]]`` (``v = Rᵀ v*``, ``w = Rᵀ (w* − t × v*)``), then the image
+    lines of both cameras ``m = [w | v] [A | B]ᵀ``; for ``r = s m·p / |m_ab|`` the gradient
+    ``g = ∂r/∂m = s (p − (m·p / |m_ab|²) m_ab) / |m_ab|`` and, with ``dm = A dw + B dv``,
+    ``dv = [v]× Ω``, ``dw = [v]× V + [w]× Ω``: ``∂r/∂V = gᵀ A [v]×``, ``∂r/∂Ω = gᵀ A [w]× + gᵀ B [v]×``."""
     A, B = AB
-    v, w = _lines_current(T, v_ref, w_ref)
-    m = np.einsum("cij,nj->cni", A, w) + np.einsum("cij,nj->cni", B, v)  # (2, n, 3)
+    n = len(v_ref)
+    (R0, R1, R2), (t0, t1, t2) = T[:3, :3].tolist(), T[:3, 3].tolist()
+    # −[t]×ᵀ R = [t]× R (rows of [t]×: (0, −t2, t1), (t2, 0, −t0), (−t1, t0, 0))
+    tR = [[t1 * R2[j] - t2 * R1[j] for j in range(3)], [t2 * R0[j] - t0 * R2[j] for j in range(3)],
+          [t0 * R1[j] - t1 * R0[j] for j in range(3)]]
+    z = [0.0, 0.0, 0.0]
+    M = np.array([R0 + z, R1 + z, R2 + z, tR[0] + R0, tR[1] + R1, tR[2] + R2])
+    wv = np.concatenate([w_ref, v_ref], -1) @ M  # (n, 6): [w | v] in the current frame
+    AB6 = np.concatenate([A, B], -1)  # (2, 3, 6)
+    m = wv @ AB6.transpose(0, 2, 1)  # (2, n, 3)
     nn = np.hypot(m[..., 0], m[..., 1])  # (2, n)
-    mp = np.einsum("cnk,cnpk->cnp", m, P)  # (2, n, 2)
+    mp = (P @ m[..., None])[..., 0]  # (2, n, 2)
     scale = sw / nn
     r = (mp * scale[..., None]).reshape(-1)
     if not with_jacobian:
         return r, None
-    Sv, Sw = so3.skew(v), so3.skew(w)  # (n, 3, 3)
-    # dm/dV = A [v]×, dm/dΩ = A [w]× + B [v]×   (dv = [v]× Ω, dw = [v]× V + [w]× Ω)
-    dm = np.concatenate([A[:, None] @ Sv[None], A[:, None] @ Sw[None] + B[:, None] @ Sv[None]], -1)  # (2, n, 3, 6)
-    dmp = np.einsum("cnpk,cnkj->cnpj", P, dm)  # (2, n, 2, 6)
-    dn = (m[..., 0, None] * dm[..., 0, :] + m[..., 1, None] * dm[..., 1, :]) / nn[..., None]  # (2, n, 6)
-    J = (dmp - (mp / nn[..., None])[..., None] * dn[:, :, None, :]) * scale[..., None, None]
+    mab = m.copy()
+    mab[..., 2] = 0.0
+    g = P - (mp / (nn * nn)[..., None])[..., None] * mab[:, :, None, :]
+    g *= scale[..., None, None]  # (2, n, 2, 3)
+    gAB = g @ AB6[:, None]  # (2, n, 2, 6): gᵀ A, gᵀ B
+    S = (wv.reshape(n, 2, 3) @ _SKEW).reshape(n, 2, 3, 3)  # [w]×, [v]×
+    J = np.empty((2, n, 2, 6))
+    np.matmul(gAB[..., :3], S[:, 1], out=J[..., :3])
+    J[..., 3:] = gAB[..., :3] @ S[:, 0] + gAB[..., 3:] @ S[:, 1]
     return r, J.reshape(-1, 6)
 
 
@@ -164,6 +198,14 @@ def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_
     """
     AB = _cameras(rig) if cameras is None else cameras
     P, sw = _points(fits_left, fits_right)
+    return refine_points(T0, v_ref, w_ref, AB, P, sw, iterations, tol, check_last)
+
+
+def refine_points(T0, v_ref, w_ref, cameras, P, sw, iterations: int = 3, tol: float = 1e-10,
+                  check_last: bool = True) -> tuple[np.ndarray, float, int]:
+    """:func:`refine_pose` from the virtual points ``P (2, n, 2, 3)`` and weights ``sw (2, n)``
+    (:func:`virtual_points`) and the rig's matrices ``cameras = _cameras(rig)``."""
+    AB = cameras
     T = np.asarray(T0, float)
     r, J = _evaluate(T, v_ref, w_ref, AB, P, sw)
     cost = float(r @ r)
@@ -174,9 +216,10 @@ def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_
             delta = -np.linalg.solve(J.T @ J, J.T @ r)
         except np.linalg.LinAlgError:
             break
-        if not np.all(np.isfinite(delta)):
+        d = delta.tolist()
+        if not all(map(math.isfinite, d)):
             break
-        Tn = T @ _exp_one(delta)
+        Tn = T @ _exp_one(d)
         if it == n_it - 1 and not check_last:
             T = Tn
             used += 1
@@ -187,7 +230,7 @@ def refine_pose(T0, v_ref, w_ref, rig: StereoRig, fits_left: ImageLineFit, fits_
             break
         T, r, J, cost = Tn, rn, Jn, cn
         used += 1
-        if float(np.max(np.abs(delta))) < tol:
+        if max(map(abs, d)) < tol:
             break
     npts = float(np.sum(sw**2) * 2.0)
     return T, float(np.sqrt(cost / max(npts, 1.0))), used

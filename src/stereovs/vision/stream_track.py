@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 from typing import Any, Mapping
 
 import numpy as np
@@ -52,13 +53,18 @@ from stereovs.errors import ConfigError, GeometryError, StereovsError
 from stereovs.geometry import se3, so3
 from stereovs.geometry.image_lines import ImageLineFit
 from stereovs.geometry.stereo import StereoRig
-from stereovs.geometry.vec import cross, dot, norm
+from stereovs.geometry.vec import cross, norm
 from stereovs.vision.calibration import StereoCalibration
 from stereovs.vision.edge_fits import tracked_fits
 from stereovs.vision.grey import grey
 from stereovs.vision.pipeline import StereoLines, StereoLineTracker
 from stereovs.vision.stream_associate import Association, associate_lines
-from stereovs.vision.stream_pose import _cameras, linear_pose, refine_pose
+from stereovs.vision.stream_pose import (
+    _cameras,
+    linear_pose,
+    refine_points,
+    virtual_points,
+)
 from stereovs.vision.target import TaughtTarget
 from stereovs.vision.teach import detect_start
 from stereovs.vision.track import TrackConfig
@@ -230,8 +236,10 @@ class StreamTracker:
         self._P = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
+        self._tvw = np.concatenate([self.target.v, self.target.w], -1)  # [v* | w*] of the taught lines
         self._cos_refine = float(np.cos(np.radians(1.0)))  # a refined pose within 1° of the linear one is kept
         self._fit_cache: tuple[Any, Any] = (None, None)  # (StereoLines, its tracked fits): built once per frame
+        self._spread_cache: dict[bytes, bool] = {}  # _spread_ok per set of good lines
 
     # --- one frame ---------------------------------------------------------------------
     def process(self, frame) -> FrameResult:
@@ -366,11 +374,14 @@ class StreamTracker:
         s = self.settings
         tv, tw = self.target.v, self.target.w
         valid = ~res.lost
-        if valid.sum() < 2:
+        if np.count_nonzero(valid) < 2:
             return None
-        sg = np.where(dot(np.where(valid[:, None], res.v, 0.0), tv) < 0, -1.0, 1.0)[:, None]
-        v = np.where(valid[:, None], res.v * sg, 0.0)
-        w = np.where(valid[:, None], res.w * sg, 0.0)
+        # [v | w] of the good lines, signs aligned with the target's directions, 0 elsewhere
+        vw = np.concatenate([res.v, res.w], -1)
+        vw[~valid] = 0.0
+        vw[np.einsum("ij,ij->i", vw[:, :3], tv) < 0] *= -1.0
+        v, w = vw[:, :3], vw[:, 3:]
+        tvw = self._tvw
         dropped = []
         for attempt in range(3):
             T = linear_pose(tv, tw, v, w, valid.astype(float))
@@ -381,43 +392,65 @@ class StreamTracker:
                 cos_a = 0.5 * (np.sum(Tr[:3, :3] * T[:3, :3]) - 1.0)  # cos of the angle between the rotations
                 if cos_a >= self._cos_refine and np.sum((Tr[:3, 3] - T[:3, 3]) ** 2) <= 1e-4:
                     T = Tr
-            R, t = T[:3, :3], T[:3, 3]
-            Rv = v @ R.T
-            ang = np.degrees(np.arccos(np.clip(dot(Rv, tv), -1.0, 1.0)))
-            dist = norm(tw - (w @ R.T + cross(t, Rv)))
-            bad = valid & ((ang / s.angle_tol_deg) ** 2 + (dist / s.distance_tol_m) ** 2 >= 1.0)
+            # the lines moved to the desired frame, [R v | R w + t × R v] = [v | w] M (row form)
+            (R0, R1, R2), (t0, t1, t2) = T[:3, :3].tolist(), T[:3, 3].tolist()
+            Rt = list(zip(R0, R1, R2))  # rows of Rᵀ
+            tx = [[t1 * r[2] - t2 * r[1], t2 * r[0] - t0 * r[2], t0 * r[1] - t1 * r[0]] for r in Rt]  # rows of Rᵀ[t]×ᵀ
+            z = (0.0, 0.0, 0.0)
+            M = np.array([list(Rt[0]) + tx[0], list(Rt[1]) + tx[1], list(Rt[2]) + tx[2],
+                          list(z) + list(Rt[0]), list(z) + list(Rt[1]), list(z) + list(Rt[2])])
+            d = tvw - vw @ M  # (n, 6): [v* − R v | w* − (R w + t × R v)]
+            d *= d
+            # angle from the chord: |v* − R v| = 2 sin(θ/2) (unit directions)
+            ang = np.degrees(2.0 * np.arcsin(np.minimum(0.5 * np.sqrt(d[:, :3].sum(-1)), 1.0)))
+            dist = np.sqrt(d[:, 3:].sum(-1))
+            score = (ang / s.angle_tol_deg) ** 2 + (dist / s.distance_tol_m) ** 2
+            bad = valid & (score >= 1.0)
             if not bad.any():
                 break
-            if attempt == 2 or valid.sum() - 1 < 2:
+            if attempt == 2 or np.count_nonzero(valid) - 1 < 2:
                 return None
             # drop the worst line only (one bad line drags the pose of the others), then re-check
             worst = int(np.argmax(np.where(bad, ang / s.angle_tol_deg + dist / s.distance_tol_m, -1.0)))
             valid = valid.copy()
             valid[worst] = False
+            vw[worst] = 0.0
             dropped.append(int(res.ids[worst]))
         if int(valid[self.law_lines].sum()) < min(self.need_lines, len(self.law_lines)) or not self._spread_ok(valid):
             return None
         return valid, v, w, T, dropped
 
     def _refine(self, res: StereoLines, valid, T0) -> np.ndarray:
-        """Gauss–Newton on the image residuals of the good lines (:func:`stream_pose.refine_pose`)."""
+        """Gauss–Newton on the image residuals of the good lines (:func:`stream_pose.refine_points`)."""
         k = np.flatnonzero(valid)
-        fl, fr = (ImageLineFit(**{key: val[k] for key, val in f.items()}) for f in self._fits(res))
-        T, _, _ = refine_pose(T0, self.target.v[k], self.target.w[k], self.rig, fl, fr,
-                              iterations=self.settings.refine_iterations, cameras=self._cams, check_last=False)
+        _, P, sw = self._fits(res)
+        T, _, _ = refine_points(T0, self.target.v[k], self.target.w[k], self._cams, P[:, k], sw[:, k],
+                                iterations=self.settings.refine_iterations, check_last=False)
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _fits(self, res: StereoLines):
-        """The tracked fits (:func:`tracked_fits`) of both images of a frame, built once per frame
-        (the pose refinement's attempts and the law read the same ones)."""
+        """The tracked fits (:func:`tracked_fits`) of both images of a frame (``(2M, …)``: left, then
+        right), their virtual points ``(2, M, 2, 3)`` and weights ``(2, M)``
+        (:func:`stream_pose.virtual_points`), built once per frame in one batch (the pose
+        refinement's attempts and the law read the same ones)."""
         if self._fit_cache[0] is not res:
-            self._fit_cache = (res, (tracked_fits(res.quality_left), tracked_fits(res.quality_right)))
+            ql, qr = res.quality_left, res.quality_right
+            both = SimpleNamespace(**{k: np.concatenate([getattr(ql, k), getattr(qr, k)])
+                                      for k in ("points", "inliers", "lines", "rms")})
+            f = tracked_fits(both)
+            M = len(ql.lines)
+            P, sw = virtual_points(f["centroid"], f["direction"], f["spread"], f["count"])
+            self._fit_cache = (res, (f, P.reshape(2, M, 2, 3), sw.reshape(2, M)))
         return self._fit_cache[1]
 
     def _spread_ok(self, valid) -> bool:
-        vv = self.target.v[valid]
-        c = np.abs(vv @ vv.T) + 2.0 * np.eye(len(vv))
-        return bool(np.sqrt(max(0.0, 1.0 - float(c.min()) ** 2)) >= 0.05)
+        key = valid.tobytes()
+        ok = self._spread_cache.get(key)
+        if ok is None:
+            vv = self.target.v[valid]
+            c = np.abs(vv @ vv.T) + 2.0 * np.eye(len(vv))
+            ok = self._spread_cache[key] = bool(np.sqrt(max(0.0, 1.0 - float(c.min()) ** 2)) >= 0.05)
+        return ok
 
     def _lost_reason(self, res) -> str:
         bad = [f"{int(i)}: {r}" for i, r, lost in zip(res.ids, res.reason, res.lost) if lost]
@@ -435,7 +468,8 @@ class StreamTracker:
         lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
         fl = fr = None
         if self.law.needs_fits:
-            fl, fr = (ImageLineFit(**{key: val[k][None] for key, val in f.items()}) for f in self._fits(res))
+            f, M = self._fits(res)[0], len(res.ids)
+            fl, fr = (ImageLineFit(**{key: val[off + k][None] for key, val in f.items()}) for off in (0, M))
         c = self._c_mid
         # the pose in the midpoint frame (X_rig = X_mid + c): T_mid = [R, R c + t − c]
         T_mid = np.array(T_des_cur, float)
