@@ -57,8 +57,10 @@ def cmdline(pid: int) -> str:
 
 
 def workers_of(proc) -> list[int]:
-    """The pool workers (spawned children) of a campaign process."""
-    return [c for c in children(proc.pid) if "spawn_main" in cmdline(c)]
+    """The pool workers of a campaign process: its children that are spawned workers or forks
+    of it (the same command line; not the resource tracker)."""
+    own = cmdline(proc.pid)
+    return [c for c in children(proc.pid) if "spawn_main" in cmdline(c) or cmdline(c) == own]
 
 
 def start(argv: list[str]) -> tuple[subprocess.Popen, str]:

@@ -8,10 +8,22 @@ unless a caller replaces it).
 The local pool's workers never outlive the campaign: each worker asks the kernel to kill it
 when its parent dies (``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux) and also watches its
 parent's PID from a thread (every platform), so a SIGKILL of the campaign ends them too;
-``close(abort=True)`` terminates and joins them. A worker that dies (killed, out of memory)
-breaks the pool: the pool is started again at most ``max_restarts`` times in all, never
-once per pending chunk, and the chunks it held are resubmitted (:class:`WorkerDied`); after
-that every chunk still to run fails with a clear error.
+``close(abort=True)`` terminates and joins them.
+
+Start method (:func:`start_method`): ``fork`` where the platform has it and this process runs
+a single thread — the workers start in milliseconds with everything already imported and
+the campaign's scenarios already built, instead of ~0.9 s for a fresh interpreter to import
+numpy and stereovs (measured on the 2-core machine: a third of a 12,000-run campaign of
+``pbvs-euclidean``, see ``benchmarks/bench_campaign.py``) — else ``spawn`` (a process with
+other threads running is never forked: a lock held by one of them would stay locked in the
+child). A forked worker restores the default SIGTERM/SIGHUP handlers (the campaign's own
+handlers are inherited) and limits the numerical libraries' thread pools to one thread with
+``threadpoolctl``, as :data:`WORKER_ENV` does for spawned workers.
+
+A worker that dies (killed, out of memory) breaks the pool: the pool is started again at
+most ``max_restarts`` times in all, never once per pending chunk, and the chunks it held
+are resubmitted (:class:`WorkerDied`); after that every chunk still to run fails with a
+clear error.
 """
 
 from __future__ import annotations
@@ -99,11 +111,27 @@ def _watch_parent(parent_pid: int, period_s: float = 0.5) -> None:
             os._exit(1)
 
 
-def worker_init(parent_pid: int) -> None:
+def start_method() -> str:
+    """``"fork"`` when the platform has it and only this thread runs, else ``"spawn"``."""
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def worker_init(parent_pid: int, forked: bool = False) -> None:
     """Initializer of every local worker: die with the parent (PDEATHSIG on Linux, a thread
     polling the parent PID everywhere) and leave SIGINT to the parent (a Ctrl-C on the
-    terminal reaches the whole process group; the parent stops the workers itself)."""
+    terminal reaches the whole process group; the parent stops the workers itself). A
+    ``forked`` worker also drops the handlers it inherited from the campaign (SIGTERM and
+    SIGHUP end it, as a spawned worker) and runs its BLAS single-threaded."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if forked:
+        for name in ("SIGTERM", "SIGHUP"):
+            if hasattr(signal, name):
+                signal.signal(getattr(signal, name), signal.SIG_DFL)
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=int(WORKER_ENV["OPENBLAS_NUM_THREADS"]))
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -116,7 +144,7 @@ def worker_init(parent_pid: int) -> None:
 
 
 class LocalPool:
-    """A ``ProcessPoolExecutor`` (spawn start method) of ``workers`` single-threaded processes
+    """A ``ProcessPoolExecutor`` (:func:`start_method`) of ``workers`` single-threaded processes
     that die with their parent; broken pools are replaced at most ``max_restarts`` times."""
 
     def __init__(self, workers: int, max_restarts: int = 2):
@@ -126,11 +154,12 @@ class LocalPool:
         self.generation = 0
         self._gen_of: dict = {}
         self.pool = self._new()
-        self.info = {"engine": "local", "workers": workers, "mode": "process pool (spawn)"}
+        self.info = {"engine": "local", "workers": workers, "mode": f"process pool ({self.method})"}
 
     def _new(self):
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                      initializer=worker_init, initargs=(os.getpid(),))
+        self.method = start_method()
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context(self.method),
+                                      initializer=worker_init, initargs=(os.getpid(), self.method == "fork"))
 
     def _restart(self, broken_generation: int) -> None:
         """Replace the broken pool once per break (not once per chunk it held)."""

@@ -57,8 +57,11 @@ class FolderLock:
         if self._fd is not None:
             try:
                 os.ftruncate(self._fd, 0)
+                # unlocked explicitly: a forked worker still holding a copy of the descriptor
+                # would otherwise keep the lock after this close
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
             finally:
-                os.close(self._fd)  # closing the descriptor releases the flock
+                os.close(self._fd)
                 self._fd = None
 
     def __enter__(self):

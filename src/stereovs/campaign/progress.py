@@ -11,6 +11,14 @@ import sys
 from tqdm import tqdm
 
 
+class _Bar(tqdm):
+    """tqdm without its monitor thread (which only tunes ``miniters`` of stalled loops): a
+    campaign process stays single-threaded, so its local pool can fork its workers
+    (:func:`stereovs.campaign.engines.start_method`)."""
+
+    monitor_interval = 0
+
+
 class Progress:
     """Runs done out of ``total_runs`` (``update(runs)`` per finished chunk)."""
 
@@ -19,7 +27,7 @@ class Progress:
         self.total_runs, self.total_chunks, self.label = total_runs, total_chunks, label
         self.runs = self.chunks = self.failed = 0
         tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.bar = tqdm(total=total_runs, desc=label, unit="run", file=self.stream, disable=not enabled,
+        self.bar = _Bar(total=total_runs, desc=label, unit="run", file=self.stream, disable=not enabled,
                         mininterval=0.5 if tty else 10.0, dynamic_ncols=tty, ascii=not tty, leave=True)
         self._post()
 

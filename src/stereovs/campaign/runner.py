@@ -155,12 +155,16 @@ def check_starts(spec: CampaignSpec) -> dict[str, float]:
 
 def _compute(spec, out, todo, options, result, fp) -> None:
     """Run the chunks ``todo`` on the engine of ``options``, writing each as it finishes."""
-    prog = Progress(sum(c.n for c in todo), len(todo), f"campaign {spec.name}", options.progress)
+    prepare_workers(spec)
+    # the engine and its first submissions before the progress bar: a local pool may then fork
+    # its workers while this process still runs a single thread (tqdm starts a monitor thread)
     eng = _make_engine(options)
     result.engine = dict(eng.info)
     ok = False
+    prog = None
     try:
         pending = {eng.submit(run_chunk, spec, c): (c, 1) for c in todo}
+        prog = Progress(sum(c.n for c in todo), len(todo), f"campaign {spec.name}", options.progress)
         while pending:
             for fut in eng.wait_any(set(pending)):
                 chunk, attempt = pending.pop(fut)
@@ -186,7 +190,20 @@ def _compute(spec, out, todo, options, result, fp) -> None:
         ok = True
     finally:
         eng.close(abort=not ok)
-        prog.close()
+        if prog is not None:
+            prog.close()
+
+
+def prepare_workers(spec: CampaignSpec) -> None:
+    """Build, in this process, what every chunk of ``spec`` needs before its first run — each
+    law's scenario (cached per process) and control-law class, the simulation engine — so that
+    workers forked from this process (:mod:`.engines`) start with them instead of each building
+    them again."""
+    from stereovs.control import registry
+    from stereovs.sim import engine  # noqa: F401  (imported for the workers)
+
+    for case in spec.cases:
+        registry.get(case.scenario().law)
 
 
 def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunOptions(), write_report: bool = True,
