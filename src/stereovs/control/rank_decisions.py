@@ -113,20 +113,27 @@ def _zero(*entries):
 def rank_ratio_at_most(A, tol: float, exact) -> np.ndarray:
     """``exact(A) <= tol`` for ``A (B, p, 3)``, where ``exact`` is the SVD rule ``σ_min/σ_max``
     (0 where not finite) — e.g. :func:`stereovs.features.svs_state.rank_ratio` — decided by
-    the closed-form eigenvalues of ``AᵀA`` (``σ² = λ``) away from the threshold and by
-    ``exact`` on the runs near it. ``A`` of other shapes goes to ``exact`` whole."""
+    the eigenvalues of ``AᵀA`` (``σ² = λ``) away from the threshold and by ``exact`` on the runs
+    near it. ``A`` of other shapes goes to ``exact`` whole."""
     A = np.asarray(A, float)
     if A.ndim != 3 or A.shape[-1] != 3 or A.shape[-2] < 3 or not (0.0 < tol < 1.0):
         return exact(A) <= tol
     with np.errstate(invalid="ignore", over="ignore"):
         g = gram3(A)
-        out, uncertain = _at_most(g, tol * tol)
     zero = ~np.any(A != 0, axis=(1, 2))  # A itself zero (a Gram matrix may underflow to zero)
+    return gram_ratio_at_most(g, zero, tol, lambda idx: exact(A[idx]) <= tol)
+
+
+def gram_ratio_at_most(g, zero, tol: float, exact_at) -> np.ndarray:
+    """The SVD rule ``σ_min/σ_max ≤ tol`` of matrices ``A`` given by the upper triangle ``g`` of
+    ``AᵀA`` (however computed: only the decision depends on it) and ``zero (B,)``, where ``A`` is
+    exactly zero; ``exact_at(idx)`` gives the exact decisions of the runs ``idx`` near the threshold."""
+    out, uncertain = _at_most(g, tol * tol)
     out |= zero
     uncertain &= ~zero
     if uncertain.any():
         idx = np.flatnonzero(uncertain)
-        out[idx] = exact(A[idx]) <= tol
+        out[idx] = exact_at(idx)
     return out
 
 

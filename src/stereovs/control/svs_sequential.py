@@ -122,8 +122,21 @@ def _stacked_skew(v, ok) -> np.ndarray:
 
 def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
     """``direction_rank(v, ok) <= tol`` (B,), the same decisions, without the batched SVD
-    (:func:`stereovs.control.rank_decisions.rank_ratio_at_most` on the stacked ``[v_i]×``)."""
-    return rank_decisions.rank_ratio_at_most(_stacked_skew(v, ok), tol, svs.rank_ratio)
+    (:func:`stereovs.control.rank_decisions.gram_ratio_at_most` with the Gram matrix of the
+    stacked ``[v_i]×``, ``Σ_i (|v_i|² I − v_i v_iᵀ)`` over the valid lines; the SVD on the runs near
+    the threshold or with lines not finite)."""
+    v = np.asarray(v, float)
+    if not (0.0 < tol < 1.0) or v.shape[-2] == 0:
+        return direction_rank(v, ok) <= tol
+    ok = np.asarray(ok, bool)
+    vm = np.where(ok[..., None], v, 0.0)
+    x, y, z = vm[..., 0], vm[..., 1], vm[..., 2]
+    xx, yy, zz = np.sum(x * x, axis=-1), np.sum(y * y, axis=-1), np.sum(z * z, axis=-1)
+    g = (yy + zz, -np.sum(x * y, axis=-1), -np.sum(x * z, axis=-1), xx + zz, -np.sum(y * z, axis=-1), xx + yy)
+    zero = ~np.any(vm != 0, axis=(1, 2))
+    with np.errstate(invalid="ignore"):
+        g = tuple(np.where(np.all(np.isfinite(vm), axis=(1, 2)), e, np.nan) for e in g)  # NaN: decided by the SVD
+    return rank_decisions.gram_ratio_at_most(g, zero, tol, lambda i: direction_rank(v[i], ok[i]) <= tol)
 
 
 def stack(A, ok) -> np.ndarray:
