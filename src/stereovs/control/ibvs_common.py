@@ -104,6 +104,7 @@ class IBVSLaw(ControlLaw):
 
     # --- the law --------------------------------------------------------------------------
     def setup(self) -> None:
+        self.rc = stacking.RigConstants.from_rig(self.rig)
         with np.errstate(invalid="ignore", divide="ignore"):
             self.s_star = self.desired_features()
             self.L_star = self.desired_interaction() if self.opts["interaction"] != "current" else None
@@ -132,34 +133,27 @@ class IBVSLaw(ControlLaw):
 
 class PerCameraIBVSLaw(IBVSLaw):
     """An IBVS law whose feature is computed in each camera alone from that camera's image
-    lines (``ibvs-chaumette``, ``ibvs-rho-theta``): subclasses give the feature of a camera's
-    lines and its matrix; the stacking over the two cameras is done here."""
+    lines (``ibvs-chaumette``, ``ibvs-rho-theta``): subclasses give the features of both
+    cameras' image lines and their matrices in the rig frame (batched over the camera axis,
+    :mod:`stereovs.features.stacking`)."""
 
-    @staticmethod
     @abstractmethod
-    def camera_features(l_px: np.ndarray, cam) -> np.ndarray:
-        """Features ``(..., n, k)`` of the image lines ``l_px (..., n, 3)`` (pixels) of camera ``cam``."""
+    def features(self, l_left, l_right) -> np.ndarray:
+        """Features ``(..., n, 2, k)`` of the image lines ``(..., n, 3)`` (pixels) of both cameras."""
 
-    @staticmethod
     @abstractmethod
-    def camera_interaction(v, w, s, cam) -> np.ndarray:
-        """Matrices ``(..., n, k, 6)`` (rig screw) of features ``s`` of ``cam`` at rig-frame lines ``(v, w)``."""
-
-    def _features(self, l_left, l_right):
-        return np.stack([self.camera_features(l, cam) for l, cam in zip((l_left, l_right), self.rig.cameras)], axis=-2)
-
-    def _interaction(self, v, w, s):
-        return np.stack([self.camera_interaction(v, w, s[..., i, :], cam) for i, cam in enumerate(self.rig.cameras)], axis=-3)
+    def interaction(self, v, w, s) -> np.ndarray:
+        """Matrices ``(..., n, 2, k, 6)`` (rig screw) of features ``s`` at rig-frame lines ``(v, w)``."""
 
     def desired_features(self):
-        return self._features(self.target.l_left, self.target.l_right)
+        return np.ascontiguousarray(self.features(self.target.l_left[None], self.target.l_right[None])[0])
 
     def desired_interaction(self):
-        return self._interaction(self.target.v, self.target.w, self.s_star)
+        return np.ascontiguousarray(self.interaction(self.target.v[None], self.target.w[None], self.s_star[None])[0])
 
     def current_features(self, obs):
-        return self._features(obs.l_left, obs.l_right)
+        return self.features(obs.l_left, obs.l_right)
 
     def current_interaction(self, obs, s):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return self._interaction(v, w, s)
+        return self.interaction(v, w, s)

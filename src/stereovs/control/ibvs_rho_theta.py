@@ -18,17 +18,8 @@ matrix); λ = 0.45 like its Chaumette figures. Options: see :mod:`stereovs.contr
 
 from __future__ import annotations
 
-import numpy as np
-
 from stereovs.control.ibvs_common import PerCameraIBVSLaw
-from stereovs.features import line_rho_theta, stacking
-
-
-def _interaction(v, w, s, cam) -> np.ndarray:
-    vc, wc = stacking.camera_frame_lines(v, w, cam)
-    plane = line_rho_theta.plane_through_line(vc, wc, on_degenerate="nan")
-    L = line_rho_theta.interaction(s[..., 0], s[..., 1], plane, on_degenerate="nan")
-    return stacking.to_rig_frame(L, cam)
+from stereovs.features import line_rho_theta
 
 
 class IBVSRhoTheta(PerCameraIBVSLaw):
@@ -37,8 +28,11 @@ class IBVSRhoTheta(PerCameraIBVSLaw):
     thesis_ref = "§4.1.1 eq. 4.2, §4.2"
     k = 2
 
-    camera_features = staticmethod(line_rho_theta.from_image_lines)
-    camera_interaction = staticmethod(_interaction)
+    def features(self, l_left, l_right):
+        return line_rho_theta.stereo_features(l_left, l_right, self.rc)
+
+    def interaction(self, v, w, s):
+        return line_rho_theta.stereo_rig_interaction(v, w, s, self.rc)
 
     def feature_error(self, s, s_star):
         return line_rho_theta.error(s, s_star)

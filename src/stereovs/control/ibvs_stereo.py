@@ -26,18 +26,18 @@ class IBVSStereo(IBVSLaw):
     k = 3
 
     def desired_features(self):
-        return np.stack([line_stereo.feature(self.target.v, self.target.w, cam, "nan") for cam in self.rig.cameras], axis=-2)
+        return np.ascontiguousarray(line_stereo.rig_features(self.target.v[None], self.target.w[None], self.rc)[0])
 
     def desired_interaction(self):
-        return np.stack([line_stereo.camera_interaction(self.target.v, self.target.w, cam) for cam in self.rig.cameras], axis=-3)
+        return np.ascontiguousarray(line_stereo.rig_interaction(self.target.v[None], self.target.w[None], self.rc)[0])
 
     def current_features(self, obs):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return np.stack([line_stereo.feature(v, w, cam, "nan") for cam in self.rig.cameras], axis=-2)
+        return line_stereo.rig_features(v, w, self.rc)
 
     def current_interaction(self, obs, s):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return np.stack([line_stereo.camera_interaction(v, w, cam) for cam in self.rig.cameras], axis=-3)
+        return line_stereo.rig_interaction(v, w, self.rc)
 
 
 LAW = IBVSStereo

@@ -211,31 +211,55 @@ def certify_floor(m: int, p: int) -> float:
     return (m + p) * float(np.sqrt(1000.0 * np.finfo(float).eps))
 
 
+def _rows(L, e, valid_rows):
+    """``L (B, *rows, p)``, ``e (B, *rows)``, ``valid_rows`` (broadcast to ``e``'s shape, or None)
+    flattened to ``(B, m, p)``, ``(B, m)``, ``(B, m)`` or None."""
+    L = np.asarray(L, dtype=float)
+    e = np.asarray(e, dtype=float)
+    if L.ndim < 3 or e.shape != L.shape[:-1]:
+        raise GeometryError(f"lsq: L must be (B, m, p) and e (B, m) (or (B, *rows, p) and (B, *rows)), got L {L.shape} and e {e.shape}")
+    B, p = L.shape[0], L.shape[-1]
+    if valid_rows is not None:
+        try:
+            valid_rows = np.broadcast_to(np.asarray(valid_rows, bool), e.shape)
+        except ValueError:
+            raise GeometryError(f"lsq: valid_rows must broadcast to {e.shape} like e, got {np.shape(valid_rows)}") from None
+        valid_rows = valid_rows.reshape(B, -1)
+    return L.reshape(B, -1, p), e.reshape(B, -1), valid_rows
+
+
 def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1) -> Solution:
     """``x = L⁺ e`` per run by the normal equations, certified and refined (module docstring).
 
-    ``L (B, m, p)``, ``e (B, m)``, ``valid_rows (B, m)`` (default: all rows). The ``singular``
-    decision is the SVD rule of :func:`pinv_svd` with ``rcond``; ``refine`` corrected
-    semi-normal steps (0 = plain normal equations).
+    ``L (B, m, p)``, ``e (B, m)`` — or ``(B, *rows, p)`` and ``(B, *rows)``, the rows flattened
+    in C order — and ``valid_rows`` (broadcast to ``e``'s shape; default: all rows). The
+    ``singular`` decision is the SVD rule of :func:`pinv_svd` with ``rcond``; ``refine``
+    corrected semi-normal steps (0 = plain normal equations).
+
+    Non-finite entries need no check of their own: in a valid row they make ``LᵀL`` or ``x``
+    non-finite, which the certification rejects, and the SVD rule then decides.
     """
-    L, e, valid_rows = _check(L, e, valid_rows)
-    Lm, em, bad = mask_rows(L, e, valid_rows)
-    B, m, p = Lm.shape
+    L, e, valid = _rows(L, e, valid_rows)
+    B, m, p = L.shape
+    Lm, em = L, e
+    if valid is not None and not valid.all():
+        Lm = np.where(valid[..., None], L, 0.0)
+        em = np.where(valid, e, 0.0)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         Lt = np.ascontiguousarray(np.swapaxes(Lm, 1, 2))
         Gc = _to_c(Lt @ Lm)
         R = _cholesky_c(Gc)
-        xc = _solve_c(R, _to_c((Lt @ em[..., None])[..., 0]))
+        xc = _solve_c(R, _to_c((em[:, None, :] @ Lm)[:, 0]))
         for _ in range(refine):
-            r = em - (Lm @ xc.T[..., None])[..., 0]
-            xc += _solve_c(R, _to_c((Lt @ r[..., None])[..., 0]))
+            r = em - (Lm @ np.ascontiguousarray(xc.T)[..., None])[..., 0]
+            xc += _solve_c(R, _to_c((r[:, None, :] @ Lm)[:, 0]))
         lo = _ratio_lower_c(Gc, R)
-        fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & ~bad & np.all(np.isfinite(xc), axis=0)
-    x = xc.T.copy()
+        fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & np.isfinite(xc.sum(axis=0))
+    x = np.ascontiguousarray(xc.T)
     singular = np.zeros(B, bool)
     slow = ~fast
     if slow.any():
-        x[slow], singular[slow] = pinv_svd(L[slow], e[slow], valid_rows[slow], rcond)
+        x[slow], singular[slow] = pinv_svd(L[slow], e[slow], None if valid is None else valid[slow], rcond)
     return Solution(x=x, singular=singular, by_svd=slow, ratio_lower=lo)
 
 

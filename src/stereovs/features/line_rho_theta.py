@@ -167,3 +167,66 @@ def interaction_from_line(v, w, convention: str = "oriented", on_degenerate: str
     :func:`plane_through_line`."""
     s = feature(v, w, convention)
     return interaction(s[..., 0], s[..., 1], plane_through_line(v, w, on_degenerate), on_degenerate)
+
+
+# --- both cameras of a rig at once, batch-last kernels (stereovs.features.stacking) -----------
+def stereo_features(l_left, l_right, rc) -> np.ndarray:
+    """``(ρ, θ)`` (oriented) of the image lines ``(B, n, 3)`` (pixels) of both cameras of the rig
+    constants ``rc`` (:class:`stereovs.features.stacking.RigConstants`), ``(B, n, 2, 2)``:
+    :func:`from_image_lines` by components (a batch-first view of a batch-last array)."""
+    from stereovs.features.stacking import image_lines_times_K
+
+    m0, m1, m2 = image_lines_times_K(l_left, l_right, rc)
+    n = np.hypot(m0, m1)
+    n = np.where(n > 0, n, np.nan)
+    out = np.empty((2,) + n.shape)
+    np.negative(m2 / n, out=out[0])
+    np.arctan2(m1 / n, m0 / n, out=out[1])
+    return out.T
+
+
+def stereo_rig_interaction(v, w, s, rc) -> np.ndarray:
+    """Matrices ``(B, n, 2, 2, 6)`` of the features ``s = (ρ, θ) (B, n, 2, 2)`` of both cameras at
+    the rig-frame lines ``(v, w) (B, n, 3)`` (``|v| = 1``), against the rig screw: eq. 4.2
+    (:func:`interaction`) with the plane of :func:`plane_through_line`, times ``Ad(T_cam_rig)``,
+    written directly in the rig frame (a batch-first view of a batch-last array).
+
+    With ``c`` the camera centre, ``w' = w − c × v`` (``R w'`` the camera-frame moment,
+    ``d = |w'|``), ``g = v × w'`` (``R g = P₀``), ``a = Rᵀ(cθ, sθ, 0)``, ``b = Rᵀ(sθ, −cθ, 0)``,
+    ``z = Rᵀ(0, 0, 1)``, ``ℓ = a − ρ z = Rᵀ(cθ, sθ, −ρ)`` and ``y = ρ a + z``::
+
+        λ_ρ = −g·y / d²,   λ_θ = −g·b / d²
+        L_ρ Ad = [ λ_ρ ℓ,  λ_ρ (c × ℓ) + (1 + ρ²) b ]
+        L_θ Ad = [ λ_θ ℓ,  λ_θ (c × ℓ) − y ]
+
+    (``ℓ_cam [t]× R = (Rᵀ ℓ_cam) × (Rᵀ t)`` and ``Rᵀ t = −c``). A line through a camera's
+    centre (``d ≤ 1e-12 max(|v|, 1)``) gives a NaN matrix.
+    """
+    from stereovs.features.stacking import batch_last, moments_about_centres
+
+    vT, sT = batch_last(v), batch_last(s)  # (3, n, B), (2, 2, n, B)
+    rho, theta = sT
+    ct, st = np.cos(theta), np.sin(theta)
+    wp = moments_about_centres(vT, batch_last(w), rc)
+    v0, v1, v2 = vT
+    g = (v1 * wp[2] - v2 * wp[1], v2 * wp[0] - v0 * wp[2], v0 * wp[1] - v1 * wp[0])
+    d2 = wp[0] * wp[0] + wp[1] * wp[1] + wp[2] * wp[2]
+    bad = ~(np.sqrt(d2) > EPS * np.maximum(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1.0))
+    inv = -1.0 / np.where(bad, np.nan, d2)
+    a = [rc.r(0, j) * ct + rc.r(1, j) * st for j in range(3)]
+    b = [rc.r(0, j) * st - rc.r(1, j) * ct for j in range(3)]
+    ell = [a[j] - rho * rc.r(2, j) for j in range(3)]
+    y = [rho * a[j] + rc.r(2, j) for j in range(3)]
+    lr = (g[0] * y[0] + g[1] * y[1] + g[2] * y[2]) * inv
+    lt = (g[0] * b[0] + g[1] * b[1] + g[2] * b[2]) * inv
+    r2 = 1.0 + rho * rho
+    c = [rc.c(j) for j in range(3)]
+    out = np.empty((6, 2) + rho.shape)  # (6 columns, 2 rows, 2, n, B)
+    for j in range(3):
+        i, k = (j + 1) % 3, (j + 2) % 3
+        cl = c[i] * ell[k] - c[k] * ell[i]
+        np.multiply(lr, ell[j], out=out[j, 0])
+        np.multiply(lt, ell[j], out=out[j, 1])
+        np.add(lr * cl, r2 * b[j], out=out[3 + j, 0])
+        np.subtract(lt * cl, y[j], out=out[3 + j, 1])
+    return out.T

@@ -86,3 +86,46 @@ def stereo_feature(v, w, rig, on_degenerate: str = "raise") -> np.ndarray:
     """``S = (s_left, s_right)`` of rig-frame lines, ``(..., 6)``."""
     return np.concatenate([feature(v, w, rig.left, on_degenerate), feature(v, w, rig.right, on_degenerate)], axis=-1)
 
+
+
+# --- both cameras of a rig at once, batch-last kernels (stereovs.features.stacking) -----------
+def rig_features(v, w, rc) -> np.ndarray:
+    """``s = M⁻ᵀ (w − c × v)`` of rig-frame lines ``(B, n, 3)`` (``|v| = 1``) in both cameras of the
+    rig constants ``rc`` (:class:`stereovs.features.stacking.RigConstants`), ``(B, n, 2, 3)``:
+    :func:`feature` by components, NaN for a line through a camera's centre (a batch-first view
+    of a batch-last array)."""
+    from stereovs.features.stacking import batch_last, moments_about_centres
+
+    vT = batch_last(v)
+    wp = moments_about_centres(vT, batch_last(w), rc)  # (2, n, B)
+    s = rc.minv_t_rows(0) * wp[0] + rc.minv_t_rows(1) * wp[1] + rc.minv_t_rows(2) * wp[2]  # (3, 2, n, B)
+    f = np.maximum(rc.K[:, 0, 0], rc.K[:, 1, 1]).reshape(2, 1, 1)
+    v0, v1, v2 = vT
+    bad = ~(np.hypot(s[0], s[1]) * f > EPS * np.maximum(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1.0))
+    return np.where(bad, np.nan, s).T
+
+
+def rig_interaction(v, w, rc) -> np.ndarray:
+    """The blocks ``M⁻ᵀ [ [v]×, [w]× − [c]×[v]× ]`` of both cameras, ``(B, n, 2, 3, 6)`` (columns the
+    rig screw), for rig-frame lines ``(v, w) (B, n, 3)``: :func:`camera_interaction` by
+    components (a batch-first view of a batch-last array). With ``m_r`` the rows of ``M⁻ᵀ``
+    (``a [v]× = a × v`` for a row ``a`` and ``[c]×[v]× = v cᵀ − (c·v) I``)::
+
+        row r:  ( m_r × v,  m_r × w − (m_r·v) c + (c·v) m_r )
+    """
+    from stereovs.features.stacking import batch_last
+
+    v0, v1, v2 = batch_last(v)  # (n, B)
+    w0, w1, w2 = batch_last(w)
+    m0, m1, m2 = rc.minv_t_rows(0), rc.minv_t_rows(1), rc.minv_t_rows(2)  # (3 rows, 2, 1, 1)
+    c0, c1, c2 = rc.c(0), rc.c(1), rc.c(2)  # (2, 1, 1)
+    mv = m0 * v0 + m1 * v1 + m2 * v2  # (3, 2, n, B)
+    cv = c0 * v0 + c1 * v1 + c2 * v2  # (2, n, B)
+    out = np.empty((6, 3, 2) + v0.shape)  # (6 columns, 3 rows, 2, n, B)
+    np.subtract(m1 * v2, m2 * v1, out=out[0])
+    np.subtract(m2 * v0, m0 * v2, out=out[1])
+    np.subtract(m0 * v1, m1 * v0, out=out[2])
+    np.add(m1 * w2 - m2 * w1 - mv * c0, cv * m0, out=out[3])
+    np.add(m2 * w0 - m0 * w2 - mv * c1, cv * m1, out=out[4])
+    np.add(m0 * w1 - m1 * w0 - mv * c2, cv * m2, out=out[5])
+    return out.T

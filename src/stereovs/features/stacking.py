@@ -19,9 +19,18 @@ Choice of the matrix (``mode``, the ``interaction`` option of the IBVS laws):
 ``"current"``: ``L̂ = L(s, Z)`` from the current measurement and the current stereo
 reconstruction; ``"desired"``: ``L̂ = L(s*, Z*)``, constant; ``"mean"``: ``½ (L + L*)``
 (Malis's choice, ViSP's ``MEAN``).
+
+Batched kernels (:class:`RigConstants`, :func:`batch_last`, :func:`moments_about_centres`,
+:func:`image_lines_times_K`): the laws build the features and matrices of *both* cameras in
+the rig frame at once, by components, each formula one numpy operation over *batch-last*
+arrays ``(2, n, B)`` (camera, line, run; the cameras' constants broadcast as ``(2, 1, 1)``)
+instead of stacks of small matrix products and broadcast temporaries. A kernel returns its
+result as the batch-first view ``(B, n, 2, k[, 6])`` of its batch-last array.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -68,3 +77,70 @@ def select(mode: str, current=None, desired=None) -> np.ndarray:
     if mode == "mean":
         return 0.5 * (np.asarray(current, float) + np.asarray(desired, float))
     raise ConfigError(f"interaction must be one of {MODES}, got {mode!r}")
+
+
+
+@dataclass(frozen=True, eq=False)
+class RigConstants:
+    """The two cameras' constants stacked along a camera axis ``(left, right)``:
+    ``R (2, 3, 3)`` (rig to camera), ``center (2, 3)`` (rig frame, metres), ``K (2, 3, 3)``
+    and ``Minv_t = K⁻ᵀ R (2, 3, 3)``.
+
+    Batch-last accessors for the kernels: ``r(i, j)``, ``c(j)``, ``k(i, j)`` are one entry for
+    both cameras as ``(2, 1, 1)`` arrays, which broadcast against per-camera arrays
+    ``(2, n, B)``; ``r_rows(j)`` and ``minv_t_rows(j)`` are column ``j`` for the three rows
+    ``(3, 2, 1, 1)``, against per-camera, per-row arrays ``(3, 2, n, B)``.
+    """
+
+    R: np.ndarray
+    center: np.ndarray
+    K: np.ndarray
+    Minv_t: np.ndarray
+
+    @classmethod
+    def from_rig(cls, rig) -> "RigConstants":
+        cams = rig.cameras
+        R = np.stack([np.asarray(c.R, float) for c in cams])
+        K = np.stack([np.asarray(c.K, float) for c in cams])
+        return cls(R=R, center=np.stack([np.asarray(c.center, float) for c in cams]), K=K,
+                   Minv_t=np.linalg.inv(K).transpose(0, 2, 1) @ R)
+
+    def r(self, i: int, j: int) -> np.ndarray:
+        return self.R[:, i, j].reshape(2, 1, 1)
+
+    def c(self, j: int) -> np.ndarray:
+        return self.center[:, j].reshape(2, 1, 1)
+
+    def k(self, i: int, j: int) -> np.ndarray:
+        return self.K[:, i, j].reshape(2, 1, 1)
+
+    def r_rows(self, j: int) -> np.ndarray:
+        return np.ascontiguousarray(self.R[:, :, j].T).reshape(3, 2, 1, 1)
+
+    def minv_t_rows(self, j: int) -> np.ndarray:
+        return np.ascontiguousarray(self.Minv_t[:, :, j].T).reshape(3, 2, 1, 1)
+
+
+def batch_last(a) -> np.ndarray:
+    """A batch-first array ``(B, …)`` as a contiguous batch-last one: all axes reversed
+    (``(B, n, 3)`` → ``(3, n, B)``, ``(B, n, 2, k)`` → ``(k, 2, n, B)``), so that the batch is the
+    innermost, contiguous axis of every elementwise operation of the kernels (numpy runs an
+    operation whose last axis is 2 or 3 long, broadcast against constants, several times slower)."""
+    return np.ascontiguousarray(np.asarray(a, float).T)
+
+
+def moments_about_centres(vT, wT, rc: RigConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Components ``(2, n, B)`` of ``w' = w − c × v``, the moment of rig-frame lines about each
+    camera's centre ``c`` in rig axes (the camera-frame moment is ``R w'``, eq. 3.4), from
+    batch-last lines ``vT, wT (3, n, B)``."""
+    v0, v1, v2 = vT
+    w0, w1, w2 = wT
+    c0, c1, c2 = rc.c(0), rc.c(1), rc.c(2)
+    return w0 - (c1 * v2 - c2 * v1), w1 - (c2 * v0 - c0 * v2), w2 - (c0 * v1 - c1 * v0)
+
+
+def image_lines_times_K(l_left, l_right, rc: RigConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Components ``(2, n, B)`` of ``Kᵀ l`` for the batch-first image lines ``(B, n, 3)`` (pixels) of
+    both cameras: the normalised image lines up to scale (``(x, y, 1) ∝ K⁻¹ (u, v, 1)``)."""
+    a, b, c = np.stack([batch_last(l_left), batch_last(l_right)], axis=1)  # (3, 2, n, B)
+    return tuple(a * rc.k(0, j) + b * rc.k(1, j) + c * rc.k(2, j) for j in range(3))
