@@ -277,9 +277,20 @@ def near_parallel_error(spread: float = 1.6e-6, seed: int = 0) -> float:
     return float(np.linalg.norm(pose.from_lines(v_ref, w_ref, v_cur, w_cur)[1] - t))
 
 
+def _tls_recovers_a_line(rng) -> bool:
+    """A good input of the class: 100 points of a known line with ±0.5 px thesis noise give that
+    line back (every point of the segment within 0.1 px of the fitted line)."""
+    from stereovs.geometry import image_lines
+
+    p, q = np.array([40.0, 30.0]), np.array([260.0, 180.0])
+    fitted = image_lines.noisy_fits(p, q, 0.5, rng)
+    pts = image_lines.sample_segment(p, q, 20)
+    return bool(np.max(np.abs(pts @ fitted.line[:2] + fitted.line[2])) < 0.1)
+
+
 def library_cases() -> list[LibCase]:
     from stereovs import StereoRig
-    from stereovs.geometry import plucker, pose, se3, so3
+    from stereovs.geometry import image_lines, plucker, pose, se3, so3
 
     rig = StereoRig.thesis()
     v2, w2 = plucker.from_points([[-0.06, 0.06, 1.0], [0.0, -0.07, 1.03]], [[0.0, -0.07, 1.03], [0.06, 0.05, 0.98]])
@@ -320,6 +331,28 @@ def library_cases() -> list[LibCase]:
     add("stereo", "reconstruct_lines, horizontal line", lambda: rig.reconstruct_lines(*rig.project_lines(*plucker.from_points([[-0.1, 0, 1]], [[0.1, 0, 1]]))))
     add("stereo", "reconstruct_lines, NaN image line", lambda: rig.reconstruct_lines(l_l * np.nan, l_r))
     add("stereo", "reconstruct_lines, bad mode", lambda: rig.reconstruct_lines(l_l, l_r, on_singular="skip"))
+    rng = np.random.default_rng(0)
+    add("image lines", "line_through, the same point twice", lambda: image_lines.line_through([1, 2], [1, 2]))
+    add("image lines", "line_through, NaN", lambda: image_lines.line_through([math.nan, 2], [1, 2]))
+    add("image lines", "line_through, shape (3,)", lambda: image_lines.line_through([1, 2, 3], [1, 2, 3]))
+    add("image lines", "sample_segment, n = 1", lambda: image_lines.sample_segment([0, 0], [1, 1], 1))
+    add("image lines", "sample_segment, n = 2.5", lambda: image_lines.sample_segment([0, 0], [1, 1], 2.5))
+    add("image lines", "sample_segment, n = True", lambda: image_lines.sample_segment([0, 0], [1, 1], True))
+    add("image lines", "sample_segment, shapes do not broadcast", lambda: image_lines.sample_segment(np.zeros((3, 2)), np.zeros((2, 2))))
+    add("image lines", "uniform_noise, half-width −1", lambda: image_lines.uniform_noise([[0, 0]], -1, rng))
+    add("image lines", "uniform_noise, half-width inf", lambda: image_lines.uniform_noise([[0, 0]], math.inf, rng))
+    add("image lines", "uniform_noise, half-width a string", lambda: image_lines.uniform_noise([[0, 0]], "1", rng))
+    add("image lines", "uniform_noise, rng None", lambda: image_lines.uniform_noise([[0, 0]], 1.0, None))
+    add("image lines", "fit_line_tls, one point", lambda: image_lines.fit_line_tls([[0, 0]]))
+    add("image lines", "fit_line_tls, coincident points", lambda: image_lines.fit_line_tls([[1, 1], [1, 1], [1, 1]]))
+    add("image lines", "fit_line_tls, negative weight", lambda: image_lines.fit_line_tls([[0, 0], [1, 1]], [1, -1]))
+    add("image lines", "fit_line_tls, all weights zero", lambda: image_lines.fit_line_tls([[0, 0], [1, 1]], [0, 0]))
+    add("image lines", "fit_line_tls, weights of another shape", lambda: image_lines.fit_line_tls([[0, 0], [1, 1], [2, 2]], [1, 1]))
+    add("image lines", "fit_line_tls, NaN point", lambda: image_lines.fit_line_tls([[0, 0], [math.nan, 1]]))
+    add("image lines", "noisy_fits, one point per line", lambda: image_lines.noisy_fits([0, 0], [1, 1], 0.5, rng, 1))
+    add("image lines", "noisy_fits, rng a string", lambda: image_lines.noisy_fits([0, 0], [1, 1], 0.5, "x"))
+    add("image lines", "fit_line_tls, 100 noisy points: line within 0.1 px",
+        lambda: _tls_recovers_a_line(rng), "ok")
     add("so3/se3", "so3.exp, shape (2,)", lambda: so3.exp([1.0, 2.0]))
     add("so3/se3", "so3.exp, a string", lambda: so3.exp("abc"))
     add("so3/se3", "se3.make, shapes do not broadcast", lambda: se3.make(np.tile(np.eye(3), (2, 1, 1)), np.zeros((3, 3))))
@@ -340,7 +373,7 @@ def shape_probe_cases() -> list[LibCase]:
     import inspect
 
     from stereovs import StereoRig
-    from stereovs.geometry import plucker, pose, se3, so3
+    from stereovs.geometry import image_lines, plucker, pose, se3, so3
 
     rig = StereoRig.thesis()
     targets = []

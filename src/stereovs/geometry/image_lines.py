@@ -46,8 +46,8 @@ class ImageLineFit:
 
 def line_through(p, q) -> np.ndarray:
     """Oriented image line through pixels ``p → q`` (``(..., 2)`` each), ``a² + b² = 1``."""
-    p = as_array("p", p, (2,))
-    q = as_array("q", q, (2,))
+    p = as_array("line_through: p", p, (2,))
+    q = as_array("line_through: q", q, (2,))
     d = q - p
     n = np.hypot(d[..., 0], d[..., 1])
     if np.any(n <= 1e-12):
