@@ -39,3 +39,22 @@ def test_mask_replaces_non_finite_values_like_nan_to_num():
     x = np.array([[[1.0, np.nan, np.inf], [2.0, 3.0, -np.inf]]])
     valid = np.array([[True, False]])
     _same_bits(pt._mask(x, valid), np.where(valid[..., None], np.nan_to_num(x), 0.0))
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["squared", "distance"]))
+def test_translation_matrix_rows_are_the_kinematics_rows(seed, form):
+    from stereovs.geometry import kinematics
+
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((50, 4, 3))
+    w = rng.standard_normal((50, 4, 3)) * np.exp(rng.uniform(-5, 5, (50, 4, 1)))
+    valid = rng.random((50, 4)) < 0.8
+    H, s = pt.translation_matrix(v, w, valid, form)
+    vm, wm = np.where(valid[..., None], v, 0.0), np.where(valid[..., None], w, 0.0)
+    d = np.linalg.norm(wm, axis=-1)
+    rows = kinematics.half_squared_distance_rate_row(vm, wm)
+    if form == "distance":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rows = np.where((d > 0)[..., None], rows / d[..., None], 0.0)
+    _same_bits(H, np.where(valid[..., None], rows, 0.0))
+    _same_bits(s, 0.5 * d * d if form == "squared" else d)

@@ -35,8 +35,14 @@ import numpy as np
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.pbvs_euclidean import pose_from_observation
 from stereovs.control.plucker_tasks import rotation_from_directions, translation_from_distances
-from stereovs.geometry import so3
+from stereovs.geometry import so3, vec
 from stereovs.geometry.plucker import closest_points
+
+
+def _finite(x) -> np.ndarray:
+    """``np.nan_to_num(x)`` (a float array), without its copy when every value is finite."""
+    x = np.asarray(x, float)
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
 
 
 def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):
@@ -45,14 +51,15 @@ def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):
     Returns ``(v3, w3, m1, m2, bad)``: ``bad`` where the lines are (nearly) parallel
     (``|v1 × v2| ≤ parallel_tolerance``) or not finite; there ``v3, w3`` are zeros.
     """
-    v1, w1, v2, w2 = (np.nan_to_num(np.asarray(x, float)) for x in (v1, w1, v2, w2))
+    v1, w1, v2, w2 = (_finite(x) for x in (v1, w1, v2, w2))
     m1, m2, _, parallel = closest_points(v1, w1, v2, w2)
-    c = np.cross(v1, v2)
-    s = np.linalg.norm(c, axis=-1)
+    # vec.cross / vec.norm / vec.dot: the bits of np.cross / np.linalg.norm / np.sum(a * b, -1)
+    c = vec.cross(v1, v2)
+    s = vec.norm(c)
     bad = parallel | (s <= parallel_tolerance)
-    sign = np.where(np.sum((m1 - m2) * c, axis=-1) < 0, -1.0, 1.0)
+    sign = np.where(vec.dot(m1 - m2, c) < 0, -1.0, 1.0)
     v3 = np.where(bad[..., None], 0.0, c * (sign / np.where(bad, 1.0, s))[..., None])
-    w3 = np.where(bad[..., None], 0.0, np.cross(m1, v3))
+    w3 = np.where(bad[..., None], 0.0, vec.cross(m1, v3))
     return v3, w3, m1, m2, bad
 
 
@@ -85,9 +92,9 @@ class PBVSTwoLines(ControlLaw):
         """Current ``(v, w, valid)`` of L1, L2 and the virtual L3, ``(B, 3, 3)``; L3's sign aligned with the target."""
         v1, w1, v2, w2 = obs.v[:, 0], obs.w[:, 0], obs.v[:, 1], obs.w[:, 1]
         v3, w3, _, _, bad = virtual_line(v1, w1, v2, w2, self.opts["parallel_tolerance"])
-        s = np.where(np.sum(v3 * self.v_des[2], axis=-1) < 0, -1.0, 1.0)[:, None]
-        v = np.stack([np.nan_to_num(v1), np.nan_to_num(v2), v3 * s], axis=1)
-        w = np.stack([np.nan_to_num(w1), np.nan_to_num(w2), w3 * s], axis=1)
+        s = np.where(vec.dot(v3, self.v_des[2]) < 0, -1.0, 1.0)[:, None]
+        v = np.stack([_finite(v1), _finite(v2), v3 * s], axis=1)
+        w = np.stack([_finite(w1), _finite(w2), w3 * s], axis=1)
         ok = obs.valid.all(axis=1) & ~bad
         valid = np.concatenate([obs.valid, ok[:, None]], axis=1)
         return v, w, valid, ok

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.control import rank_decisions
-from stereovs.geometry import kinematics, vec
+from stereovs.geometry import vec
 
 RCOND = 1e-6
 
@@ -90,13 +90,13 @@ def translation_matrix(v, w, valid, form: str = "squared"):
     """Rows of ``H_V (B, n, 3)`` and the current state ``s (B, n)`` (½d² or d)."""
     v = _mask(v, valid)
     w = _mask(w, valid)
-    d = np.linalg.norm(w, axis=-1)
+    d = vec.norm(w)  # the bits of np.linalg.norm(w, axis=-1)
     if form == "squared":
-        H = kinematics.half_squared_distance_rate_row(v, w)
+        H = -vec.cross(v, w)  # kinematics.half_squared_distance_rate_row, by components (same bits)
         s = 0.5 * d * d
     elif form == "distance":
         with np.errstate(invalid="ignore", divide="ignore"):
-            H = np.where((d > 0)[..., None], kinematics.half_squared_distance_rate_row(v, w) / d[..., None], 0.0)
+            H = np.where((d > 0)[..., None], -vec.cross(v, w) / d[..., None], 0.0)
         s = d
     else:
         raise ValueError(f"unknown translation task form {form!r}: 'squared' or 'distance'")
