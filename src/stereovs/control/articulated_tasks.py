@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.geometry import plucker
+from stereovs.geometry import plucker, vec
 
 #: Default minimum ``|v_a × v_b|`` (sine of the joint angle) below which a joint is singular.
 MIN_JOINT_SINE = 1e-3
@@ -45,9 +45,10 @@ def joint_measurement(va, wa, vb, wb, sign, min_sine: float = MIN_JOINT_SINE):
     """
     finite = np.all(np.isfinite(va) & np.isfinite(wa) & np.isfinite(vb) & np.isfinite(wb), axis=-1)
     va, wa, vb, wb = _clean(va), _clean(wa), _clean(vb), _clean(wb)
-    c = np.cross(va, vb)
-    sn = np.linalg.norm(c, axis=-1)
-    cs = np.sum(va * vb, axis=-1)
+    # vec.cross / vec.norm / vec.dot: the bits of np.cross / np.linalg.norm / np.sum(a * b, -1)
+    c = vec.cross(va, vb)
+    sn = vec.norm(c)
+    cs = vec.dot(va, vb)
     s = np.asarray(sign, float)
     singular = ~finite | ~(sn >= min_sine)
     psi = np.where(singular, 0.0, np.arctan2(s * sn, cs))
@@ -73,8 +74,8 @@ def rotate_lines_about_axis(v, w, Z, P, angle):
     s = np.sin(angle)[..., None, None]
 
     def rot(x):
-        return x * c + np.cross(Z, x) * s + np.sum(Z * x, axis=-1, keepdims=True) * Z * (1.0 - c)
+        return x * c + vec.cross(Z, x) * s + vec.dot(Z, x)[..., None] * Z * (1.0 - c)
 
     v2 = rot(v)
-    w2 = rot(w - np.cross(P, v)) + np.cross(P, v2)
+    w2 = rot(w - vec.cross(P, v)) + vec.cross(P, v2)
     return v2, w2
