@@ -104,7 +104,7 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
         so, sv = svs.align_orientation(np.nan_to_num(so), np.nan_to_num(sv), s_omega_ref, geom)
     so = np.where(ok[..., None], so, 0.0)
     sv = np.where(ok[..., None], sv, 0.0)
-    v, _ = svs.lines_from_state(so, sv, geom)
+    v = svs.directions_from_state(so, geom)
     if return_masked:
         return so, sv, ok, v, masked
     return so, sv, ok, v
@@ -134,8 +134,10 @@ def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
     xx, yy, zz = np.sum(x * x, axis=-1), np.sum(y * y, axis=-1), np.sum(z * z, axis=-1)
     g = (yy + zz, -np.sum(x * y, axis=-1), -np.sum(x * z, axis=-1), xx + zz, -np.sum(y * z, axis=-1), xx + yy)
     zero = ~np.any(vm != 0, axis=(1, 2))
-    with np.errstate(invalid="ignore"):
-        g = tuple(np.where(np.all(np.isfinite(vm), axis=(1, 2)), e, np.nan) for e in g)  # NaN: decided by the SVD
+    finite = np.isfinite(vm)
+    if not finite.all():  # lines not finite: NaN entries, decided by the SVD
+        rows = np.all(finite, axis=(1, 2))
+        g = tuple(np.where(rows, e, np.nan) for e in g)
     return rank_decisions.gram_ratio_at_most(g, zero, tol, lambda i: direction_rank(v[i], ok[i]) <= tol)
 
 

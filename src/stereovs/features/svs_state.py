@@ -175,6 +175,11 @@ def lines_from_state(s_omega, s_v, geom: SVSGeometry):
     return geom.m * (s_omega @ geom.M_r_inv.T), s_v @ geom.M_r
 
 
+def directions_from_state(s_omega, geom: SVSGeometry) -> np.ndarray:
+    """``v = m M_r⁻¹ s_Ω`` (eq. 4.9) alone: the ``v`` of :func:`lines_from_state` (same bits)."""
+    return geom.m * (np.asarray(s_omega, float) @ geom.M_r_inv.T)
+
+
 def rotation_interaction(s_omega, geom: SVSGeometry) -> np.ndarray:
     """``L_Ω (..., 3, 3)`` with ``ṡ_Ω = L_Ω Ω`` (eq. 4.11, our sign): ``(1/m) K_r K_rᵀ [s_Ω]× M_r``.
 
@@ -213,7 +218,7 @@ def interaction(s_omega, s_v, geom: SVSGeometry) -> np.ndarray:
 def half_squared_distance(s_v, geom: SVSGeometry) -> np.ndarray:
     """``s = ½ ‖K_rᵀ s_V‖²`` (eq. 4.17), ``(...)``: ½ d², d the line's distance to the rig origin (m²)."""
     k = np.asarray(s_v, float) @ geom.K_r  # (K_rᵀ s_V)ᵀ
-    return 0.5 * np.sum(k * k, axis=-1)
+    return 0.5 * vec.dot(k, k)  # the bits of np.sum(k * k, axis=-1)
 
 
 def distance_interaction(s_omega, s_v, geom: SVSGeometry, v=None) -> np.ndarray:
@@ -256,7 +261,13 @@ def least_squares_all(A, b, rcond: float = 0.0) -> np.ndarray:
     """``A⁺ b`` for every run of ``A (B, p, 3)``, ``b (B, p)`` (:func:`least_squares` without
     the mask: the same operations, so the same bits, for a law that builds ``A`` only for the
     runs it solves)."""
-    U, S, Vt = np.linalg.svd(np.nan_to_num(A), full_matrices=False)
+    U, S, Vt = np.linalg.svd(_finite(A), full_matrices=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         Sinv = np.where((S > 0) & (S > rcond * S[:, :1]), 1.0 / S, 0.0)
-    return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, np.nan_to_num(b)))
+    return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, _finite(b)))
+
+
+def _finite(x) -> np.ndarray:
+    """``np.nan_to_num(x)``, without its copy when every value is finite."""
+    x = np.asarray(x, float)
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
