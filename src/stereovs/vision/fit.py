@@ -140,7 +140,12 @@ def fit_tukey(
     # in the sorted rows are fixed
     n_act = active.sum(-1)
     nl = n_act.tolist()
-    mids = np.array([max(n - 1, 0) // 2 for n in nl] + [min(n // 2, N - 1) for n in nl]) + np.tile(rows * N, 2)
+    mids = np.empty((2, B), np.int64)  # flat positions of the middle pair of each set
+    np.floor_divide(n_act - 1, 2, out=mids[0])
+    np.maximum(mids[0], 0, out=mids[0])
+    np.minimum(n_act // 2, N - 1, out=mids[1])
+    mids += rows * N
+    mids = mids.reshape(-1)
     pen = np.where(active, 0.0, np.inf)
     ms = float(min_scale)
     r2 = np.empty((B, N))

@@ -41,7 +41,7 @@ conversion, tracking, reconstruction, pose, law), not the decoding.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any, Mapping
 
@@ -233,9 +233,14 @@ class StreamTracker:
         self.association: Association | None = None
         self._hist: list[tuple[float, np.ndarray]] = []  # (time, T_des_cur) of the last tracked frames
         self._cams = _cameras(rig)
-        self._P = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
+        # both cameras' projections as one (3, 6) product and offset: h = X @ _P3 + _P1 (row form)
+        Ps = [cam.K @ np.column_stack([cam.R, cam.t]) for cam in rig.cameras]
+        self._P3 = np.concatenate([P[:, :3].T for P in Ps], -1)
+        self._P1 = np.concatenate([P[:, 3] for P in Ps])
+        self._cxT = so3.skew(self._c_mid).T  # cross(c, x) = x @ _cxT (row form)
         tl = self.target.l_left[self.law_lines, :2], self.target.l_right[self.law_lines, :2]
         self._target_ab = tl
+        self._target_ab2 = np.stack(tl)  # (2, n, 2)
         self._tvw = np.concatenate([self.target.v, self.target.w], -1)  # [v* | w*] of the taught lines
         self._cos_refine = float(np.cos(np.radians(1.0)))  # a refined pose within 1° of the linear one is kept
         self._fit_cache: tuple[Any, Any] = (None, None)  # (StereoLines, its tracked fits): built once per frame
@@ -280,14 +285,14 @@ class StreamTracker:
             self.tracking = self.ever_tracked = True
         valid, v, w, T, dropped = good
         self._remember(ts, T)
-        out = self._law(res, valid, v, w, T)
+        out, twist = self._law(res, valid, v, w, T)
         singular = bool(out.singular[0])
         if dropped:
             why = "; ".join(x for x in (why, "dropped by the pose check: " + ", ".join(map(str, dropped))) if x)
         if singular:
             why = "; ".join(x for x in (why, "law singular (zero screw)") if x)
         q = [res.quality_left.inlier_ratio[valid], res.quality_right.inlier_ratio[valid]]
-        return FrameResult(idx, ts, status, int(valid.sum()), np.where(np.isfinite(out.twist[0]), out.twist[0], 0.0), T,
+        return FrameResult(idx, ts, status, int(valid.sum()), np.where(np.isfinite(twist[0]), twist[0], 0.0), T,
                            reason=why, task_norm=float(out.task_norm[0]), singular=singular,
                            segments_left=np.where(valid[:, None, None], res.left_segments, np.nan), valid=valid,
                            association=assoc, quality=float(np.mean(np.concatenate(q))) if valid.any() else float("nan"))
@@ -335,26 +340,32 @@ class StreamTracker:
         if not (t1 > t0 and ts >= t1):
             return T1
         r = (ts - t1) / (t1 - t0)
-        D = se3.inverse(T0) @ T1
+        Ti = np.eye(4)  # T0⁻¹ = (R0ᵀ, −R0ᵀ t0)
+        Ti[:3, :3] = T0[:3, :3].T
+        Ti[:3, 3] = T0[:3, 3] @ -T0[:3, :3]
+        D = Ti @ T1
         if abs(r - 1.0) < 0.1:  # a regular frame interval: the last motion once more (no log/exp)
             return T1 @ D
         return T1 @ se3.exp(r * se3.log(D))
 
     def _track(self, left, right, ts) -> StereoLines:
         T = self._predict(ts)
-        pred = None if T is None or self.settings.prediction == "none" else self._project(self._segments_at(T))
+        pred = None if T is None or self.settings.prediction == "none" else self._project_at(T)
         return self.tracker.update(left, right, predicted_segments=pred)
 
-    def _project(self, X) -> tuple[np.ndarray, np.ndarray] | None:
-        """Ideal-pixel segments of the 3D segments ``X (n, 2, 3)`` in both images (one product per
-        camera, ``self._P``), or None when an end point is not in front of both cameras."""
-        out = []
-        for P in self._P:
-            h = X @ P[:, :3].T + P[:, 3]
-            if not np.all(h[..., 2] > 1e-6):
-                return None
-            out.append(h[..., :2] / h[..., 2:3])
-        return out[0], out[1]
+    def _project_at(self, T_des_cur) -> tuple[np.ndarray, np.ndarray] | None:
+        """Ideal-pixel segments of the taught 3D segments at pose ``T_des_cur`` in both images (one
+        product for both cameras: ``X = (E − t) R``, ``h = X P₃ + P₁ = E (R P₃) + (P₁ − t R P₃)``), or
+        None when an end point is not in front of both cameras."""
+        R, t = T_des_cur[:3, :3], T_des_cur[:3, 3]
+        RP = R @ self._P3
+        E = self.target.endpoints
+        h = (E.reshape(-1, 3) @ RP + (self._P1 - t @ RP)).reshape(len(E), 2, 2, 3)  # (n, end, camera, xyz)
+        z = h[..., 2]
+        if not np.all(z > 1e-6):
+            return None
+        px = h[..., :2] / z[..., None]
+        return px[:, :, 0], px[:, :, 1]
 
     def _remember(self, ts, T):
         self._hist.append((ts, T))
@@ -458,14 +469,14 @@ class StreamTracker:
         return f"{good} good line(s), the law needs {self.need_lines}" + (f"; {', '.join(bad)}" if bad else "")
 
     def _law(self, res: StereoLines, valid, v, w, T_des_cur):
-        """The law's command on the tracked lines, given the frame's pose ``T_des_cur`` (rig frame)."""
+        """The law's command on the tracked lines, given the frame's pose ``T_des_cur`` (rig frame):
+        ``(output, twist (1, 6) in the rig frame)``."""
         k = self.law_lines
         ok = valid[k]
         nan = np.where(ok[:, None], 0.0, np.nan)
-        ab_l, ab_r = self._target_ab
-        ll, lr = res.l_left[k], res.l_right[k]
-        ll = ll * np.where(np.sum(ll[:, :2] * ab_l, -1) < 0, -1.0, 1.0)[:, None]
-        lr = lr * np.where(np.sum(lr[:, :2] * ab_r, -1) < 0, -1.0, 1.0)[:, None]
+        L = np.stack([res.l_left[k], res.l_right[k]])  # (2, n, 3), signs aligned with the target's
+        L *= np.where(np.einsum("cni,cni->cn", L[..., :2], self._target_ab2) < 0, -1.0, 1.0)[..., None]
+        L += nan
         fl = fr = None
         if self.law.needs_fits:
             f, M = self._fits(res)[0], len(res.ids)
@@ -474,15 +485,16 @@ class StreamTracker:
         # the pose in the midpoint frame (X_rig = X_mid + c): T_mid = [R, R c + t − c]
         T_mid = np.array(T_des_cur, float)
         T_mid[:3, 3] += T_mid[:3, :3] @ c - c
-        obs = Observation(v=(v[k] + nan)[None], w=(w[k] - cross(c, v[k]) + nan)[None], valid=ok[None],
+        vk = v[k] + nan
+        obs = Observation(v=vk[None], w=(w[k] - vk @ self._cxT)[None], valid=ok[None],
                           conditioning=np.where(ok, res.conditioning[k], 0.0)[None],
-                          l_left=(ll + nan)[None], l_right=(lr + nan)[None], fits_left=fl, fits_right=fr,
+                          l_left=L[0][None], l_right=L[1][None], fits_left=fl, fits_right=fr,
                           T_des_cur=T_mid[None])
         out, self.law_state = self.law.step(obs, self.law_state)
         # the screw of the midpoint frame in the rig frame: V = V_mid + c × Ω (same Ω)
         tw = out.twist.copy()
-        tw[:, :3] += cross(c, tw[:, 3:])
-        return replace(out, twist=tw)
+        tw[:, :3] += tw[:, 3:] @ self._cxT
+        return out, tw
 
 
 def pose_columns(T) -> tuple[float, ...]:

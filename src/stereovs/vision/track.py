@@ -41,6 +41,7 @@ Output lines keep the orientation of the predicted segments.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -225,6 +226,22 @@ def _argmax_rows(X) -> np.ndarray:
     return jd
 
 
+def _profiles(images, groups, base, K) -> np.ndarray:
+    """The profiles ``(K, M, N)`` float32, ``P[j, i, k] = image[base[i, k] + j · step]`` in the
+    flattened image of line ``i`` (``step`` 1 along a row, the width along a column).
+
+    ``groups``: ``(image, step, lines)`` with ``lines`` a slice or an index array. One gather per
+    group through a strided view of the image (``(K, size − (K − 1) step)``: row ``j`` starts
+    ``j · step`` pixels in), indexed by the ``M × N`` profile starts only — no ``K × M × N`` index
+    array. ``base`` must lie in the view (the caller clamps the starts)."""
+    M, N = base.shape
+    P = np.empty((K, M, N), np.float32)
+    for img, st, lines in groups:
+        view = np.ndarray((K, img.size - (K - 1) * st), img.dtype, buffer=img, strides=(st * img.itemsize, img.itemsize))
+        P[:, lines] = view[:, base[lines]]
+    return P
+
+
 def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_contrast_pts, planes=None, margin=0.0):
     """Edge points for every sample of every line; returns points, valid, contrast, n_expected,
     vis_len (px in the image), open_len (px in the image and outside the occluders), sign.
@@ -234,73 +251,82 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     of all lines at once."""
     H, Wd = images[0].shape
     M = len(lines)
-    a, b, c = lines[:, 0], lines[:, 1], lines[:, 2]
-    rowscan = np.abs(a) >= np.abs(b)  # minor axis = x, samples at integer rows
-    n_minor = np.where(rowscan, a, b)
-    n_major = np.where(rowscan, b, a)
-    abs_minor = np.abs(n_minor)
-    dim_major = np.where(rowscan, H, Wd)
-    dim_minor = np.where(rowscan, Wd, H)
-    # extent along the major axis
-    m0 = np.where(rowscan, seg[:, 0, 1], seg[:, 0, 0])
-    m1 = np.where(rowscan, seg[:, 1, 1], seg[:, 1, 0])
-    lo_seg, hi_seg = np.minimum(m0, m1), np.maximum(m0, m1)
-    # direction component along the major axis = |n_minor| (unit direction (b, −a))
-    ext = cfg.extend * abs_minor
-    lo = np.maximum(np.ceil(lo_seg - ext), 0)
-    hi = np.minimum(np.floor(hi_seg + ext), dim_major - 1)
-    count = np.maximum(hi - lo + 1, 0)
-    stride = np.maximum(np.ceil(count / cfg.max_samples), 1)
-    n = np.ceil(count / stride).astype(int)
-    N = max(int(n.max()) if M else 0, 1)
+    # per line, in plain floats (a numpy call per quantity would cost more at a few lines): the
+    # scan (rows: minor axis x), the sampled extent along the major axis (the segment extended
+    # by ``extend`` px: the direction's component along the major axis is |n_minor|), the
+    # stride, and the estimator's transition half-width ``Wi`` from the blur, stretched by the
+    # obliquity of the edge to the axis
+    psf3 = 3.0 * math.sqrt(cfg.blur_sigma**2 + 1.0 / 12.0)
+    ext0, cap = float(cfg.extend), int(cfg.max_samples)
+    per = []
+    for (la, lb, lc), (x0, y0, x1, y1) in zip(lines.tolist(), seg.reshape(M, 4).tolist()):
+        rs = abs(la) >= abs(lb)
+        nmi, nma, m0, m1, dmaj, dmi = (la, lb, y0, y1, H, Wd) if rs else (lb, la, x0, x1, Wd, H)
+        ami = abs(nmi)
+        lo_s, hi_s = min(m0, m1), max(m0, m1)
+        ext = ext0 * ami
+        lo = max(math.ceil(lo_s - ext), 0)
+        count = max(min(math.floor(hi_s + ext), dmaj - 1) - lo + 1, 0)
+        stride = max(-(-count // cap), 1)
+        # minor = −(n_major · major + c) / n_minor = q · major + q0
+        per.append((rs, lo_s, hi_s, lo, stride, -(-count // stride), math.ceil(psf3 / ami), dmaj - 1, dmi - 1,
+                    -nma / nmi, -lc / nmi, stride / max(ami, 1e-12), Wd if rs else 1, 1 if rs else Wd,
+                    -1.0 if nmi < 0 else 1.0))
+    cols = list(zip(*per)) if M else [()] * 15
+    rowscan = np.array(cols[0], bool)
+    lo_seg, hi_seg, q1, q0, len_px = (np.array(cols[i], float) for i in (1, 2, 9, 10, 11))
+    lo, stride, n, Wi, dmaj1, dmin1, mult, stepl = (np.array(cols[i], np.int64) for i in (3, 4, 5, 6, 7, 8, 12, 13))
+    sgn_minor = np.array(cols[14], float)  # sign of n_minor
+    N = max(max(cols[5], default=0), 1)
     k = np.arange(N)
-    major = lo[:, None] + k[None, :] * stride[:, None]
-    sampled = k[None, :] < n[:, None]
+    major = lo[:, None] + k * stride[:, None]
+    sampled = k < n[:, None]
     inseg = sampled & (major >= lo_seg[:, None]) & (major <= hi_seg[:, None])
     # predicted minor coordinate
-    minor_pred = -(n_major[:, None] * major + c[:, None]) / n_minor[:, None]
-    # transition half-width from the blur, stretched by the obliquity of the edge to the axis;
+    minor_pred = major * q1[:, None] + q0[:, None]
     # ``m`` plateau pixels on each side estimate the two grey levels
-    psf = np.sqrt(cfg.blur_sigma**2 + 1.0 / 12.0)
-    Wi = np.ceil(3.0 * psf / abs_minor).astype(np.int64)
     m = int(cfg.plateau)
     S = int(np.ceil(cfg.search_radius))
-    h = S + int(Wi.max()) + m + 1
+    h = S + (max(cols[6]) if M else 0) + m + 1
     K = 2 * h + 1
     R = M * N
-    centre = np.rint(np.where(np.isfinite(minor_pred), minor_pred, -1e6)).astype(np.int64)
+    centre = np.rint(minor_pred).astype(np.int64)
     start = centre - h  # minor index of profile pixel 0
-    dmin = (dim_minor - 1)[:, None]
+    dmin = dmin1[:, None]
     # profile pixel j of a sample sits at ``base + j · step`` in its (flattened) image; samples
     # whose profile leaves the image read the clipped (nearest in-image) pixels instead
-    maj = np.clip(major, 0, (dim_major - 1)[:, None]).astype(np.int64)
-    step = np.where(rowscan, 1, Wd)[:, None]
-    cross = (start < 0) | (centre + h > dmin)
-    base = np.where(rowscan[:, None], maj * Wd, maj) + start * step
-    # indices line by line, (M, K, N): each image's lines are one contiguous block to gather
-    flat = (np.arange(K)[None, :, None] * step[:, :, None]) + base[:, None, :]
+    maj = np.minimum(major, dmaj1[:, None])
+    step = stepl[:, None]
+    # profiles leaving the image along the minor axis (samples past a line's end are never
+    # measured: they are left out)
+    cross = sampled & ((start < 0) | (start > dmin - 2 * h))
     anycross = bool(cross.any())
+    rowoff = maj * mult[:, None]
+    # one gather per image and scan direction; the starts clamped into the strided view (only
+    # samples not measured, or crossing ones, which are overwritten below, are moved)
+    srcs = [np.ascontiguousarray(im).reshape(-1) for im in images]
+    if any(src.size - (K - 1) * Wd <= 0 for src in srcs):
+        raise GeometryError(f"track_lines: images of {Wd}×{H} px are too small for profiles of {K} px")
+    lim = np.array([srcs[0].size - (K - 1) * st - 1 for st in cols[13]], np.int64)[:, None] if M else np.zeros((0, 1), np.int64)
+    base = np.minimum(np.maximum(rowoff + start * step, 0), lim)
+    groups = {}
+    for i, (im, st) in enumerate(zip(np.asarray(image_index).tolist(), cols[13])):
+        groups.setdefault((im, st), []).append(i)
+    P = _profiles(srcs, [(srcs[im], st, slice(ix[0], ix[-1] + 1) if ix[-1] - ix[0] + 1 == len(ix) else np.array(ix))
+                         for (im, st), ix in groups.items()], base, K)
     if anycross:
+        # the clipped (nearest in-image) pixels instead
         mic = np.clip(start[cross][:, None] + np.arange(K), 0, np.broadcast_to(dmin, cross.shape)[cross][:, None])
-        flat.transpose(0, 2, 1)[cross] = (np.where(rowscan[:, None], maj * Wd, maj)[cross][:, None]
-                                          + mic * np.broadcast_to(step, cross.shape)[cross][:, None])
-    G = np.empty((M, K, N), np.result_type(*images))
-    for i, img in enumerate(images):
-        sel = image_index == i
-        if not sel.any():
-            continue
-        src = img.reshape(-1)
-        nz = np.flatnonzero(sel)
-        if nz[-1] - nz[0] + 1 == len(nz):  # contiguous block of lines (the usual layout)
-            # every index is inside the image (crossing profiles were clipped above): "clip"
-            # only skips the bounds buffering of np.take
-            np.take(src, flat[nz[0] : nz[-1] + 1], out=G[nz[0] : nz[-1] + 1], mode="clip")
-        else:
-            G[sel] = src[flat[sel]]
-    P = np.empty((K, M, N), np.float32)  # (K, M, N): every step below runs over all samples at once
-    P[...] = G.transpose(1, 0, 2)
+        idx = rowoff[cross][:, None] + mic * np.broadcast_to(step, cross.shape)[cross][:, None]
+        img_of = np.broadcast_to(np.asarray(image_index)[:, None], cross.shape)[cross]
+        vals = np.empty(idx.shape, np.float32)
+        for i, src in enumerate(srcs):
+            sel = img_of == i
+            if sel.any():
+                vals[sel] = src[idx[sel]]
+        P.transpose(1, 2, 0)[cross] = vals
     visible = inseg & (centre >= 0) & (centre <= dmin)
-    vis_len = visible.sum(-1) * stride / np.maximum(abs_minor, 1e-12)
+    vis_len = visible.sum(-1) * len_px
     hidden = None
     if planes is not None:
         # a sample is hidden when its estimator window — ±(W + plateau + 1) px along the minor
@@ -324,13 +350,13 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
         n_expected = (visible & ~hidden).sum(-1)
     else:
         n_expected = visible.sum(-1)
-    open_len = n_expected * stride / np.maximum(abs_minor, 1e-12)
+    open_len = n_expected * len_px
 
     # steps between j and j+1 (decrease along +minor) in the search range j ∈ [j0, j1)
     j0, j1 = h - S - 1, h + S + 1
     dP = P[j0:j1] - P[j0 + 1 : j1 + 1]  # (j1 − j0, M, N)
     # sign s: +1 when the intensity decreases along +minor at the edge
-    s = -np.sign(n_minor * polarity)
+    s = -sgn_minor * np.sign(polarity)
     auto = polarity == 0
     if auto.any():
         # unknown polarity: majority sign of the strongest steps near the prediction
@@ -381,7 +407,7 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     rs = rowscan[:, None]
     pts[..., 0] = np.where(rs, e_minor, major)
     pts[..., 1] = np.where(rs, major, e_minor)
-    sign_pol = -s * np.sign(n_minor)  # polarity w.r.t. the oriented line
+    sign_pol = -s * sgn_minor  # polarity w.r.t. the oriented line
     return pts, valid, contrast, n_expected, vis_len, open_len, sign_pol
 
 
