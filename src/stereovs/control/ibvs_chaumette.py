@@ -23,52 +23,66 @@ from stereovs.features import line_plucker
 from stereovs.features.stacking import RigConstants, batch_last, image_lines_times_K, moments_about_centres
 
 
-def features(l_left, l_right, rc: RigConstants) -> np.ndarray:
+def features(l_left, l_right, rc: RigConstants, out=None, work=None) -> np.ndarray:
     """``L = Kᵀl / |(Kᵀl)₁,₂|`` of the image lines ``(B, n, 3)`` (pixels) of both cameras,
-    ``(B, n, 2, 3)`` (:func:`stereovs.features.line_plucker.from_image_lines`, by components;
-    a batch-first view of a batch-last array)."""
-    m = image_lines_times_K(l_left, l_right, rc)
+    ``(B, n, 2, 3)`` (:func:`stereovs.features.line_plucker.from_image_lines`, by components):
+    the batch-first view of the batch-last array ``out (3, 2, n, B)`` (allocated if None)."""
+    m = image_lines_times_K(l_left, l_right, rc, work)
     n = np.hypot(m[0], m[1])
     n = np.where(n > 0, n, np.nan)
-    out = np.empty((3,) + n.shape)
+    if out is None:
+        out = np.empty((3,) + n.shape)
     for j in range(3):
         np.divide(m[j], n, out=out[j])
     return out.T
 
 
-def rig_interaction(v, w, s, rc: RigConstants) -> np.ndarray:
+def rig_interaction(v, w, s, rc: RigConstants, out=None) -> np.ndarray:
     """Matrices ``(B, n, 2, 3, 6)`` of the features ``s (B, n, 2, 3)`` of both cameras at the
     rig-frame lines ``(v, w) (B, n, 3)``, against the rig screw: eq. 4.1 in our sign
     (:func:`stereovs.features.line_plucker.interaction`) times ``Ad(T_cam_rig)``, written
-    directly in the rig frame (a batch-first view of a batch-last array).
+    directly in the rig frame: the batch-first view of the batch-last array
+    ``out (6, 3, 2, n, B)`` (columns, rows, cameras, lines, runs; allocated if None, may be
+    the transposed view of a batch-first array).
 
     With ``P = I − L (L1, L2, 0)``, ``Q = P R`` (rows ``Q_r``), ``v' = ±v`` oriented like the
     image line, ``s_rig = Rᵀ L``, ``c`` the camera centre and ``Δ`` as in eq. 4.1
     (``[R a]× R = R [a]×`` and ``Rᵀ t = −c``)::
 
         L_s Ad = Q [ [v']×/Δ,  [s_rig]× − [v']×[c]×/Δ ]
-        row r:  ( u_r/Δ,  Q_r × s_rig − (u_r × c)/Δ ),    u_r = Q_r × v'
+        row r:  ( u_r/Δ,  Q_r × s_rig − (u_r/Δ) × c ),    u_r = Q_r × v'
 
     ``Δ ≤ 1e-12`` (a line through the centre or with no image line): NaN matrix.
     """
     vT, sT = batch_last(v), batch_last(s)  # (3, n, B), (3 components, 2 cameras, n, B)
     wp = moments_about_centres(vT, batch_last(w), rc)  # (2, n, B) each
     s0, s1, s2 = sT
-    sr = [rc.r(0, j) * s0 + rc.r(1, j) * s1 + rc.r(2, j) * s2 for j in range(3)]  # Rᵀ s
+    R = [[rc.r(i, j) for j in range(3)] for i in range(3)]
+    sr = [R[0][j] * s0 + R[1][j] * s1 + R[2][j] * s2 for j in range(3)]  # Rᵀ s
     sign = np.where(wp[0] * sr[0] + wp[1] * sr[1] + wp[2] * sr[2] < 0, -1.0, 1.0)  # (R w')·s
-    delta = np.hypot(rc.r(0, 0) * wp[0] + rc.r(0, 1) * wp[1] + rc.r(0, 2) * wp[2],
-                     rc.r(1, 0) * wp[0] + rc.r(1, 1) * wp[1] + rc.r(1, 2) * wp[2])
+    delta = np.hypot(R[0][0] * wp[0] + R[0][1] * wp[1] + R[0][2] * wp[2],
+                     R[1][0] * wp[0] + R[1][1] * wp[1] + R[1][2] * wp[2])
     inv = 1.0 / np.where(delta > line_plucker.EPS, delta, np.nan)
     vs = [sign * vi for vi in vT]
-    # Q[j] (3 rows, 2, n, B): column j of Q = R − L qᵀ, q = L1 R_0 + L2 R_1
-    Q = [rc.r_rows(j) - sT * (s0 * rc.r(0, j) + s1 * rc.r(1, j)) for j in range(3)]
-    u = [Q[1] * vs[2] - Q[2] * vs[1], Q[2] * vs[0] - Q[0] * vs[2], Q[0] * vs[1] - Q[1] * vs[0]]
+    q = [s0 * R[0][j] + s1 * R[1][j] for j in range(3)]  # q = L1 R_0 + L2 R_1
     c = [rc.c(j) for j in range(3)]
-    out = np.empty((6,) + sT.shape)  # (6 columns, 3 rows, 2, n, B)
-    for j in range(3):
-        a, b = (j + 1) % 3, (j + 2) % 3
-        np.multiply(u[j], inv, out=out[j])
-        np.subtract(Q[a] * sr[b] - Q[b] * sr[a], (u[a] * c[b] - u[b] * c[a]) * inv, out=out[3 + j])
+    if out is None:
+        out = np.empty((6,) + sT.shape)
+    for r in range(3):
+        Q = [R[r][j] - sT[r] * q[j] for j in range(3)]  # row r of Q = P R
+        for j in range(3):
+            a, b = (j + 1) % 3, (j + 2) % 3
+            u = Q[a] * vs[b]
+            u -= Q[b] * vs[a]
+            np.multiply(u, inv, out=out[j, r])
+        uv = out[:3, r]  # u_r / Δ
+        for j in range(3):
+            a, b = (j + 1) % 3, (j + 2) % 3
+            t = Q[a] * sr[b]
+            t -= Q[b] * sr[a]
+            t -= uv[a] * c[b]
+            t += uv[b] * c[a]
+            out[3 + j, r] = t
     return out.T
 
 
@@ -78,11 +92,11 @@ class IBVSChaumette(PerCameraIBVSLaw):
     thesis_ref = "§4.1.1 eq. 4.1, §4.2.1 (Fig. 4.2–4.3)"
     k = 3
 
-    def features(self, l_left, l_right):
-        return features(l_left, l_right, self.rc)
+    def features(self, l_left, l_right, out=None, work=None):
+        return features(l_left, l_right, self.rc, out, work)
 
-    def interaction(self, v, w, s):
-        return rig_interaction(v, w, s, self.rc)
+    def interaction(self, v, w, s, out=None):
+        return rig_interaction(v, w, s, self.rc, out)
 
 
 LAW = IBVSChaumette

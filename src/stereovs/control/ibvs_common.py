@@ -39,6 +39,7 @@ import numpy as np
 from stereovs.control import lsq
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.features import stacking
+from stereovs.geometry import vec
 
 #: Default threshold on σ_min/σ_max of the stacked matrix below which it counts as singular.
 RCOND = 1e-7
@@ -57,25 +58,36 @@ IBVS_OPTIONS = {
 
 def finite_lines(v, w, valid):
     """Lines with the invalid ones replaced by a harmless finite line (masked later)."""
+    v = np.asarray(v, float)
+    w = np.asarray(w, float)
+    if np.all(valid) and np.isfinite(v).all() and np.isfinite(w).all():
+        return v, w
     ok = valid[..., None] & np.isfinite(v) & np.isfinite(w)
     ok = np.all(ok, axis=-1, keepdims=True)
     return np.where(ok, v, [0.0, 0.6, 0.8]), np.where(ok, w, [1.0, 0.0, 0.0])
 
 
-def solve(L, e, valid_rows, rcond):
+def solve(L, e, valid_rows, rcond, work: lsq.Workspace | None = None):
     """``x = L⁺ e`` per run with rows masked; returns ``(x (B, 6), singular (B,))``.
 
-    ``L (B, m, 6)``, ``e (B, m)``, ``valid_rows (B, m)``. Non-finite entries in valid rows make
-    the run singular. Solved by :func:`stereovs.control.lsq.lstsq` (normal equations by
-    components, certified, the SVD for the runs it cannot certify): the same ``singular``
-    decision as the SVD rule ``σ_min/σ_max < rcond``.
+    ``L (B, m, 6)``, ``e (B, m)``, ``valid_rows (B, m)`` (or ``(B, n, 2, k, 6)``, ``(B, n, 2, k)``
+    and a mask broadcast to ``e``). Non-finite entries in valid rows make the run singular.
+    Solved by :func:`stereovs.control.lsq.lstsq` (normal equations by components, certified,
+    the SVD for the runs it cannot certify): the same ``singular`` decision as the SVD rule
+    ``σ_min/σ_max < rcond``, and ``x`` equal to the SVD pseudo-inverse's to ≈ ``κ ε``.
     """
-    sol = lsq.lstsq(L, e, valid_rows, rcond)
+    sol = lsq.lstsq(L, e, valid_rows, rcond, work=work)
     return sol.x, sol.singular
 
 
 class IBVSLaw(ControlLaw):
-    """Base of the stereo IBVS laws (§4.2); subclasses define the feature (module docstring)."""
+    """Base of the stereo IBVS laws (§4.2); subclasses define the feature (module docstring).
+
+    The hooks take optional ``out`` arrays (batch-last, see :mod:`stereovs.features.stacking`)
+    and a scratch ``work`` space; :meth:`step` passes buffers it keeps from one iteration to
+    the next (fresh arrays of a few hundred kB per iteration cost more in page faults than the
+    arithmetic), called without them they allocate.
+    """
 
     options = IBVS_OPTIONS
     min_lines = 2
@@ -92,19 +104,21 @@ class IBVSLaw(ControlLaw):
         """``L* (n, 2, k, 6)`` (rig screw) from the target lines; NaN where degenerate."""
 
     @abstractmethod
-    def current_features(self, obs: Observation) -> np.ndarray:
-        """``s (B, n, 2, k)`` from the observation."""
+    def current_features(self, obs: Observation, out=None, work=None) -> np.ndarray:
+        """``s (B, n, 2, k)`` from the observation (the batch-first view of ``out (k, 2, n, B)``)."""
 
     @abstractmethod
-    def current_interaction(self, obs: Observation, s: np.ndarray) -> np.ndarray:
-        """``L (B, n, 2, k, 6)`` from the observation's reconstruction; NaN where degenerate."""
+    def current_interaction(self, obs: Observation, s: np.ndarray, out=None) -> np.ndarray:
+        """``L (B, n, 2, k, 6)`` from the observation's reconstruction, NaN where degenerate (the
+        batch-first view of ``out (6, k, 2, n, B)``)."""
 
-    def feature_error(self, s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
-        return s - s_star
+    def feature_error(self, s: np.ndarray, s_star: np.ndarray, out=None) -> np.ndarray:
+        return np.subtract(s, s_star, out=out)
 
     # --- the law --------------------------------------------------------------------------
     def setup(self) -> None:
         self.rc = stacking.RigConstants.from_rig(self.rig)
+        self._work = lsq.Workspace()
         with np.errstate(invalid="ignore", divide="ignore"):
             self.s_star = self.desired_features()
             self.L_star = self.desired_interaction() if self.opts["interaction"] != "current" else None
@@ -112,22 +126,25 @@ class IBVSLaw(ControlLaw):
     def step(self, obs: Observation, state):
         mode = self.opts["interaction"]
         B, n = obs.valid.shape
+        k, ws = self.k, self._work
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            s = self.current_features(obs)
-            e = self.feature_error(s, self.s_star)  # (B, n, 2, k)
-            L_cur = self.current_interaction(obs, s) if mode != "desired" else None
-            L = stacking.select(mode, L_cur, self.L_star)
-            L = np.broadcast_to(L, (B, n, 2, self.k, 6))
+            s = self.current_features(obs, out=ws.get("s", (k, 2, n, B)), work=ws)
+            e = self.feature_error(s, self.s_star, out=ws.get("e", (B, n, 2, k)))
+            if mode == "desired":
+                L = np.broadcast_to(self.L_star, (B, n, 2, k, 6))
+            else:
+                L = ws.get("L", (B, n, 2, k, 6))
+                self.current_interaction(obs, s, out=L.T)
+                if mode == "mean":  # ½ (L + L*), stacking.select
+                    L += self.L_star
+                    L *= 0.5
         rows = np.broadcast_to(obs.valid[:, :, None, None], e.shape).reshape(B, -1)
-        Ls = stacking.stack(L)
-        es = stacking.stack_task(e)
-        x, singular = solve(Ls, es, rows, self.opts["rcond"])
+        es = e.reshape(B, -1)
+        x, singular = solve(L, e, obs.valid[:, :, None, None], self.opts["rcond"], work=ws)
         V = -self.gains.translation * x[:, :3]
         W = -self.gains.rotation * x[:, 3:]
         task = np.where(rows, es, np.nan)
-        out = self.rigid_output(
-            V, W, task, np.linalg.norm(x[:, 3:], axis=1), np.linalg.norm(x[:, :3], axis=1), singular, self.target.n_joints
-        )
+        out = self.rigid_output(V, W, task, vec.norm(x[:, 3:]), vec.norm(x[:, :3]), singular, self.target.n_joints)
         return out, state
 
 
@@ -138,12 +155,12 @@ class PerCameraIBVSLaw(IBVSLaw):
     :mod:`stereovs.features.stacking`)."""
 
     @abstractmethod
-    def features(self, l_left, l_right) -> np.ndarray:
-        """Features ``(..., n, 2, k)`` of the image lines ``(..., n, 3)`` (pixels) of both cameras."""
+    def features(self, l_left, l_right, out=None, work=None) -> np.ndarray:
+        """Features ``(B, n, 2, k)`` of the image lines ``(B, n, 3)`` (pixels) of both cameras."""
 
     @abstractmethod
-    def interaction(self, v, w, s) -> np.ndarray:
-        """Matrices ``(..., n, 2, k, 6)`` (rig screw) of features ``s`` at rig-frame lines ``(v, w)``."""
+    def interaction(self, v, w, s, out=None) -> np.ndarray:
+        """Matrices ``(B, n, 2, k, 6)`` (rig screw) of features ``s`` at rig-frame lines ``(v, w)``."""
 
     def desired_features(self):
         return np.ascontiguousarray(self.features(self.target.l_left[None], self.target.l_right[None])[0])
@@ -151,9 +168,9 @@ class PerCameraIBVSLaw(IBVSLaw):
     def desired_interaction(self):
         return np.ascontiguousarray(self.interaction(self.target.v[None], self.target.w[None], self.s_star[None])[0])
 
-    def current_features(self, obs):
-        return self.features(obs.l_left, obs.l_right)
+    def current_features(self, obs, out=None, work=None):
+        return self.features(obs.l_left, obs.l_right, out, work)
 
-    def current_interaction(self, obs, s):
+    def current_interaction(self, obs, s, out=None):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return self.interaction(v, w, s)
+        return self.interaction(v, w, s, out)

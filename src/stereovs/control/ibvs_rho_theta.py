@@ -28,14 +28,14 @@ class IBVSRhoTheta(PerCameraIBVSLaw):
     thesis_ref = "§4.1.1 eq. 4.2, §4.2"
     k = 2
 
-    def features(self, l_left, l_right):
-        return line_rho_theta.stereo_features(l_left, l_right, self.rc)
+    def features(self, l_left, l_right, out=None, work=None):
+        return line_rho_theta.stereo_features(l_left, l_right, self.rc, out, work)
 
-    def interaction(self, v, w, s):
-        return line_rho_theta.stereo_rig_interaction(v, w, s, self.rc)
+    def interaction(self, v, w, s, out=None):
+        return line_rho_theta.stereo_rig_interaction(v, w, s, self.rc, out)
 
-    def feature_error(self, s, s_star):
-        return line_rho_theta.error(s, s_star)
+    def feature_error(self, s, s_star, out=None):
+        return line_rho_theta.stereo_error(s, s_star, out)
 
 
 LAW = IBVSRhoTheta

@@ -31,13 +31,13 @@ class IBVSStereo(IBVSLaw):
     def desired_interaction(self):
         return np.ascontiguousarray(line_stereo.rig_interaction(self.target.v[None], self.target.w[None], self.rc)[0])
 
-    def current_features(self, obs):
+    def current_features(self, obs, out=None, work=None):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return line_stereo.rig_features(v, w, self.rc)
+        return line_stereo.rig_features(v, w, self.rc, out)
 
-    def current_interaction(self, obs, s):
+    def current_interaction(self, obs, s, out=None):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return line_stereo.rig_interaction(v, w, self.rc)
+        return line_stereo.rig_interaction(v, w, self.rc, out)
 
 
 LAW = IBVSStereo

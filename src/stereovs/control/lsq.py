@@ -77,6 +77,33 @@ class Solution:
     ratio_lower: np.ndarray
 
 
+class Workspace:
+    """Scratch arrays reused from one call to the next (one per name), for callers that solve
+    at every iteration: a fresh array of a few hundred kB per call costs the process page
+    faults (glibc hands such blocks back to the system when they are freed), which on small
+    batched kernels take longer than the arithmetic. :func:`lstsq` returns no array that
+    lives in the workspace; a caller's own arrays from :meth:`get` are valid until its next
+    request of the same name. Not shared between threads.
+    """
+
+    def __init__(self):
+        self._flat: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape) -> np.ndarray:
+        """An uninitialised contiguous float array of ``shape`` (a view of the named buffer,
+        which only grows)."""
+        shape = tuple(int(d) for d in shape)
+        size = int(np.prod(shape))
+        flat = self._flat.get(name)
+        if flat is None or flat.size < size:
+            flat = self._flat[name] = np.empty(max(size, 1))
+        return flat[:size].reshape(shape)
+
+
+def _scratch(work, name, shape):
+    return np.empty(shape) if work is None else work.get(name, shape)
+
+
 def _check(L, e, valid_rows):
     L = np.asarray(L, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -119,10 +146,11 @@ def pinv_svd(L, e, valid_rows=None, rcond: float = RCOND) -> tuple[np.ndarray, n
 
 
 # --- by components: arrays (p, p, B) / (p, B), one numpy operation per entry or row ------------
-def _cholesky_c(Gc):
-    """Upper ``R`` with ``RᵀR = G`` for ``Gc (p, p, B)``; NaN columns where ``G`` is not positive definite."""
+def _cholesky_c(Gc, work=None):
+    """Upper ``R`` with ``RᵀR = G`` for ``Gc (p, p, B)`` (only the upper triangle of ``R`` is
+    written and read); NaN columns where ``G`` is not positive definite."""
     p = Gc.shape[0]
-    R = np.zeros_like(Gc)
+    R = _scratch(work, "R", Gc.shape)
     for j in range(p):
         acc = Gc[j, j:].copy()
         for k in range(j):
@@ -135,9 +163,10 @@ def _cholesky_c(Gc):
 
 
 def _solve_c(R, bc):
-    """``x`` with ``RᵀR x = b`` for ``R (p, p, B)`` upper, ``bc (p, B)`` (forward then back substitution)."""
+    """``x`` with ``RᵀR x = b`` for ``R (p, p, B)`` upper, ``bc (p, B)`` (forward then back
+    substitution, in place in ``bc``)."""
     p = R.shape[0]
-    y = bc.copy()
+    y = bc
     for i in range(p):
         y[i] /= R[i, i]
         if i + 1 < p:
@@ -149,22 +178,30 @@ def _solve_c(R, bc):
     return y
 
 
-def _inverse_frobenius2_c(R):
-    """``‖R⁻¹‖_F²`` for ``R (p, p, B)`` upper (back substitution on the identity)."""
+def _inverse_frobenius2_c(R, work=None):
+    """``‖R⁻¹‖_F²`` for ``R (p, p, B)`` upper (back substitution on the identity, row by row)."""
     p = R.shape[0]
-    X = np.zeros_like(R)
-    for i in range(p):
-        X[i, i] = 1.0
+    X = _scratch(work, "X", R.shape)
+    total = None
     for i in reversed(range(p)):
-        X[i, i:] /= R[i, i]
-        if i:
-            X[:i, i:] -= R[:i, i, None] * X[i, i:]
-    return np.sum(np.square(X).reshape(p * p, -1), axis=0)
+        # row i of R⁻¹: X[i, i] = 1/R[i, i], X[i, j] = −(Σ_{i<k≤j} R[i, k] X[k, j]) / R[i, i]
+        np.divide(1.0, R[i, i], out=X[i, i])
+        if i + 1 < p:
+            acc = R[i, i + 1] * X[i + 1, i + 1:]
+            for k in range(i + 2, p):
+                acc[k - i - 1:] += R[i, k] * X[k, k:]
+            np.multiply(acc, -X[i, i], out=X[i, i + 1:])
+        row = np.square(X[i, i:]).sum(axis=0)
+        total = row if total is None else total + row
+    return total
 
 
-def _to_c(M):
+def _to_c(M, out=None):
     """``(B, p, p)`` → contiguous ``(p, p, B)``; ``(B, p)`` → ``(p, B)``."""
-    return np.ascontiguousarray(np.moveaxis(M, 0, -1))
+    if out is None:
+        return np.ascontiguousarray(np.moveaxis(M, 0, -1))
+    np.copyto(out, np.moveaxis(M, 0, -1))
+    return out
 
 
 def gram(L, e) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +216,7 @@ def cholesky(G) -> np.ndarray:
     (read from the upper triangle); NaN where ``G`` is not positive definite."""
     G = np.asarray(G, dtype=float)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.moveaxis(_cholesky_c(_to_c(G)), -1, 0)
+        return np.triu(np.moveaxis(_cholesky_c(_to_c(G)), -1, 0))
 
 
 def solve_spd(G, b) -> np.ndarray:
@@ -198,12 +235,12 @@ def ratio_lower_bound(G) -> np.ndarray:
         return _ratio_lower_c(Gc, _cholesky_c(Gc))
 
 
-def _ratio_lower_c(Gc, R):
+def _ratio_lower_c(Gc, R, work=None):
     p = Gc.shape[0]
     tr = Gc[0, 0].copy()
     for i in range(1, p):
         tr += Gc[i, i]
-    return 1.0 / np.sqrt(tr * _inverse_frobenius2_c(R))
+    return 1.0 / np.sqrt(tr * _inverse_frobenius2_c(R, work))
 
 
 def certify_floor(m: int, p: int) -> float:
@@ -228,13 +265,14 @@ def _rows(L, e, valid_rows):
     return L.reshape(B, -1, p), e.reshape(B, -1), valid_rows
 
 
-def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1) -> Solution:
+def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1, work: Workspace | None = None) -> Solution:
     """``x = L⁺ e`` per run by the normal equations, certified and refined (module docstring).
 
     ``L (B, m, p)``, ``e (B, m)`` — or ``(B, *rows, p)`` and ``(B, *rows)``, the rows flattened
     in C order — and ``valid_rows`` (broadcast to ``e``'s shape; default: all rows). The
     ``singular`` decision is the SVD rule of :func:`pinv_svd` with ``rcond``; ``refine``
-    corrected semi-normal steps (0 = plain normal equations).
+    corrected semi-normal steps (0 = plain normal equations); ``work``: scratch arrays kept
+    between calls (:class:`Workspace`; the result is the same with or without).
 
     Non-finite entries need no check of their own: in a valid row they make ``LᵀL`` or ``x``
     non-finite, which the certification rejects, and the SVD rule then decides.
@@ -243,17 +281,27 @@ def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1) -> Solut
     B, m, p = L.shape
     Lm, em = L, e
     if valid is not None and not valid.all():
-        Lm = np.where(valid[..., None], L, 0.0)
-        em = np.where(valid, e, 0.0)
+        Lm = _scratch(work, "Lm", L.shape)
+        np.copyto(Lm, L)
+        np.copyto(Lm, 0.0, where=~valid[..., None])
+        em = _scratch(work, "em", e.shape)
+        np.copyto(em, e)
+        np.copyto(em, 0.0, where=~valid)
+    elif not Lm.flags.c_contiguous:
+        Lm = _scratch(work, "Lm", L.shape)
+        np.copyto(Lm, L)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        Lt = np.ascontiguousarray(np.swapaxes(Lm, 1, 2))
-        Gc = _to_c(Lt @ Lm)
-        R = _cholesky_c(Gc)
+        Lt = _scratch(work, "Lt", (B, p, m))
+        np.copyto(Lt, np.swapaxes(Lm, 1, 2))
+        G = np.matmul(Lt, Lm, out=_scratch(work, "G", (B, p, p)))
+        Gc = _to_c(G, _scratch(work, "Gc", (p, p, B)))
+        R = _cholesky_c(Gc, work)
         xc = _solve_c(R, _to_c((em[:, None, :] @ Lm)[:, 0]))
         for _ in range(refine):
-            r = em - (Lm @ np.ascontiguousarray(xc.T)[..., None])[..., 0]
+            r = np.matmul(Lm, np.ascontiguousarray(xc.T)[..., None], out=_scratch(work, "r", (B, m, 1)))[..., 0]
+            np.subtract(em, r, out=r)
             xc += _solve_c(R, _to_c((r[:, None, :] @ Lm)[:, 0]))
-        lo = _ratio_lower_c(Gc, R)
+        lo = _ratio_lower_c(Gc, R, work)
         fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & np.isfinite(xc.sum(axis=0))
     x = np.ascontiguousarray(xc.T)
     singular = np.zeros(B, bool)

@@ -170,22 +170,36 @@ def interaction_from_line(v, w, convention: str = "oriented", on_degenerate: str
 
 
 # --- both cameras of a rig at once, batch-last kernels (stereovs.features.stacking) -----------
-def stereo_features(l_left, l_right, rc) -> np.ndarray:
+def stereo_features(l_left, l_right, rc, out=None, work=None) -> np.ndarray:
     """``(ρ, θ)`` (oriented) of the image lines ``(B, n, 3)`` (pixels) of both cameras of the rig
     constants ``rc`` (:class:`stereovs.features.stacking.RigConstants`), ``(B, n, 2, 2)``:
-    :func:`from_image_lines` by components (a batch-first view of a batch-last array)."""
+    :func:`from_image_lines` by components, the batch-first view of the batch-last array
+    ``out (2, 2, n, B)`` (allocated if None; ``work`` a scratch workspace or None)."""
     from stereovs.features.stacking import image_lines_times_K
 
-    m0, m1, m2 = image_lines_times_K(l_left, l_right, rc)
+    m0, m1, m2 = image_lines_times_K(l_left, l_right, rc, work)
     n = np.hypot(m0, m1)
     n = np.where(n > 0, n, np.nan)
-    out = np.empty((2,) + n.shape)
+    if out is None:
+        out = np.empty((2,) + n.shape)
     np.negative(m2 / n, out=out[0])
     np.arctan2(m1 / n, m0 / n, out=out[1])
     return out.T
 
 
-def stereo_rig_interaction(v, w, s, rc) -> np.ndarray:
+def stereo_error(s, s_star, out=None) -> np.ndarray:
+    """:func:`error` of features ``s (B, n, 2, 2)`` against ``s* (n, 2, 2)``, written into ``out``
+    (a ``(B, n, 2, 2)`` array, allocated if None)."""
+    s = np.asarray(s, float)
+    s_star = np.asarray(s_star, float)
+    if out is None:
+        out = np.empty(np.broadcast_shapes(s.shape, s_star.shape))
+    np.subtract(s[..., 0], s_star[..., 0], out=out[..., 0])
+    out[..., 1] = wrap_angle(s[..., 1] - s_star[..., 1])
+    return out
+
+
+def stereo_rig_interaction(v, w, s, rc, out=None) -> np.ndarray:
     """Matrices ``(B, n, 2, 2, 6)`` of the features ``s = (ρ, θ) (B, n, 2, 2)`` of both cameras at
     the rig-frame lines ``(v, w) (B, n, 3)`` (``|v| = 1``), against the rig screw: eq. 4.2
     (:func:`interaction`) with the plane of :func:`plane_through_line`, times ``Ad(T_cam_rig)``,
@@ -200,7 +214,9 @@ def stereo_rig_interaction(v, w, s, rc) -> np.ndarray:
         L_θ Ad = [ λ_θ ℓ,  λ_θ (c × ℓ) − y ]
 
     (``ℓ_cam [t]× R = (Rᵀ ℓ_cam) × (Rᵀ t)`` and ``Rᵀ t = −c``). A line through a camera's
-    centre (``d ≤ 1e-12 max(|v|, 1)``) gives a NaN matrix.
+    centre (``d ≤ 1e-12 max(|v|, 1)``) gives a NaN matrix. The result is the batch-first view
+    of the batch-last array ``out (6, 2, 2, n, B)`` (columns, rows, cameras, lines, runs;
+    allocated if None, may be the transposed view of a batch-first array).
     """
     from stereovs.features.stacking import batch_last, moments_about_centres
 
@@ -221,7 +237,8 @@ def stereo_rig_interaction(v, w, s, rc) -> np.ndarray:
     lt = (g[0] * b[0] + g[1] * b[1] + g[2] * b[2]) * inv
     r2 = 1.0 + rho * rho
     c = [rc.c(j) for j in range(3)]
-    out = np.empty((6, 2) + rho.shape)  # (6 columns, 2 rows, 2, n, B)
+    if out is None:
+        out = np.empty((6, 2) + rho.shape)  # (6 columns, 2 rows, 2, n, B)
     for j in range(3):
         i, k = (j + 1) % 3, (j + 2) % 3
         cl = c[i] * ell[k] - c[k] * ell[i]

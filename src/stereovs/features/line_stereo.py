@@ -89,27 +89,37 @@ def stereo_feature(v, w, rig, on_degenerate: str = "raise") -> np.ndarray:
 
 
 # --- both cameras of a rig at once, batch-last kernels (stereovs.features.stacking) -----------
-def rig_features(v, w, rc) -> np.ndarray:
+def rig_features(v, w, rc, out=None) -> np.ndarray:
     """``s = M⁻ᵀ (w − c × v)`` of rig-frame lines ``(B, n, 3)`` (``|v| = 1``) in both cameras of the
     rig constants ``rc`` (:class:`stereovs.features.stacking.RigConstants`), ``(B, n, 2, 3)``:
-    :func:`feature` by components, NaN for a line through a camera's centre (a batch-first view
-    of a batch-last array)."""
+    :func:`feature` by components, NaN for a line through a camera's centre; the batch-first
+    view of the batch-last array ``out (3, 2, n, B)`` (allocated if None)."""
     from stereovs.features.stacking import batch_last, moments_about_centres
 
     vT = batch_last(v)
     wp = moments_about_centres(vT, batch_last(w), rc)  # (2, n, B)
-    s = rc.minv_t_rows(0) * wp[0] + rc.minv_t_rows(1) * wp[1] + rc.minv_t_rows(2) * wp[2]  # (3, 2, n, B)
+    if out is None:
+        out = np.empty((3,) + wp[0].shape)
+    M = rc.Minv_t
+    for r in range(3):
+        m0, m1, m2 = (M[:, r, i].reshape(2, 1, 1) for i in range(3))
+        s = m0 * wp[0]
+        s += m1 * wp[1]
+        s += m2 * wp[2]
+        out[r] = s
     f = np.maximum(rc.K[:, 0, 0], rc.K[:, 1, 1]).reshape(2, 1, 1)
     v0, v1, v2 = vT
-    bad = ~(np.hypot(s[0], s[1]) * f > EPS * np.maximum(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1.0))
-    return np.where(bad, np.nan, s).T
+    bad = ~(np.hypot(out[0], out[1]) * f > EPS * np.maximum(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1.0))
+    np.copyto(out, np.nan, where=bad)
+    return out.T
 
 
-def rig_interaction(v, w, rc) -> np.ndarray:
+def rig_interaction(v, w, rc, out=None) -> np.ndarray:
     """The blocks ``M⁻ᵀ [ [v]×, [w]× − [c]×[v]× ]`` of both cameras, ``(B, n, 2, 3, 6)`` (columns the
     rig screw), for rig-frame lines ``(v, w) (B, n, 3)``: :func:`camera_interaction` by
-    components (a batch-first view of a batch-last array). With ``m_r`` the rows of ``M⁻ᵀ``
-    (``a [v]× = a × v`` for a row ``a`` and ``[c]×[v]× = v cᵀ − (c·v) I``)::
+    components, the batch-first view of the batch-last array ``out (6, 3, 2, n, B)``
+    (allocated if None, may be the transposed view of a batch-first array). With ``m_r`` the
+    rows of ``M⁻ᵀ`` (``a [v]× = a × v`` for a row ``a`` and ``[c]×[v]× = v cᵀ − (c·v) I``)::
 
         row r:  ( m_r × v,  m_r × w − (m_r·v) c + (c·v) m_r )
     """
@@ -117,15 +127,18 @@ def rig_interaction(v, w, rc) -> np.ndarray:
 
     v0, v1, v2 = batch_last(v)  # (n, B)
     w0, w1, w2 = batch_last(w)
-    m0, m1, m2 = rc.minv_t_rows(0), rc.minv_t_rows(1), rc.minv_t_rows(2)  # (3 rows, 2, 1, 1)
     c0, c1, c2 = rc.c(0), rc.c(1), rc.c(2)  # (2, 1, 1)
-    mv = m0 * v0 + m1 * v1 + m2 * v2  # (3, 2, n, B)
     cv = c0 * v0 + c1 * v1 + c2 * v2  # (2, n, B)
-    out = np.empty((6, 3, 2) + v0.shape)  # (6 columns, 3 rows, 2, n, B)
-    np.subtract(m1 * v2, m2 * v1, out=out[0])
-    np.subtract(m2 * v0, m0 * v2, out=out[1])
-    np.subtract(m0 * v1, m1 * v0, out=out[2])
-    np.add(m1 * w2 - m2 * w1 - mv * c0, cv * m0, out=out[3])
-    np.add(m2 * w0 - m0 * w2 - mv * c1, cv * m1, out=out[4])
-    np.add(m0 * w1 - m1 * w0 - mv * c2, cv * m2, out=out[5])
+    if out is None:
+        out = np.empty((6, 3, 2) + v0.shape)  # (6 columns, 3 rows, 2, n, B)
+    M = rc.Minv_t
+    for r in range(3):
+        m0, m1, m2 = (M[:, r, i].reshape(2, 1, 1) for i in range(3))
+        mv = m0 * v0 + m1 * v1 + m2 * v2
+        np.subtract(m1 * v2, m2 * v1, out=out[0, r])
+        np.subtract(m2 * v0, m0 * v2, out=out[1, r])
+        np.subtract(m0 * v1, m1 * v0, out=out[2, r])
+        np.add(m1 * w2 - m2 * w1 - mv * c0, cv * m0, out=out[3, r])
+        np.add(m2 * w0 - m0 * w2 - mv * c1, cv * m1, out=out[4, r])
+        np.add(m0 * w1 - m1 * w0 - mv * c2, cv * m2, out=out[5, r])
     return out.T

@@ -121,12 +121,17 @@ class RigConstants:
         return np.ascontiguousarray(self.Minv_t[:, :, j].T).reshape(3, 2, 1, 1)
 
 
-def batch_last(a) -> np.ndarray:
+def batch_last(a, out=None) -> np.ndarray:
     """A batch-first array ``(B, …)`` as a contiguous batch-last one: all axes reversed
     (``(B, n, 3)`` → ``(3, n, B)``, ``(B, n, 2, k)`` → ``(k, 2, n, B)``), so that the batch is the
     innermost, contiguous axis of every elementwise operation of the kernels (numpy runs an
-    operation whose last axis is 2 or 3 long, broadcast against constants, several times slower)."""
-    return np.ascontiguousarray(np.asarray(a, float).T)
+    operation whose last axis is 2 or 3 long, broadcast against constants, several times slower).
+    ``out``: a contiguous array of the reversed shape to fill (none is allocated)."""
+    a = np.asarray(a, float)
+    if out is None:
+        return np.ascontiguousarray(a.T)
+    np.copyto(out, a.T)
+    return out
 
 
 def moments_about_centres(vT, wT, rc: RigConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -139,8 +144,14 @@ def moments_about_centres(vT, wT, rc: RigConstants) -> tuple[np.ndarray, np.ndar
     return w0 - (c1 * v2 - c2 * v1), w1 - (c2 * v0 - c0 * v2), w2 - (c0 * v1 - c1 * v0)
 
 
-def image_lines_times_K(l_left, l_right, rc: RigConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def image_lines_times_K(l_left, l_right, rc: RigConstants, work=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Components ``(2, n, B)`` of ``Kᵀ l`` for the batch-first image lines ``(B, n, 3)`` (pixels) of
-    both cameras: the normalised image lines up to scale (``(x, y, 1) ∝ K⁻¹ (u, v, 1)``)."""
-    a, b, c = np.stack([batch_last(l_left), batch_last(l_right)], axis=1)  # (3, 2, n, B)
+    both cameras: the normalised image lines up to scale (``(x, y, 1) ∝ K⁻¹ (u, v, 1)``).
+    ``work``: a :class:`stereovs.control.lsq.Workspace` for the stacked lines (or None)."""
+    l_left, l_right = np.asarray(l_left, float), np.asarray(l_right, float)
+    shape = (3, 2) + l_left.shape[-2::-1]
+    lines = np.empty(shape) if work is None else work.get("image_lines", shape)  # (3, 2, n, B)
+    np.copyto(lines[:, 0], l_left.T)
+    np.copyto(lines[:, 1], l_right.T)
+    a, b, c = lines
     return tuple(a * rc.k(0, j) + b * rc.k(1, j) + c * rc.k(2, j) for j in range(3))
