@@ -25,8 +25,26 @@ none. ``per_law`` says which scenario and how many lines. Then, timing only the 
 pool start-up included, best of two whole campaigns, both reported; ``--quick``: a few runs
 in this process, a smoke test only) on ``campaign_runs`` runs of ``pbvs-euclidean``;
 ``naive_run_steps_per_s`` the naive loop of the same law; ``campaign_speedup_vs_naive`` their
-ratio. ``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is
-asserted anywhere.
+ratio.
+
+``law_run_steps_per_s`` is the same end-to-end runner for *every* law, on its benchmark
+scenario (the one of ``per_law``): :data:`LAW_WORKERS` = 2 worker processes, chunks of
+:data:`LAW_CHUNK_RUNS` = 1,000 runs (each chunk one batch, B = 1,000), pool start-up
+included, best of :data:`LAW_REPEATS` whole campaigns. Each law runs a multiple of 2,000 runs
+chosen from its batched figure so that one campaign lasts about :data:`LAW_TARGET_S`
+seconds (2,000–12,000 runs). Beside each runner figure, from the same process: the law's
+naive loop and batched figure (``per_law``), ``runner_speedup_vs_naive``,
+``runner_ratio_to_pbvs_euclidean`` (its runner figure over ``pbvs-euclidean``'s) and
+``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the one-process batched figure: 1 is a
+runner that costs nothing beyond the batches on each core).
+
+``runner_gap`` splits ``pbvs-euclidean``'s runner at B = 1,000 into its parts: the same
+campaign in this process (``workers = 1``: sampling, chunk files, gathering, no pool),
+2 workers with chunks of 1,000 and of 4,000 runs (other batch sizes, for comparison only: the
+minimums are stated at B = 1,000), against 2 × the batched figure.
+
+``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is asserted
+anywhere.
 """
 
 from __future__ import annotations
@@ -123,11 +141,17 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
     }
 
 
-def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1) -> dict:
-    """End-to-end run-steps per second of the campaign runner on ``pbvs-euclidean``: the best
-    of ``repeats`` whole campaigns (each in a new folder, pool start-up included), like the
-    best-of-``repeats`` figures of the batched and naive loops; every repeat is reported."""
-    camp = spec.from_dict({"laws": [REFERENCE_LAW], "scenario": REFERENCE_SCENARIO, "start": START, "runs": runs,
+#: the per-law runner table: worker processes, runs per chunk (= B), repeats, seconds per campaign
+LAW_WORKERS, LAW_CHUNK_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 1000, 2, 2.0
+
+
+def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1,
+                   law: str = REFERENCE_LAW) -> dict:
+    """End-to-end run-steps per second of the campaign runner on ``law`` (its benchmark
+    scenario, :func:`_scenario_for`): the best of ``repeats`` whole campaigns (each in a new
+    folder, pool start-up included), like the best-of-``repeats`` figures of the batched and
+    naive loops; every repeat is reported."""
+    camp = spec.from_dict({"laws": [law], "scenario": _scenario_for(law), "start": START, "runs": runs,
                            "chunk_runs": chunk_runs, **NOISE_FREE}, source="<bench campaign>", name="bench")
     opts = runner.RunOptions(workers=workers, progress=False)
     walls, steps, res = [], 0, None
@@ -146,6 +170,66 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repea
             "run_steps_per_s_each": [steps / w if w > 0 else float("nan") for w in walls]}
 
 
+def law_runs(batched_run_steps_per_s: float, mean_iterations: float) -> int:
+    """Runs of a law's runner campaign: a multiple of ``LAW_WORKERS × LAW_CHUNK_RUNS`` lasting
+    about ``LAW_TARGET_S`` at the runner's ideal ``LAW_WORKERS ×`` batched speed, 1–6 chunks a worker."""
+    unit = LAW_WORKERS * LAW_CHUNK_RUNS
+    if not (np.isfinite(batched_run_steps_per_s) and batched_run_steps_per_s > 0 and mean_iterations > 0):
+        return unit
+    runs = LAW_TARGET_S * LAW_WORKERS * batched_run_steps_per_s / mean_iterations
+    return unit * int(min(6, max(1, round(runs / unit))))
+
+
+def law_table(per_law: dict, quick: bool = False, reference: dict | None = None) -> tuple[dict, list[str]]:
+    """``law_run_steps_per_s``: the runner of every measured law (see the module docstring);
+    ``reference``: an already measured runner of ``pbvs-euclidean`` with the same settings."""
+    table, notes = {}, []
+    for law, d in per_law.items():
+        try:
+            if quick:
+                r = measure_runner(16, 8, workers=1, law=law)
+            elif law == REFERENCE_LAW and reference is not None:
+                r = reference
+            else:
+                runs = law_runs(d["batched_run_steps_per_s"], d["mean_iterations"])
+                r = measure_runner(runs, LAW_CHUNK_RUNS, workers=LAW_WORKERS, repeats=LAW_REPEATS, law=law)
+        except Exception as exc:
+            notes.append(f"{law}: runner not measured ({type(exc).__name__}: {exc})")
+            continue
+        naive, batched = d["naive_run_steps_per_s"], d["batched_run_steps_per_s"]
+        rate = r["run_steps_per_s"]
+        table[law] = {
+            "runner_run_steps_per_s": rate,
+            "naive_run_steps_per_s": naive,
+            "batched_run_steps_per_s": batched,
+            "runner_speedup_vs_naive": rate / naive if naive and np.isfinite(naive) else None,
+            "runner_efficiency": rate / (r["workers"] * batched) if batched and np.isfinite(batched) else None,
+            "runs": r["runs"], "chunk_runs": r["chunk_runs"], "workers": r["workers"], "engine": r["engine"],
+            "wall_s": r["wall_s"], "runner_run_steps_per_s_each": r["run_steps_per_s_each"],
+            "scenario": d["scenario"], "mean_iterations": d["mean_iterations"],
+        }
+    ref = table.get(REFERENCE_LAW, {}).get("runner_run_steps_per_s")
+    for row in table.values():
+        row["runner_ratio_to_pbvs_euclidean"] = row["runner_run_steps_per_s"] / ref if ref else None
+    return table, notes
+
+
+def runner_gap(batched: float, quick: bool = False) -> dict:
+    """``pbvs-euclidean``'s runner in this process and with 2 workers at chunks of 1,000 and
+    4,000 runs, each against ``LAW_WORKERS ×`` the batched figure ``batched`` (same process)."""
+    if quick:
+        return {}
+    out = {"batched_run_steps_per_s": batched}
+    for key, (runs, chunk, workers) in {"in_process_chunk_1000": (4000, 1000, 1),
+                                        "workers_2_chunk_1000": (8000, 1000, 2),
+                                        "workers_2_chunk_4000": (8000, 4000, 2)}.items():
+        r = measure_runner(runs, chunk, workers=workers, repeats=LAW_REPEATS)
+        out[key] = {"run_steps_per_s": r["run_steps_per_s"], "runs": runs, "chunk_runs": chunk, "workers": workers,
+                    "engine": r["engine"], "wall_s": r["wall_s"],
+                    "ratio_to_workers_x_batched": r["run_steps_per_s"] / (workers * batched) if batched else None}
+    return out
+
+
 def run(quick: bool = False, laws: list[str] | None = None) -> dict:
     batch, naive_runs, repeats = (16, 1, 1) if quick else (1000, 10, 1)
     names = laws or registry.names()
@@ -156,6 +240,9 @@ def run(quick: bool = False, laws: list[str] | None = None) -> dict:
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
     camp = measure_runner(32, 16, workers=1) if quick else measure_runner(12000, 1000, repeats=2)
+    same = not quick and camp["workers"] == LAW_WORKERS and camp["chunk_runs"] == LAW_CHUNK_RUNS
+    table, table_notes = law_table(per_law, quick, reference=camp if same else None)
+    notes += table_notes
     ref = per_law.get(REFERENCE_LAW, {})
     naive = ref.get("naive_run_steps_per_s", float("nan"))
     out = {
@@ -165,6 +252,10 @@ def run(quick: bool = False, laws: list[str] | None = None) -> dict:
         "batched_run_steps_per_s": ref.get("batched_run_steps_per_s"),
         "batched_speedup_vs_naive": ref.get("speedup_vs_naive"),
         "campaign_runner": camp,
+        "law_run_steps_per_s": table,
+        "law_runner_settings": {"workers": LAW_WORKERS, "chunk_runs": LAW_CHUNK_RUNS, "repeats": LAW_REPEATS,
+                                "target_s": LAW_TARGET_S, "quick": quick},
+        "runner_gap": runner_gap(ref.get("batched_run_steps_per_s") or float("nan"), quick),
         "campaign_law": REFERENCE_LAW,
         "campaign_baseline": "naive: the same engine and law with B = 1, one run after the other in a Python loop "
                              "(per-call set-up included), same process",

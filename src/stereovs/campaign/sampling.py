@@ -58,10 +58,7 @@ class Starts:
 def start_keys(seed: int, run_ids) -> np.ndarray:
     """64-bit keys ``(B,)`` of the start-pose streams of runs ``run_ids``."""
     ids = np.asarray(run_ids, dtype=np.int64).reshape(-1)
-    return np.array(
-        [np.random.SeedSequence([int(seed), SAMPLING_TAG], spawn_key=(int(i),)).generate_state(1, np.uint64)[0] for i in ids],
-        dtype=np.uint64,
-    ).reshape(ids.shape)
+    return rnd.spawned_keys([int(seed), SAMPLING_TAG], ids).reshape(ids.shape)
 
 
 def _sphere(u1, u2) -> np.ndarray:

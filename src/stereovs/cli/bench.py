@@ -26,6 +26,7 @@ from stereovs.errors import ConfigError
 WELL_KNOWN = {
     "campaign_run_steps_per_s": "campaign",
     "naive_run_steps_per_s": "campaign",
+    "law_run_steps_per_s": "campaign",  # a table: law → runner, naive loop and ratios
     "geometry_lines_per_s": "geometry",
     "geometry_loop_lines_per_s": "geometry",
     "vision_track_update_ms_median": "vision",
@@ -157,6 +158,9 @@ def _human(res: dict) -> str:
     lines = []
     for key in WELL_KNOWN:
         val = res.get(key)
+        if isinstance(val, dict):
+            lines.append(f"{key:<34} (table below, {len(val)} laws)")
+            continue
         lines.append(f"{key:<34} {'—' if val is None else f'{val:,.4g}'}")
     for name, r in res["benchmarks"].items():
         lines.append(f"\n[{name}] ({res['seconds'].get(name, 0):.1f} s)")
@@ -171,9 +175,28 @@ def _human(res: dict) -> str:
                 ratio = d.get("speedup_vs_naive")
                 lines.append(f"  {law:<18} {d['batched_run_steps_per_s']:>16,.0f} {d['naive_run_steps_per_s']:>14,.0f} "
                              f"{'—' if ratio is None else f'{ratio:7.1f}'}  {d['scenario']} ({d['lines']})")
+        if name == "campaign" and r.get("law_run_steps_per_s"):
+            lines.append(_law_table(r["law_run_steps_per_s"]))
     for n in res["notes"]:
         lines.append(f"note: {n}")
     return "\n".join(lines)
+
+
+def _num(v, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def _law_table(table: dict) -> str:
+    """The per-law runner table (``law_run_steps_per_s``) as text."""
+    head = (f"  {'law (runner)':<18} {'runner steps/s':>15} {'naive steps/s':>14} {'×naive':>7} "
+            f"{'×pbvs-eucl.':>11} {'÷(W×batched)':>12} {'runs':>6} {'W':>2} {'B':>5}")
+    rows = [head]
+    for law, d in table.items():
+        rows.append(f"  {law:<18} {_num(d.get('runner_run_steps_per_s'), '15,.0f')} "
+                    f"{_num(d.get('naive_run_steps_per_s'), '14,.0f')} {_num(d.get('runner_speedup_vs_naive'), '7.1f')} "
+                    f"{_num(d.get('runner_ratio_to_pbvs_euclidean'), '11.2f')} {_num(d.get('runner_efficiency'), '12.2f')} "
+                    f"{d.get('runs', 0):>6} {d.get('workers', 0):>2} {d.get('chunk_runs', 0):>5}")
+    return "\n".join(rows)
 
 
 def run_bench(args) -> int:

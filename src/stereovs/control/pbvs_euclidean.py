@@ -35,7 +35,11 @@ def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=N
     wts = obs.valid.astype(float)
     v = np.where(obs.valid[..., None], obs.v, 0.0)
     w = np.where(obs.valid[..., None], obs.w, 0.0)
-    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False, residuals=False)
+    # the servo case — one float reference (n, 3) for a batch (B, n, 3), finite by construction
+    # (not-valid lines zeroed above) — skips the input checks of every iteration
+    servo = (isinstance(v_ref, np.ndarray) and isinstance(w_ref, np.ndarray) and v_ref.dtype == w_ref.dtype == np.float64
+             and v_ref.ndim == 2 and v.ndim == 3 and v_ref.shape == w_ref.shape == v.shape[1:])
+    est = pose.estimate(v_ref, w_ref, v, w, weights=wts, sign_rule=False, residuals=False, checked=not servo)
     R, t, valid = est.R, est.t, est.valid
     if refine and obs.fits_left is not None and obs.fits_right is not None and np.all(obs.valid):
         ref = pose_refine.refine(R, t, v_ref, w_ref, law.rig, obs.fits_left, obs.fits_right)

@@ -216,21 +216,28 @@ def _shared_reference(v_bytes: bytes, w_bytes: bytes, n: int) -> _SharedReferenc
     return _SharedReference(v, w)
 
 
-def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, residuals: bool = True) -> PoseEstimate:
+def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, residuals: bool = True,
+             checked: bool = True) -> PoseEstimate:
     """Batched pose from lines with a validity mask (never raises on degenerate geometry).
 
     ``weights (..., n)`` (optional, ≥ 0) weight each line in both least-squares problems;
     a zero weight removes a line (e.g. a line that was not reconstructed).
     ``sign_rule`` applies ``v_refᵀ v_cur > 0`` (§3.1.2); switch it off for oriented lines.
     ``residuals=False`` skips the residual RMS (returned as NaN), for servo loops.
+    ``checked=False`` skips the input checks (shapes, finite values, weights ≥ 0): for a
+    servo loop that hands finite float arrays ``(n, 3)`` or ``(B, n, 3)`` and weights of the
+    lines' shape ``(B, n)``, every iteration.
     """
-    v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
+    if checked:
+        v_ref, w_ref, v_cur, w_cur = _prepare(v_ref, w_ref, v_cur, w_cur)
     if sign_rule:
         s = np.where(_dot(v_ref, v_cur) < 0, -1.0, 1.0)[..., None]
         v_cur = v_cur * s
         w_cur = w_cur * s
     if weights is None:
         wts = np.ones(np.broadcast_shapes(v_ref.shape, v_cur.shape)[:-1])
+    elif not checked:
+        wts = weights
     else:
         wts = np.asarray(weights, dtype=float)
         if np.any(~np.isfinite(wts)) or np.any(wts < 0):

@@ -62,16 +62,33 @@ def _left_jacobian_coeffs(th2):
     return b, c
 
 
-def exp_rt(twist) -> tuple[np.ndarray, np.ndarray]:
-    """``(R, t)`` of :func:`exp` without building the 4×4 matrices."""
-    tw = as_array("twist", twist, (6,))
+def _exp_coeffs(th2):
+    """Rodrigues' ``(sin θ/θ, (1 − cos θ)/θ²)`` (:func:`so3._rodrigues_coeffs`) and the left
+    Jacobian's ``(b, c)`` (:func:`_left_jacobian_coeffs`) of ``θ² = th2`` from one ``sin`` and one
+    ``cos``: the same expressions, so the same bits as the two functions called apart."""
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    sin, cos = np.sin(ths), np.cos(ths)
+    one_minus_cos = (1.0 - cos) / (ths * ths)
+    a_rod = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, sin / ths)
+    b_rod = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, one_minus_cos)
+    b = np.where(small, 0.5 - th2 / 24.0, one_minus_cos)
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - sin) / (ths**3))
+    return a_rod, b_rod, b, c
+
+
+def exp_rt(twist, checked: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` of :func:`exp` without building the 4×4 matrices (``checked=False``: the
+    caller guarantees finite ``(..., 6)`` floats, as the servo loop does)."""
+    tw = as_array("twist", twist, (6,)) if checked else twist
     V, W = tw[..., :3], tw[..., 3:]
     th2 = dot(W, W)
-    b, c = _left_jacobian_coeffs(th2)
+    a_rod, b_rod, b, c = _exp_coeffs(th2)
     # J V = V + b Ω × V + c Ω × (Ω × V), with Ω × (Ω × V) = Ω (Ω·V) − θ² V
     WxV = cross(W, V)
     WW_V = W * dot(W, V)[..., None] - th2[..., None] * V
-    return so3.exp(W), V + b[..., None] * WxV + c[..., None] * WW_V
+    return so3.rodrigues(W, a_rod, b_rod), V + b[..., None] * WxV + c[..., None] * WW_V
 
 
 def exp(twist) -> np.ndarray:
@@ -84,12 +101,13 @@ def exp(twist) -> np.ndarray:
     return make(*exp_rt(twist))
 
 
-def times_exp(T, twist) -> np.ndarray:
+def times_exp(T, twist, checked: bool = True) -> np.ndarray:
     """``T · exp(τ)`` for transforms ``T (..., 4, 4)`` and twists ``(..., 6)``: the pose after
     moving for unit time at the body-frame screw ``τ`` (rotation and translation composed
-    directly, ``R R_τ`` and ``R t_τ + t``)."""
+    directly, ``R R_τ`` and ``R t_τ + t``; ``checked=False``: finite twists guaranteed by the
+    caller)."""
     T = as_array("T", T, (4, 4), finite=False)
-    R_e, t_e = exp_rt(twist)
+    R_e, t_e = exp_rt(twist, checked)
     R, t = T[..., :3, :3], T[..., :3, 3]
     out = np.empty(np.broadcast_shapes(T.shape[:-2], R_e.shape[:-2]) + (4, 4))
     out[..., :3, :3] = R @ R_e

@@ -35,7 +35,7 @@ class PerfectIntegrator(ports.Plant):
 
     def step(self, twist, dt: float, active, runs=slice(None)) -> PlantStep:
         """Move the runs ``runs`` (indices or a slice of the batch) by their screws ``twist``."""
-        T = se3.times_exp(self.T[runs], twist * dt)
+        T = se3.times_exp(self.T[runs], twist * dt, checked=False)  # the engine hands finite screws
         self.T[runs] = T
         return PlantStep(T, None)
 
