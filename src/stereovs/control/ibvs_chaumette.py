@@ -20,7 +20,7 @@ import numpy as np
 
 from stereovs.control.ibvs_common import PerCameraIBVSLaw
 from stereovs.features import line_plucker
-from stereovs.features.stacking import RigConstants, batch_last, image_lines_times_K, moments_about_centres
+from stereovs.features.stacking import CameraMatrices, RigConstants, batch_last, image_lines_times_K
 
 
 def features(l_left, l_right, rc: RigConstants, out=None, work=None) -> np.ndarray:
@@ -37,53 +37,44 @@ def features(l_left, l_right, rc: RigConstants, out=None, work=None) -> np.ndarr
     return out.T
 
 
-def rig_interaction(v, w, s, rc: RigConstants, out=None) -> np.ndarray:
+def rig_interaction(v, w, s, rc: RigConstants, out=None, work=None) -> np.ndarray:
     """Matrices ``(B, n, 2, 3, 6)`` of the features ``s (B, n, 2, 3)`` of both cameras at the
     rig-frame lines ``(v, w) (B, n, 3)``, against the rig screw: eq. 4.1 in our sign
-    (:func:`stereovs.features.line_plucker.interaction`) times ``Ad(T_cam_rig)``, written
-    directly in the rig frame: the batch-first view of the batch-last array
-    ``out (6, 3, 2, n, B)`` (columns, rows, cameras, lines, runs; allocated if None, may be
-    the transposed view of a batch-first array).
+    (:func:`stereovs.features.line_plucker.interaction`) by components in each camera frame,
+    then ``L_cam Ad(T_cam_rig)`` as one BLAS product per camera
+    (:class:`stereovs.features.stacking.CameraMatrices`). The result is the batch-first view
+    of ``out (6, 3, 2, n, B)`` (the batch-last view of a batch-first array; allocated if None).
 
-    With ``P = I − L (L1, L2, 0)``, ``Q = P R`` (rows ``Q_r``), ``v' = ±v`` oriented like the
-    image line, ``s_rig = Rᵀ L``, ``c`` the camera centre and ``Δ`` as in eq. 4.1
-    (``[R a]× R = R [a]×`` and ``Rᵀ t = −c``)::
-
-        L_s Ad = Q [ [v']×/Δ,  [s_rig]× − [v']×[c]×/Δ ]
-        row r:  ( u_r/Δ,  Q_r × s_rig − (u_r/Δ) × c ),    u_r = Q_r × v'
-
-    ``Δ ≤ 1e-12`` (a line through the centre or with no image line): NaN matrix.
+    With ``P = I − L (L1, L2, 0)``, ``a`` a 3-vector and ``h = (L1, L2, 0) × a`` (a row ``x``
+    times ``[a]×`` is ``x × a``), the rows of ``P [a]×`` are ``e_r × a − L_r h``: for
+    ``a = v'/Δ`` (``v' = ±v_cam`` oriented like the image line, ``Δ = √(w1² + w2²)``) the
+    translation block, for ``a = L`` the rotation block. ``Δ ≤ 1e-12`` (a line through the
+    centre or with no image line): NaN matrix.
     """
-    vT, sT = batch_last(v), batch_last(s)  # (3, n, B), (3 components, 2 cameras, n, B)
-    wp = moments_about_centres(vT, batch_last(w), rc)  # (2, n, B) each
-    s0, s1, s2 = sT
+    vT, wT, sT = batch_last(v), batch_last(w), batch_last(s)  # (3, n, B), (3, n, B), (3, 2, n, B)
+    v0, v1, v2 = vT
+    w0, w1, w2 = wT
     R = [[rc.r(i, j) for j in range(3)] for i in range(3)]
-    sr = [R[0][j] * s0 + R[1][j] * s1 + R[2][j] * s2 for j in range(3)]  # Rᵀ s
-    sign = np.where(wp[0] * sr[0] + wp[1] * sr[1] + wp[2] * sr[2] < 0, -1.0, 1.0)  # (R w')·s
-    delta = np.hypot(R[0][0] * wp[0] + R[0][1] * wp[1] + R[0][2] * wp[2],
-                     R[1][0] * wp[0] + R[1][1] * wp[1] + R[1][2] * wp[2])
-    inv = 1.0 / np.where(delta > line_plucker.EPS, delta, np.nan)
-    vs = [sign * vi for vi in vT]
-    q = [s0 * R[0][j] + s1 * R[1][j] for j in range(3)]  # q = L1 R_0 + L2 R_1
-    c = [rc.c(j) for j in range(3)]
-    if out is None:
-        out = np.empty((6,) + sT.shape)
-    for r in range(3):
-        Q = [R[r][j] - sT[r] * q[j] for j in range(3)]  # row r of Q = P R
-        for j in range(3):
-            a, b = (j + 1) % 3, (j + 2) % 3
-            u = Q[a] * vs[b]
-            u -= Q[b] * vs[a]
-            np.multiply(u, inv, out=out[j, r])
-        uv = out[:3, r]  # u_r / Δ
-        for j in range(3):
-            a, b = (j + 1) % 3, (j + 2) % 3
-            t = Q[a] * sr[b]
-            t -= Q[b] * sr[a]
-            t -= uv[a] * c[b]
-            t += uv[b] * c[a]
-            out[3 + j, r] = t
-    return out.T
+    vc = [R[i][0] * v0 + R[i][1] * v1 + R[i][2] * v2 for i in range(3)]  # (2, n, B): R v
+    t0, t1, t2 = rc.tr(0), rc.tr(1), rc.tr(2)
+    wc = [R[0][0] * w0 + R[0][1] * w1 + R[0][2] * w2 + (t1 * vc[2] - t2 * vc[1]),  # R w + t × R v
+          R[1][0] * w0 + R[1][1] * w1 + R[1][2] * w2 + (t2 * vc[0] - t0 * vc[2]),
+          R[2][0] * w0 + R[2][1] * w1 + R[2][2] * w2 + (t0 * vc[1] - t1 * vc[0])]
+    s0, s1, s2 = sT
+    sign = np.where(wc[0] * s0 + wc[1] * s1 + wc[2] * s2 < 0, -1.0, 1.0)
+    delta = np.hypot(wc[0], wc[1])
+    scale = sign / np.where(delta > line_plucker.EPS, delta, np.nan)
+    B, n = vT.shape[2], vT.shape[1]
+    cm = CameraMatrices(B, n, 3, work)
+    X = cm.cam  # (6 columns, 3 rows, 2, n, B)
+    for col, a in ((0, [scale * x for x in vc]), (3, [s0, s1, s2])):
+        a0, a1, a2 = a
+        h0, h1, h2 = s1 * a2, -(s0 * a2), s0 * a1 - s1 * a0  # (L1, L2, 0) × a
+        for r, (e0, e1, e2) in enumerate(((0.0, -a2, a1), (a2, 0.0, -a0), (-a1, a0, 0.0))):  # e_r × a
+            sr = sT[r]
+            for jj, (ej, hj) in enumerate(((e0, h0), (e1, h1), (e2, h2))):
+                np.subtract(ej, sr * hj, out=X[col + jj, r])
+    return cm.to_rig(rc, None if out is None else out.T)
 
 
 class IBVSChaumette(PerCameraIBVSLaw):
@@ -95,8 +86,8 @@ class IBVSChaumette(PerCameraIBVSLaw):
     def features(self, l_left, l_right, out=None, work=None):
         return features(l_left, l_right, self.rc, out, work)
 
-    def interaction(self, v, w, s, out=None):
-        return rig_interaction(v, w, s, self.rc, out)
+    def interaction(self, v, w, s, out=None, work=None):
+        return rig_interaction(v, w, s, self.rc, out, work)
 
 
 LAW = IBVSChaumette

@@ -108,7 +108,7 @@ class IBVSLaw(ControlLaw):
         """``s (B, n, 2, k)`` from the observation (the batch-first view of ``out (k, 2, n, B)``)."""
 
     @abstractmethod
-    def current_interaction(self, obs: Observation, s: np.ndarray, out=None) -> np.ndarray:
+    def current_interaction(self, obs: Observation, s: np.ndarray, out=None, work=None) -> np.ndarray:
         """``L (B, n, 2, k, 6)`` from the observation's reconstruction, NaN where degenerate (the
         batch-first view of ``out (6, k, 2, n, B)``)."""
 
@@ -131,16 +131,17 @@ class IBVSLaw(ControlLaw):
             s = self.current_features(obs, out=ws.get("s", (k, 2, n, B)), work=ws)
             e = self.feature_error(s, self.s_star, out=ws.get("e", (B, n, 2, k)))
             if mode == "desired":
-                L = np.broadcast_to(self.L_star, (B, n, 2, k, 6))
-            else:
-                L = ws.get("L", (B, n, 2, k, 6))
-                self.current_interaction(obs, s, out=L.T)
+                L = np.broadcast_to(self.L_star.reshape(1, -1, 6), (B, n * 2 * k, 6))
+            else:  # the kernels write Lᵀ (B, 6, m), which the least squares read (lsq.lstsq)
+                Lt = ws.get("Lt", (B, 6, n * 2 * k))
+                self.current_interaction(obs, s, out=Lt.reshape(B, 6, n, 2, k).transpose(1, 4, 3, 2, 0), work=ws)
+                L = Lt.transpose(0, 2, 1)  # (B, m, 6)
                 if mode == "mean":  # ½ (L + L*), stacking.select
-                    L += self.L_star
+                    L += self.L_star.reshape(-1, 6)
                     L *= 0.5
         rows = np.broadcast_to(obs.valid[:, :, None, None], e.shape).reshape(B, -1)
         es = e.reshape(B, -1)
-        x, singular = solve(L, e, obs.valid[:, :, None, None], self.opts["rcond"], work=ws)
+        x, singular = solve(L, es, rows, self.opts["rcond"], work=ws)
         V = -self.gains.translation * x[:, :3]
         W = -self.gains.rotation * x[:, 3:]
         task = np.where(rows, es, np.nan)
@@ -159,7 +160,7 @@ class PerCameraIBVSLaw(IBVSLaw):
         """Features ``(B, n, 2, k)`` of the image lines ``(B, n, 3)`` (pixels) of both cameras."""
 
     @abstractmethod
-    def interaction(self, v, w, s, out=None) -> np.ndarray:
+    def interaction(self, v, w, s, out=None, work=None) -> np.ndarray:
         """Matrices ``(B, n, 2, k, 6)`` (rig screw) of features ``s`` at rig-frame lines ``(v, w)``."""
 
     def desired_features(self):
@@ -171,6 +172,6 @@ class PerCameraIBVSLaw(IBVSLaw):
     def current_features(self, obs, out=None, work=None):
         return self.features(obs.l_left, obs.l_right, out, work)
 
-    def current_interaction(self, obs, s, out=None):
+    def current_interaction(self, obs, s, out=None, work=None):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
-        return self.interaction(v, w, s, out)
+        return self.interaction(v, w, s, out, work)

@@ -31,7 +31,7 @@ class IBVSRhoTheta(PerCameraIBVSLaw):
     def features(self, l_left, l_right, out=None, work=None):
         return line_rho_theta.stereo_features(l_left, l_right, self.rc, out, work)
 
-    def interaction(self, v, w, s, out=None):
+    def interaction(self, v, w, s, out=None, work=None):
         return line_rho_theta.stereo_rig_interaction(v, w, s, self.rc, out)
 
     def feature_error(self, s, s_star, out=None):

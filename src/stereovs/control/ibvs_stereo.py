@@ -35,7 +35,7 @@ class IBVSStereo(IBVSLaw):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
         return line_stereo.rig_features(v, w, self.rc, out)
 
-    def current_interaction(self, obs, s, out=None):
+    def current_interaction(self, obs, s, out=None, work=None):
         v, w = finite_lines(obs.v, obs.w, obs.valid)
         return line_stereo.rig_interaction(v, w, self.rc, out)
 

@@ -269,7 +269,8 @@ def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1, work: Wo
     """``x = L⁺ e`` per run by the normal equations, certified and refined (module docstring).
 
     ``L (B, m, p)``, ``e (B, m)`` — or ``(B, *rows, p)`` and ``(B, *rows)``, the rows flattened
-    in C order — and ``valid_rows`` (broadcast to ``e``'s shape; default: all rows). The
+    in C order; the products read ``Lᵀ``, so ``L`` given as the transposed view of a contiguous
+    ``(B, p, m)`` array is used without a copy — and ``valid_rows`` (broadcast to ``e``'s shape; default: all rows). The
     ``singular`` decision is the SVD rule of :func:`pinv_svd` with ``rcond``; ``refine``
     corrected semi-normal steps (0 = plain normal equations); ``work``: scratch arrays kept
     between calls (:class:`Workspace`; the result is the same with or without).
@@ -279,28 +280,26 @@ def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1, work: Wo
     """
     L, e, valid = _rows(L, e, valid_rows)
     B, m, p = L.shape
-    Lm, em = L, e
+    Lt, em = np.swapaxes(L, 1, 2), e  # (B, p, m): every product below reads Lᵀ
     if valid is not None and not valid.all():
-        Lm = _scratch(work, "Lm", L.shape)
-        np.copyto(Lm, L)
-        np.copyto(Lm, 0.0, where=~valid[..., None])
+        Lt = _scratch(work, "Lt", (B, p, m))
+        np.copyto(Lt, np.swapaxes(L, 1, 2))
+        np.copyto(Lt, 0.0, where=~valid[:, None, :])
         em = _scratch(work, "em", e.shape)
         np.copyto(em, e)
         np.copyto(em, 0.0, where=~valid)
-    elif not Lm.flags.c_contiguous:
-        Lm = _scratch(work, "Lm", L.shape)
-        np.copyto(Lm, L)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+    elif not Lt.flags.c_contiguous:
         Lt = _scratch(work, "Lt", (B, p, m))
-        np.copyto(Lt, np.swapaxes(Lm, 1, 2))
-        G = np.matmul(Lt, Lm, out=_scratch(work, "G", (B, p, p)))
+        np.copyto(Lt, np.swapaxes(L, 1, 2))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        G = np.matmul(Lt, np.swapaxes(Lt, 1, 2), out=_scratch(work, "G", (B, p, p)))
         Gc = _to_c(G, _scratch(work, "Gc", (p, p, B)))
         R = _cholesky_c(Gc, work)
-        xc = _solve_c(R, _to_c((em[:, None, :] @ Lm)[:, 0]))
+        xc = _solve_c(R, _to_c((Lt @ em[..., None])[..., 0]))
         for _ in range(refine):
-            r = np.matmul(Lm, np.ascontiguousarray(xc.T)[..., None], out=_scratch(work, "r", (B, m, 1)))[..., 0]
+            r = np.matmul(np.ascontiguousarray(xc.T)[:, None, :], Lt, out=_scratch(work, "r", (B, 1, m)))[:, 0]
             np.subtract(em, r, out=r)
-            xc += _solve_c(R, _to_c((r[:, None, :] @ Lm)[:, 0]))
+            xc += _solve_c(R, _to_c((Lt @ r[..., None])[..., 0]))
         lo = _ratio_lower_c(Gc, R, work)
         fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & np.isfinite(xc.sum(axis=0))
     x = np.ascontiguousarray(xc.T)

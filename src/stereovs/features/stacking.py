@@ -83,8 +83,9 @@ def select(mode: str, current=None, desired=None) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class RigConstants:
     """The two cameras' constants stacked along a camera axis ``(left, right)``:
-    ``R (2, 3, 3)`` (rig to camera), ``center (2, 3)`` (rig frame, metres), ``K (2, 3, 3)``
-    and ``Minv_t = K⁻ᵀ R (2, 3, 3)``.
+    ``R (2, 3, 3)`` and ``t (2, 3)`` (rig to camera, ``X_cam = R X + t``), ``center (2, 3)``
+    (rig frame, metres), ``K (2, 3, 3)``, ``Minv_t = K⁻ᵀ R (2, 3, 3)`` and
+    ``Ad = Ad(T_cam_rig) (2, 6, 6)`` (:func:`twist_transform`).
 
     Batch-last accessors for the kernels: ``r(i, j)``, ``c(j)``, ``k(i, j)`` are one entry for
     both cameras as ``(2, 1, 1)`` arrays, which broadcast against per-camera arrays
@@ -93,23 +94,29 @@ class RigConstants:
     """
 
     R: np.ndarray
+    t: np.ndarray
     center: np.ndarray
     K: np.ndarray
     Minv_t: np.ndarray
+    Ad: np.ndarray
 
     @classmethod
     def from_rig(cls, rig) -> "RigConstants":
         cams = rig.cameras
         R = np.stack([np.asarray(c.R, float) for c in cams])
         K = np.stack([np.asarray(c.K, float) for c in cams])
-        return cls(R=R, center=np.stack([np.asarray(c.center, float) for c in cams]), K=K,
-                   Minv_t=np.linalg.inv(K).transpose(0, 2, 1) @ R)
+        return cls(R=R, t=np.stack([np.asarray(c.t, float) for c in cams]),
+                   center=np.stack([np.asarray(c.center, float) for c in cams]), K=K,
+                   Minv_t=np.linalg.inv(K).transpose(0, 2, 1) @ R, Ad=np.stack([twist_transform(c) for c in cams]))
 
     def r(self, i: int, j: int) -> np.ndarray:
         return self.R[:, i, j].reshape(2, 1, 1)
 
     def c(self, j: int) -> np.ndarray:
         return self.center[:, j].reshape(2, 1, 1)
+
+    def tr(self, j: int) -> np.ndarray:
+        return self.t[:, j].reshape(2, 1, 1)
 
     def k(self, i: int, j: int) -> np.ndarray:
         return self.K[:, i, j].reshape(2, 1, 1)
@@ -155,3 +162,41 @@ def image_lines_times_K(l_left, l_right, rc: RigConstants, work=None) -> tuple[n
     np.copyto(lines[:, 1], l_right.T)
     a, b, c = lines
     return tuple(a * rc.k(0, j) + b * rc.k(1, j) + c * rc.k(2, j) for j in range(3))
+
+
+#: rows of the camera-frame matrices are padded to a multiple of this before the BLAS product
+#: (as :func:`stereovs.geometry.vec.rows_times` does: a row's result then does not depend on
+#: the rows around it, so a run gives the same bits alone or in a batch)
+ROW_MULTIPLE = 8
+
+
+class CameraMatrices:
+    """Camera-frame matrices of both cameras, ``(2, B, n, k, 6)`` rows padded for one BLAS
+    product per camera, moved to the rig frame by ``L_cam Ad(T_cam_rig)`` (:func:`to_rig_frame`).
+
+    ``cam`` is the batch-last view ``(6, k, 2, n, B)`` (columns, rows, cameras, lines, runs) a
+    kernel fills entry by entry; :meth:`to_rig` writes ``L_cam Ad`` into the batch-first
+    ``(B, n, 2, k, 6)`` matrices ``out``. ``work``: a
+    :class:`stereovs.control.lsq.Workspace` for the two buffers (or None).
+    """
+
+    def __init__(self, B: int, n: int, k: int, work=None):
+        rows = B * n * k
+        padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
+        get = (lambda name, shape: np.empty(shape)) if work is None else work.get
+        self._X = get("camera_matrices", (2, padded, 6))
+        self._Y = get("rig_matrices", (2, padded, 6))
+        self._X[:, rows:] = 0.0
+        self._shape = (2, B, n, k, 6)
+        self._rows = rows
+        self.cam = self._X[:, :rows].reshape(self._shape).transpose(4, 3, 0, 2, 1)
+
+    def to_rig(self, rc: RigConstants, out=None) -> np.ndarray:
+        """``L_cam Ad(T_cam_rig)`` per camera, batch-first ``(B, n, 2, k, 6)`` (written into ``out``
+        if given)."""
+        np.matmul(self._X, rc.Ad, out=self._Y)
+        Y = self._Y[:, :self._rows].reshape(self._shape).transpose(1, 2, 0, 3, 4)
+        if out is None:
+            return np.ascontiguousarray(Y)
+        np.copyto(out, Y)
+        return out
