@@ -152,3 +152,36 @@ def test_argmax_rows_is_numpy_argmax_over_axis_0():
         X[rng.random(X.shape) < 0.1 * (trial % 3 == 0)] = -0.0
         X[rng.random(X.shape) < 0.03 * (trial % 5 == 0)] = np.nan
         assert np.array_equal(tr._argmax_rows(X), np.argmax(X, 0)), trial
+
+
+def test_inlier_summaries_equal_tracked_fits_and_a_plain_median_irls(rig, scene):
+    """The tracker's per-line inlier centroid/spread (from fit_tukey's moment sums) equal
+    edge_fits.tracked_fits on the same points; its MAD-scaled IRLS equals a plain per-line
+    reference (np.median, one line at a time) to rounding."""
+    from stereovs.vision import fit
+    from stereovs.vision.edge_fits import tracked_fits
+
+    v = r.render(rig.left, scene, noise_sigma=2, rng=5)
+    m = tr.track_lines(v.image, v.segments + np.array([0.7, -0.4]), polarity=None)
+    assert not m.lost.any()
+    f = tracked_fits(m)
+    np.testing.assert_allclose(m.centroid, f["centroid"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(m.spread, f["spread"], rtol=1e-9)
+    cfg = tr.TrackConfig()
+    for i in range(len(m)):
+        # the edge points within 5 px of the tracked line: inliers and some rejected ones
+        P = m.points[i]
+        with np.errstate(invalid="ignore"):
+            Q = P[np.abs(P @ m.lines[i, :2] + m.lines[i, 2]) < 5.0]
+        assert len(Q) > m.inliers[i].sum() >= 100
+        line, _, _ = fit.fit_tls(Q)
+        for _ in range(cfg.iterations):
+            res = Q @ line[:2] + line[2]
+            sc = max(1.4826 * np.median(np.abs(res)), cfg.min_scale)
+            u = res / (cfg.tukey_c * sc)
+            wt = np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
+            line, _, _ = fit.fit_tls(Q, wt)
+        got, _, _, _ = fit.fit_tukey(Q, np.ones(len(Q), bool), c=cfg.tukey_c, min_scale=cfg.min_scale,
+                                     iterations=cfg.iterations)
+        got = fit.orient_lines(got, line)
+        assert np.abs(got - line).max() < 1e-9, (i, got, line)

@@ -95,14 +95,18 @@ def fit_tukey(
     min_scale: float = 0.02,
     iterations: int = 6,
     init=None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    summary: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Robust TLS refit by iteratively reweighted least squares with Tukey's biweight.
 
     Scale ``σ = max(1.4826·MAD(residuals), min_scale)`` (pixels), estimated from the
     residuals of the current line at every iteration;
     points with ``|r| ≥ c σ`` get weight 0. ``init`` (..., 3) is an optional starting line
     (else the plain TLS fit). Returns ``(lines, inlier mask (..., N), rms of inliers (...),
-    scale (...))``; inliers are the points with a non-zero final weight.
+    scale (...))``; inliers are the points with a non-zero final weight. With ``summary``, also
+    the inliers' centroid ``(..., 2)`` and their RMS abscissa about it along the line
+    ``(...)`` (px; :func:`stereovs.vision.edge_fits.tracked_fits`'s ``centroid`` and
+    ``spread``), from the inliers' moment sums (one product; NaN without inliers).
 
     Batch layout ``(B, N)`` over all sets at once; the MAD is a median over each set's active
     points (sorted, inactive ones at +∞) and the weights' update runs in place: every
@@ -182,9 +186,24 @@ def fit_tukey(
         r *= inl
         rms = np.sqrt(r.sum(-1) / inl.sum(-1))
     # back to image coordinates
-    line = line.copy()
-    line[:, 2] -= line[:, 0] * ref[:, 0] + line[:, 1] * ref[:, 1]
-    return line.reshape(batch + (3,)), inl.reshape(batch + (N,)), rms.reshape(batch), scale.reshape(batch)
+    out = (line.copy(), inl.reshape(batch + (N,)), rms.reshape(batch), scale.reshape(batch))
+    out[0][:, 2] -= line[:, 0] * ref[:, 0] + line[:, 1] * ref[:, 1]
+    if not summary:
+        return (out[0].reshape(batch + (3,)),) + out[1:]
+    # the inliers' centroid and spread along the line (b, −a): Σ ((x − x̄) b − (y − ȳ) a)² / n
+    # = (b² sxx − 2 a b sxy + a² syy) / n with the centred second moments
+    Mo = np.matmul(F, inl[..., None].astype(float))[..., 0].tolist()
+    cs = []
+    for (sx, sy, n, sxx, syy, sxy), (la, lb, _) in zip(Mo, line.tolist()):
+        if n > 0:
+            mx, my = sx / n, sy / n
+            v = (lb * lb * (sxx - sx * mx) - 2.0 * la * lb * (sxy - sx * my) + la * la * (syy - sy * my)) / n
+            cs.append((mx, my, math.sqrt(max(v, 0.0))))
+        else:
+            cs.append((math.nan, math.nan, math.nan))
+    cs = np.array(cs).reshape(B, 3)
+    cs[:, :2] += ref
+    return (out[0].reshape(batch + (3,)),) + out[1:] + (cs[:, :2].reshape(batch + (2,)), cs[:, 2].reshape(batch))
 
 
 def masked_median(x, mask) -> np.ndarray:

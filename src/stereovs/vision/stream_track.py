@@ -440,15 +440,26 @@ class StreamTracker:
         return T if np.all(np.isfinite(T)) else np.asarray(T0, float)
 
     def _fits(self, res: StereoLines):
-        """The tracked fits (:func:`tracked_fits`) of both images of a frame (``(2M, …)``: left, then
-        right), their virtual points ``(2, M, 2, 3)`` and weights ``(2, M)``
-        (:func:`stream_pose.virtual_points`), built once per frame in one batch (the pose
-        refinement's attempts and the law read the same ones)."""
+        """The tracked fits of both images of a frame (``(2M, …)``: left, then right; the fields of
+        :func:`tracked_fits`, from the tracker's inlier summaries ``centroid``/``spread``), their
+        virtual points ``(2, M, 2, 3)`` and weights ``(2, M)`` (:func:`stream_pose.virtual_points`),
+        built once per frame in one batch (the pose refinement's attempts and the law read the
+        same ones)."""
         if self._fit_cache[0] is not res:
             ql, qr = res.quality_left, res.quality_right
-            both = SimpleNamespace(**{k: np.concatenate([getattr(ql, k), getattr(qr, k)])
-                                      for k in ("points", "inliers", "lines", "rms")})
-            f = tracked_fits(both)
+            if ql.centroid is None or qr.centroid is None:  # measurements built without the summaries
+                both = SimpleNamespace(**{k: np.concatenate([getattr(ql, k), getattr(qr, k)])
+                                          for k in ("points", "inliers", "lines", "rms")})
+                f = tracked_fits(both)
+            else:
+                l = np.concatenate([ql.lines, qr.lines])
+                d = np.empty((len(l), 2))
+                d[:, 0] = l[:, 1]
+                np.negative(l[:, 0], out=d[:, 1])
+                f = {"line": l, "centroid": np.concatenate([ql.centroid, qr.centroid]), "direction": d,
+                     "spread": np.concatenate([ql.spread, qr.spread]),
+                     "count": np.concatenate([ql.n_inliers, qr.n_inliers]).astype(float),
+                     "residual_rms": np.concatenate([ql.rms, qr.rms])}
             M = len(ql.lines)
             P, sw = virtual_points(f["centroid"], f["direction"], f["spread"], f["count"])
             self._fit_cache = (res, (f, P.reshape(2, M, 2, 3), sw.reshape(2, M)))

@@ -100,7 +100,9 @@ class LineMeasurement:
     ``n_inliers``, ``n_expected`` (samples inside the predicted segment and the image),
     ``inlier_ratio``, ``contrast`` (grey levels), ``rms`` (px), ``lost`` (bool),
     ``reason_code`` (index in :data:`REASONS`); ``points``/``inliers`` the edge points
-    ``(M, N, 2)`` and their mask (for diagnostics).
+    ``(M, N, 2)`` and their mask (for diagnostics); ``centroid (M, 2)`` and ``spread (M,)``
+    the inliers' centroid and RMS abscissa along the line (px; the fields of
+    :func:`stereovs.vision.edge_fits.tracked_fits`, NaN when lost).
     """
 
     lines: np.ndarray
@@ -115,6 +117,8 @@ class LineMeasurement:
     reason_code: np.ndarray
     points: np.ndarray = field(repr=False)
     inliers: np.ndarray = field(repr=False)
+    centroid: np.ndarray = field(repr=False, default=None)
+    spread: np.ndarray = field(repr=False, default=None)
 
     @property
     def reasons(self) -> list[str]:
@@ -125,7 +129,7 @@ class LineMeasurement:
 
     def select(self, idx) -> "LineMeasurement":
         """Sub-batch of lines ``idx``."""
-        return LineMeasurement(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
+        return LineMeasurement(**{k: None if (v := getattr(self, k)) is None else v[idx] for k in self.__dataclass_fields__})
 
 
 def _image_list(images) -> list[np.ndarray]:
@@ -213,14 +217,16 @@ def _uniform_planes(occluders, M):
 
 def _argmax_rows(X) -> np.ndarray:
     """``np.argmax(X, axis=0)`` of a short, wide 2D array (the same indices, ties to the first):
-    the column maxima, then the first row reaching them, row by row (numpy's argmax over a
+    the column maxima, then the first row reaching them as the largest of the row weights
+    ``J − j`` where ``X[j] == max`` (three passes over small integers; numpy's argmax over a
     leading axis works column by column, several times slower on ``(2S + 2, M·N)``). Columns
     with a NaN (their maximum is NaN, no row reaches it) are left to np.argmax."""
-    mx = X.max(0)
-    jd = np.full(X.shape[1], len(X), np.intp)
-    for j in range(len(X) - 1, -1, -1):
-        np.copyto(jd, j, where=X[j] == mx)
-    miss = jd == len(X)
+    J = len(X)
+    eq = X == X.max(0)
+    wt = np.arange(J, 0, -1, dtype=np.uint8 if J < 256 else np.uint32)[:, None]
+    eq = eq.view(np.uint8) * wt if J < 256 else eq * wt
+    jd = J - eq.max(0).astype(np.intp)
+    miss = jd == J
     if miss.any():
         jd[miss] = np.argmax(X[:, miss], 0)
     return jd
@@ -444,7 +450,8 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     if M == 0:
         z = np.zeros(0)
         return LineMeasurement(np.zeros((0, 3)), np.zeros((0, 2, 2)), z, z.astype(int), z.astype(int), z, z, z,
-                               z.astype(bool), z.astype(int), np.zeros((0, 1, 2)), np.zeros((0, 1), bool))
+                               z.astype(bool), z.astype(int), np.zeros((0, 1, 2)), np.zeros((0, 1), bool),
+                               np.zeros((0, 2)), z)
     segf = np.where(finite[:, None, None], seg, np.array([[0.0, 0.0], [1.0, 1.0]]))
     pred = fit.line_through(segf[:, 0], segf[:, 1])
     if occluders is not None and len(occluders) != M:
@@ -463,26 +470,62 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
         if fit_segments is not None:
             fs = np.asarray(fit_segments, float).reshape(-1, 2, 2)
             pred = fit.line_through(fs[:, 0], fs[:, 1])
-    lines, inl, rms, _ = fit.fit_tukey(pts, valid, c=cfg.tukey_c, min_scale=cfg.min_scale,
-                                        iterations=cfg.iterations, init=None)
-    lines = fit.orient_lines(lines, pred)
-    segs = fit.segment_endpoints(lines, pts, inl)
+    lines, inl, rms, _, centroid, spread = fit.fit_tukey(pts, valid, c=cfg.tukey_c, min_scale=cfg.min_scale,
+                                                          iterations=cfg.iterations, init=None, summary=True)
+    # oriented like the predictions (fit.orient_lines)
+    lines[lines[:, 0] * pred[:, 0] + lines[:, 1] * pred[:, 1] < 0] *= -1.0
+    # segment ends: the extreme inliers' positions along the direction (b, −a) (fit.segment_endpoints)
+    with np.errstate(invalid="ignore"):
+        along = pts[..., 0] * lines[:, 1:2] - pts[..., 1] * lines[:, 0:1]
+    s_lo = np.where(inl, along, np.inf).min(-1).tolist()
+    s_hi = np.where(inl, along, -np.inf).max(-1).tolist()
     n_inl = inl.sum(-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(n_exp > 0, n_inl / np.maximum(n_exp, 1), 0.0)
-    con = fit.masked_median(contrast, inl)
-    reason = np.zeros(M, int)
-    reason = np.where(con < cfg.min_contrast, 3, reason)
-    reason = np.where((n_inl < cfg.min_inliers) | (ratio < cfg.min_inlier_ratio), 2, reason)
-    reason = np.where(open_len < cfg.min_length, 4, reason)
-    reason = np.where((vis_len < cfg.min_length) | ~finite, 1, reason)
+    # median contrast of the inliers (fit.masked_median; 0 without inliers)
+    N = inl.shape[-1]
+    mids = np.empty((2, M), np.int64)
+    np.floor_divide(n_inl - 1, 2, out=mids[0])
+    np.maximum(mids[0], 0, out=mids[0])
+    np.minimum(n_inl // 2, N - 1, out=mids[1])
+    mids += np.arange(M) * N
+    cs = np.sort(np.where(inl, contrast, np.inf), axis=-1).reshape(-1)
+    con = (0.5 * (cs[mids[0]].astype(float) + cs[mids[1]])).tolist()
+    # per line in plain floats: inlier ratio, loss reason (the last test that fails wins, in the
+    # order of REASONS' priority: out_of_image, occluded, few_inliers, low_contrast), segment
+    ratio, reason, segs = [], [], []
+    nan4 = (np.nan,) * 4
+    for (la, lb, lc), ni, ne, co, ol, vl, fi, lo_, hi_ in zip(lines.tolist(), n_inl.tolist(), n_exp.tolist(), con,
+                                                             open_len.tolist(), vis_len.tolist(), finite.tolist(), s_lo, s_hi):
+        r_ = ni / max(ne, 1) if ne > 0 else 0.0
+        ratio.append(r_)
+        if vl < cfg.min_length or not fi:
+            reason.append(1)
+        elif ol < cfg.min_length:
+            reason.append(4)
+        elif ni < cfg.min_inliers or r_ < cfg.min_inlier_ratio:
+            reason.append(2)
+        elif (co if ni > 0 else 0.0) < cfg.min_contrast:
+            reason.append(3)
+        else:
+            reason.append(0)
+        if reason[-1] or ni == 0:
+            segs.append(nan4)
+        else:
+            fx, fy = -lc * la, -lc * lb  # closest point of the line to the origin
+            segs.append((fx + lo_ * lb, fy - lo_ * la, fx + hi_ * lb, fy - hi_ * la))
+    reason = np.array(reason)
     lost = reason > 0
-    lines = np.where(lost[:, None], np.nan, lines)
-    segs = np.where(lost[:, None, None], np.nan, segs)
+    con = np.where(n_inl > 0, np.array(con), 0.0)
+    segs = np.array(segs).reshape(M, 2, 2)
+    polm = pol_meas
+    if lost.any():
+        lines[lost] = np.nan
+        rms = np.where(lost, np.nan, rms)
+        centroid = np.where(lost[:, None], np.nan, centroid)
+        spread = np.where(lost, np.nan, spread)
+        polm = np.where(lost, pol, pol_meas)
     return LineMeasurement(
-        lines=lines, segments=segs, polarity=np.where(lost, pol, pol_meas), n_inliers=n_inl,
-        n_expected=n_exp, inlier_ratio=ratio, contrast=con, rms=np.where(lost, np.nan, rms),
-        lost=lost, reason_code=reason, points=pts, inliers=inl,
+        lines=lines, segments=segs, polarity=polm, n_inliers=n_inl, n_expected=n_exp, inlier_ratio=np.array(ratio),
+        contrast=con, rms=rms, lost=lost, reason_code=reason, points=pts, inliers=inl, centroid=centroid, spread=spread,
     )
 
 
