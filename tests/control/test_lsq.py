@@ -202,3 +202,19 @@ def test_cholesky_solve_and_bound_against_numpy():
     assert np.all(lo <= s[:, -1] / s[:, 0] * (1 + 1e-9)) and np.all(lo >= s[:, -1] / s[:, 0] / 6)
     G[0] = np.diag([1, 1, 1, 1, 1, -1.0])  # not positive definite
     assert np.isnan(lsq.cholesky(G)[0]).any() and np.isnan(lsq.solve_spd(G, b)[0]).all() and np.isnan(lsq.ratio_lower_bound(G)[0])
+
+
+def test_a_workspace_changes_nothing_and_transposed_inputs_are_read_in_place():
+    rng = np.random.default_rng(9)
+    work = lsq.Workspace()
+    for B, m in ((30, 18), (7, 18), (30, 12), (3, 24)):  # shapes change between calls: buffers are reused
+        Lt = rng.normal(size=(B, 6, m))  # a caller that builds Lᵀ contiguous
+        L = Lt.transpose(0, 2, 1)
+        e = rng.normal(size=(B, m))
+        valid = rng.random((B, m)) > 0.1
+        for rows in (None, valid):
+            ref = lsq.lstsq(np.ascontiguousarray(L), e, rows)
+            got = lsq.lstsq(L, e, rows, work=work)
+            assert np.array_equal(ref.x, got.x) and np.array_equal(ref.singular, got.singular)
+    a = work.get("name", (4, 5))
+    assert a.shape == (4, 5) and a.flags.c_contiguous and np.shares_memory(a, work.get("name", (2, 3)))

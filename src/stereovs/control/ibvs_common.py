@@ -10,13 +10,23 @@ A subclass defines its feature: per line and camera a ``k``-vector ``s``, its er
 * at each step computes the current features from the measured image lines and, when the
   ``interaction`` option needs it, the current matrix from the stereo reconstruction in the
   :class:`Observation` (the depth information of the current state);
-* masks the lines that are not valid (zero rows), stacks, and solves by SVD::
+* masks the lines that are not valid (zero rows), stacks, and solves::
 
       τ = −Λ L̂⁺ e,      Λ = diag(λ_V I₃, λ_Ω I₃)
 
   (the thesis uses one λ; the scenario's ``gain`` sets both). ``singular`` is raised when
   ``L̂`` is rank deficient — ``σ_min/σ_max < rcond`` — or not finite: parallel lines, a line
   through a camera centre, fewer than two valid lines.
+
+How it is computed (batch-first laws, B runs at once): the features and matrices of both
+cameras come from batch-last kernels written by components (:mod:`stereovs.features.stacking`,
+one numpy operation per formula over all runs, lines and cameras), and ``L̂⁺ e`` from
+:func:`stereovs.control.lsq.lstsq` — the normal equations with a 6×6 Cholesky by components,
+one corrected semi-normal step, and a certified lower bound of ``σ_min/σ_max`` that sends every
+run it cannot certify far above ``rcond`` to numpy's SVD: the ``singular`` decision is the SVD
+rule's, the command the SVD pseudo-inverse's to ≈ ``κ ε`` (``tests/control/test_lsq.py``,
+``tests/control/test_ibvs_kernels.py``). Scratch arrays are kept between iterations
+(:class:`stereovs.control.lsq.Workspace`).
 
 Option ``interaction``: ``"current"`` (default, what §4.2 does: the matrix is rebuilt at each
 iteration from the observers ``v̂, ŵ``), ``"desired"`` (constant ``L(s*, Z*)``) or ``"mean"``

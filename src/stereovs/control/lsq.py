@@ -42,6 +42,15 @@ kinematics), is the usual remedy near singular configurations: it bounds ``‖x�
 and biases the solution by ``O(μ/σ_min²)``. The laws that must reproduce the pseudo-inverse
 (the IBVS laws of §4.2) do not damp; it is here for laws that choose to.
 
+Use::
+
+    sol = lsq.lstsq(L, e, valid_rows, rcond=1e-7)        # L (B, m, p), e (B, m)
+    x, singular = sol.x, sol.singular                     # (B, p), (B,)
+
+with a :class:`Workspace` (``work=``) kept by a caller that solves at every iteration. The
+products read ``Lᵀ``: a caller that builds ``Lᵀ (B, p, m)`` contiguous and passes its
+transposed view saves a copy.
+
 Row masks: ``valid_rows (B, m)`` (True: the row counts). Invalid rows are replaced by zero
 rows before anything else; a valid row with a non-finite entry makes the run singular
 (``x = 0``), as in :func:`pinv_svd`.
