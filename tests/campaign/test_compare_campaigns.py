@@ -1,0 +1,74 @@
+"""``benchmarks/compare_campaigns.py``: the run-by-run check that a speed-up changed no result,
+on small hand-made ``runs.csv`` files (the real use compares whole built-in campaigns)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("compare_campaigns", ROOT / "benchmarks" / "compare_campaigns.py")
+cc = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(cc)
+
+COLS = ["law", "run", "outcome", "status", "reached_goal", "iterations", "attempts",
+        "final_rotation_error_deg", "final_translation_error_m", "path_length_m"]
+
+
+def _write(folder: Path, rows) -> Path:
+    (folder / "c").mkdir(parents=True)
+    with (folder / "c" / "runs.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLS)
+        w.writerows(rows)
+    return folder
+
+
+def _row(run, it=50, rot=1e-8, tr=2e-10, path=0.1, outcome="converged_at_goal"):
+    return ["pbvs", str(run), outcome, "converged", "true", str(it), "1", repr(rot), repr(tr), repr(path)]
+
+
+@pytest.fixture
+def old(tmp_path):
+    return _write(tmp_path / "old", [_row(0), _row(1), _row(2, it=80)])
+
+
+def test_the_same_results_pass_and_another_bit_fails(old, tmp_path, capsys):
+    assert cc.main([str(old), str(old)]) == 0
+    new = _write(tmp_path / "new", [_row(0), _row(1, tr=2e-10 * (1 + 1e-6)), _row(2, it=80)])
+    assert cc.main([str(old), str(new)]) == 1
+    assert "DIFFERENT" in capsys.readouterr().out
+
+
+def test_a_changed_outcome_fails_even_within_the_noise(old, tmp_path):
+    pert = _write(tmp_path / "p", [_row(0), _row(1, tr=2.5e-10), _row(2, it=80)])
+    new = _write(tmp_path / "new", [_row(0), _row(1), _row(2, it=81)])
+    assert cc.main([str(old), str(new), "--noise", str(pert)]) == 1
+
+
+def test_the_noise_floor_admits_rounding_and_sensitive_runs_only(old, tmp_path, capsys):
+    # the old code perturbed by a few ulps: run 1's final error moves by 5e-11 m, run 2 stops one iteration later
+    pert = _write(tmp_path / "p", [_row(0), _row(1, tr=2.5e-10), _row(2, it=81)])
+    new = _write(tmp_path / "new", [_row(0), _row(1, tr=2.2e-10), _row(2, it=79)])
+    assert cc.main([str(old), str(new), "--noise", str(pert)]) == 0
+    out = capsys.readouterr().out
+    assert "1 sensitive (1 differ)" in out
+    far = _write(tmp_path / "far", [_row(0), _row(1, tr=2e-10 + 6e-10), _row(2, it=80)])  # 12× the envelope
+    assert cc.main([str(old), str(far), "--noise", str(pert)]) == 1
+    assert cc.main([str(old), str(far), "--noise", str(pert), "--factor", "20"]) == 0
+
+
+def test_a_column_the_noise_never_moved_must_stay_within_rtol(old, tmp_path):
+    pert = _write(tmp_path / "p", [_row(0), _row(1, tr=2.5e-10), _row(2, it=80)])
+    new = _write(tmp_path / "new", [_row(0), _row(1, path=0.1 * (1 + 1e-6)), _row(2, it=80)])
+    assert cc.main([str(old), str(new), "--noise", str(pert)]) == 1
+
+
+def test_unusable_input_exits_2(old, tmp_path, capsys):
+    assert cc.main([str(old), str(tmp_path / "missing")]) == 2
+    other = _write(tmp_path / "other", [_row(0), _row(1)])
+    assert cc.main([str(old), str(other)]) == 1  # different runs: reported, not a crash
+    assert "different runs" in capsys.readouterr().out
