@@ -46,7 +46,8 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     The moment equations ``Σ wᵢ vᵢ* × (t × vᵢ*) = Σ wᵢ vᵢ* × (wᵢ* − R wᵢ)`` (eq. 3.3) give
     ``A t = b`` with ``A = Σ wᵢ (I − vᵢ* vᵢ*ᵀ)`` and ``b`` the axial vector of the antisymmetric
     part of ``Σ wᵢ vᵢ* eᵢᵀ``, ``eᵢ = wᵢ* − R wᵢ`` (one 3×3 product, no per-line cross product)."""
-    Wv = np.asarray(weights, float)[:, None] * v_ref
+    wts = np.asarray(weights, float)
+    Wv = wts[:, None] * v_ref
     C = Wv.T @ v_cur
     U, sv, Vt = np.linalg.svd(C)
     if sv[1] <= 1e-6 * max(sv[0], 1e-300):
@@ -56,10 +57,9 @@ def linear_pose(v_ref, w_ref, v_cur, w_cur, weights):
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()
     if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
         R = (U * np.array([1.0, 1.0, -1.0])) @ Vt
-    A = Wv.T @ v_ref
+    A = -(Wv.T @ v_ref)
+    A.flat[::4] += float(wts.sum())
     G = (Wv.T @ (w_ref - w_cur @ R.T)).tolist()
-    sw = float(np.sum(weights))
-    A = np.diag([sw, sw, sw]) - A
     b = np.array([G[1][2] - G[2][1], G[2][0] - G[0][2], G[0][1] - G[1][0]])
     try:
         t = np.linalg.solve(A, b)
@@ -232,5 +232,6 @@ def refine_points(T0, v_ref, w_ref, cameras, P, sw, iterations: int = 3, tol: fl
         used += 1
         if max(map(abs, d)) < tol:
             break
-    npts = float(np.sum(sw**2) * 2.0)
-    return T, float(np.sqrt(cost / max(npts, 1.0))), used
+    swf = sw.reshape(-1)
+    npts = float(swf @ swf) * 2.0
+    return T, math.sqrt(cost / max(npts, 1.0)), used

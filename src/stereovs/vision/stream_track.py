@@ -390,7 +390,7 @@ class StreamTracker:
         # [v | w] of the good lines, signs aligned with the target's directions, 0 elsewhere
         vw = np.concatenate([res.v, res.w], -1)
         vw[~valid] = 0.0
-        vw[np.einsum("ij,ij->i", vw[:, :3], tv) < 0] *= -1.0
+        vw[(vw[:, :3] * tv).sum(-1) < 0] *= -1.0
         v, w = vw[:, :3], vw[:, 3:]
         tvw = self._tvw
         dropped = []

@@ -397,11 +397,11 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     L0 = (c_am - c_a) / m
     L1 = (c_b1 - c_bm) / m
     inner = c_bm - c_am  # transition pixels only
-    n_inner = (bw - aw + 1 - 2 * m).astype(np.float32)
+    n_inner = (2 * Wi).astype(np.float32)[:, None]  # bw − aw + 1 − 2m transition pixels
     step_ = L0 - L1
     with np.errstate(invalid="ignore", divide="ignore"):
         usum = (inner - n_inner * L1) / step_  # plateau pixels contribute exactly m and 0
-    e_minor = start + aw + m - 0.5 + usum
+    e_minor = (start + aw) + (usum + (m - 0.5))
     contrast = s[:, None] * step_
     win_ok = (start + aw >= 0) & (start + bw <= dmin)
     Pf = P.reshape(-1)
@@ -445,15 +445,26 @@ def track_lines(images, segments, polarity=None, image_index=None, config: Track
     idx = np.zeros(M, int) if image_index is None else np.broadcast_to(np.asarray(image_index, int), (M,))
     if M and (idx.min() < 0 or idx.max() >= len(imgs)):
         raise GeometryError(f"track_lines: image_index out of range for {len(imgs)} image(s)")
-    d = seg[:, 1] - seg[:, 0]
-    finite = np.isfinite(seg.reshape(M, 4)).all(-1) & (np.hypot(d[:, 0], d[:, 1]) > 1e-6)
     if M == 0:
         z = np.zeros(0)
         return LineMeasurement(np.zeros((0, 3)), np.zeros((0, 2, 2)), z, z.astype(int), z.astype(int), z, z, z,
                                z.astype(bool), z.astype(int), np.zeros((0, 1, 2)), np.zeros((0, 1), bool),
                                np.zeros((0, 2)), z)
-    segf = np.where(finite[:, None, None], seg, np.array([[0.0, 0.0], [1.0, 1.0]]))
-    pred = fit.line_through(segf[:, 0], segf[:, 1])
+    # per segment in plain floats: finite and not degenerate (else a placeholder), the oriented
+    # line through it (fit.line_through: ∝ p0 × p1, a² + b² = 1)
+    fin, sf, pl = [], [], []
+    for x0, y0, x1, y1 in seg.reshape(M, 4).tolist():
+        ok = math.isfinite(x0 + y0 + x1 + y1) and math.hypot(x1 - x0, y1 - y0) > 1e-6
+        if not ok:
+            x0, y0, x1, y1 = 0.0, 0.0, 1.0, 1.0
+        la, lb, lc = y0 - y1, x1 - x0, x0 * y1 - y0 * x1
+        nl = math.hypot(la, lb)
+        fin.append(ok)
+        sf.append((x0, y0, x1, y1))
+        pl.append((la / nl, lb / nl, lc / nl))
+    finite = np.array(fin)
+    segf = np.array(sf).reshape(M, 2, 2)
+    pred = np.array(pl).reshape(M, 3)
     if occluders is not None and len(occluders) != M:
         raise GeometryError(f"track_lines: {len(occluders)} occluder entries for {M} lines")
     planes = _occluder_planes(occluders, M) if occluders is not None else None
