@@ -20,7 +20,12 @@ import numpy as np
 
 from stereovs.control.ibvs_common import PerCameraIBVSLaw
 from stereovs.features import line_plucker
-from stereovs.features.stacking import CameraMatrices, RigConstants, batch_last, image_lines_times_K
+from stereovs.features.stacking import (
+    CameraMatrices,
+    RigConstants,
+    batch_last,
+    image_lines_times_K,
+)
 
 
 def features(l_left, l_right, rc: RigConstants, out=None, work=None) -> np.ndarray:

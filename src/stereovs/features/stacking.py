@@ -101,7 +101,7 @@ class RigConstants:
     Ad: np.ndarray
 
     @classmethod
-    def from_rig(cls, rig) -> "RigConstants":
+    def from_rig(cls, rig) -> RigConstants:
         cams = rig.cameras
         R = np.stack([np.asarray(c.R, float) for c in cams])
         K = np.stack([np.asarray(c.K, float) for c in cams])
