@@ -153,8 +153,11 @@ def check_starts(spec: CampaignSpec) -> dict[str, float]:
     return ratios
 
 
-def _compute(spec, out, todo, options, result, fp) -> None:
-    """Run the chunks ``todo`` on the engine of ``options``, writing each as it finishes."""
+def _compute(spec, out, todo, options, result, fp) -> dict[str, list]:
+    """Run the chunks ``todo`` on the engine of ``options``, writing each as it finishes;
+    returns the chunks written, with their columns, per law (as :func:`stored_chunks` would
+    read them back)."""
+    written: dict[str, list] = {law: [] for law in spec.laws}
     prepare_workers(spec)
     # the engine and its first submissions before the progress bar: a local pool may then fork
     # its workers while this process still runs a single thread (tqdm starts a monitor thread)
@@ -171,6 +174,7 @@ def _compute(spec, out, todo, options, result, fp) -> None:
                 cols, exc = eng.outcome(fut)
                 if exc is None:
                     write_chunk(out, chunk, cols, fp)
+                    written[chunk.law].append((chunk, cols))
                     result.chunks_computed += 1
                     result.run_steps_computed += int(cols["iterations"].sum())
                     prog.update(chunk.n)
@@ -192,6 +196,7 @@ def _compute(spec, out, todo, options, result, fp) -> None:
         eng.close(abort=not ok)
         if prog is not None:
             prog.close()
+    return written
 
 
 def prepare_workers(spec: CampaignSpec) -> None:
@@ -226,12 +231,15 @@ def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunO
         resumed = sum(len(v) for v in stored.values())
         result = CampaignResult(spec, out, {}, chunks_total=resumed + len(todo), chunks_resumed=resumed)
         t0 = time.perf_counter()
+        written: dict[str, list] = {}
         if todo:
-            _compute(spec, out, todo, options, result, fp)
+            written = _compute(spec, out, todo, options, result, fp)
         else:
             result.engine = {"engine": options.engine, "workers": 0, "mode": "nothing to compute (all chunks on disk)"}
         result.elapsed_s = time.perf_counter() - t0
-        result.columns = collect(spec, stored_chunks(out, spec, fp))
+        # the chunks found at the start and those just written (the same columns as read back
+        # from their files, without reading every chunk again)
+        result.columns = collect(spec, {law: stored.get(law, []) + written.get(law, []) for law in spec.laws})
         if write_report:
             from stereovs.campaign import report
 

@@ -33,8 +33,11 @@ def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=N
     v_ref = law.target.v if v_ref is None else v_ref
     w_ref = law.target.w if w_ref is None else w_ref
     wts = obs.valid.astype(float)
-    v = np.where(obs.valid[..., None], obs.v, 0.0)
-    w = np.where(obs.valid[..., None], obs.w, 0.0)
+    if obs.valid.all():  # nothing to mask (np.where would copy the same values)
+        v, w = obs.v, obs.w
+    else:
+        v = np.where(obs.valid[..., None], obs.v, 0.0)
+        w = np.where(obs.valid[..., None], obs.w, 0.0)
     # the servo case — one float reference (n, 3) for a batch (B, n, 3), finite by construction
     # (not-valid lines zeroed above) — skips the input checks of every iteration
     servo = (isinstance(v_ref, np.ndarray) and isinstance(w_ref, np.ndarray) and v_ref.dtype == w_ref.dtype == np.float64

@@ -133,7 +133,9 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
         cofM, detM = sym_adjugate3(np.asarray(M, float))
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
         # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
-        X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
+        X0 = Cn @ cofM
+        if not np.all(good):
+            X0 = np.where(good[..., None, None], X0, Cn)
         newton = good
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         X, finite = _orthonormalize(X0)
@@ -263,10 +265,13 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     M_ref = np.sum(wts, axis=-1)[..., None, None] * np.eye(3) - A
     spread = np.minimum(_spread(M), _spread(M_ref))
     valid = spread > MIN_DIRECTION_SPREAD
-    A_safe = np.where(valid[..., None, None], A, np.eye(3))
-    t = solve_sym3(A_safe, b)
-    t = np.where(valid[..., None], t, 0.0)
-    R = np.where(valid[..., None, None], R, np.eye(3))
+    if np.all(valid):  # nothing to replace (np.where would copy the same values)
+        t = solve_sym3(A, b)
+    else:
+        A_safe = np.where(valid[..., None, None], A, np.eye(3))
+        t = solve_sym3(A_safe, b)
+        t = np.where(valid[..., None], t, 0.0)
+        R = np.where(valid[..., None, None], R, np.eye(3))
     if residuals:
         Rv = v_cur @ np.swapaxes(R, -1, -2)
         Rw = np.where(valid[..., None, None], Rw, w_cur)

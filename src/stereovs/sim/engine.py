@@ -130,6 +130,7 @@ def simulate(
     layer = make_layer(sc.visibility, model_rig, sc.dt)  # [visibility]: None unless enabled
     stop = sc.stop
     T = se3.inverse(T0)  # T_obj_rig
+    T_finite = bool(np.all(np.isfinite(T)))
     plant = make_plant(sc, T)
     measurer = make_measurer(sc, model_rig, target, keys)
     # With noisy measurements the task settles at the noise floor (≤ settled_ratio × initial).
@@ -188,7 +189,9 @@ def simulate(
         # --- stop rule (only runs still active) ---
         lost = ~vis.in_image if vis.tracking_lost is None else (~vis.in_image | vis.tracking_lost)
         sing = (~obs.valid.all(axis=1) | out.singular) & ~lost
-        pose_bad = ~np.all(np.isfinite(Ta), axis=(1, 2)) | (_norm(Ta[:, :3, 3]) > 1e3)
+        far = _norm(Ta[:, :3, 3]) > 1e3
+        # a non-finite new pose is never kept (below), so finite starts stay finite
+        pose_bad = far if T_finite else ~np.all(np.isfinite(Ta), axis=(1, 2)) | far
         e0a = e0[a]
         div = (~np.isfinite(tn) & ~sing & ~lost) | (tn > stop.divergence_factor * np.maximum(e0a, 1e-12)) | pose_bad
         conv = tn < stop.task_tolerance

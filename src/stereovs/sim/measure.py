@@ -65,6 +65,13 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
     choice is made by the caller's shapes, never by the batch size: a run gives the same bits
     alone or inside a batch.
     """
+    H = image_points_both(rig, T_obj_rig, seg_obj)
+    return H[:, 0], H[:, 1]
+
+
+def image_points_both(rig: StereoRig, T_obj_rig, seg_obj) -> np.ndarray:
+    """:func:`image_points_h` of both cameras in one array ``(B, 2, n, 2, 3)`` (left, right), so
+    that what follows treats both cameras in one pass."""
     T_obj_rig = np.asarray(T_obj_rig, float)
     seg_obj = np.asarray(seg_obj, float)
     B, n = T_obj_rig.shape[0], seg_obj.shape[-3]
@@ -76,10 +83,9 @@ def image_points_h(rig: StereoRig, T_obj_rig, seg_obj) -> tuple[np.ndarray, np.n
         G, offset = _rigid_projection(rig.left.P.tobytes(), rig.right.P.tobytes(), seg_obj.tobytes(), n)
         H = rows_times(top.reshape(B, 12), G)
         H += offset
-        H = H.reshape(B, 2, n, 2, 3)
-        return H[:, 0], H[:, 1]
+        return H.reshape(B, 2, n, 2, 3)
     X = rig_frame_segments(T_obj_rig, seg_obj)
-    return rig.left.homogeneous_points(X), rig.right.homogeneous_points(X)
+    return np.stack([rig.left.homogeneous_points(X), rig.right.homogeneous_points(X)], axis=1)
 
 
 @functools.lru_cache(maxsize=64)
@@ -96,24 +102,27 @@ def _rigid_projection(P_left: bytes, P_right: bytes, seg: bytes, n: int) -> tupl
     return G, offset
 
 
-def _pixels(h, cam, stop):
-    """Pixels ``(B, n, 2, 2)`` (NaN behind the camera), all in front, all inside the image."""
-    px, z = pixels_from_homogeneous(h)
-    B = h.shape[0]
-    inside = cam.in_image(px, stop.image_margin_px)
-    return px, (z > stop.min_depth_m).reshape(B, -1).all(axis=1), inside.reshape(B, -1).all(axis=1)
-
-
-def _visibility_from(rig: StereoRig, hs, stop) -> Visibility:
-    (pl, fl, il), (pr, fr, ir) = (_pixels(h, cam, stop) for h, cam in zip(hs, rig.cameras))
-    in_front = fl & fr
-    return Visibility(in_front, il & ir & in_front, None, pl, pr)
+def _visibility_both(rig: StereoRig, H, stop) -> Visibility:
+    """Visibility of the image points of both cameras ``H (B, 2, n, 2, 3)``: pixels ``(B, n, 2, 2)``
+    per camera (NaN behind it), every end point in front of both (depth > ``min_depth_m``) and
+    inside both images (``image_margin_px``); one pass for both cameras."""
+    px, z = pixels_from_homogeneous(H)
+    B = H.shape[0]
+    left, right = rig.cameras
+    if (left.width, left.height) == (right.width, right.height):
+        inside = left.in_image(px, stop.image_margin_px)
+    else:
+        inside = np.stack([left.in_image(px[:, 0], stop.image_margin_px),
+                           right.in_image(px[:, 1], stop.image_margin_px)], axis=1)
+    in_front = (z > stop.min_depth_m).reshape(B, -1).all(axis=1)
+    in_image = inside.reshape(B, -1).all(axis=1) & in_front
+    return Visibility(in_front, in_image, None, np.ascontiguousarray(px[:, 0]), np.ascontiguousarray(px[:, 1]))
 
 
 def visibility(rig: StereoRig, T_obj_rig, seg_obj, stop, with_conditioning: bool = True) -> Visibility:
     """Visibility of the segments in the true cameras (``with_conditioning=False`` skips the
     per-line conditioning, which the loop gets from the reconstruction anyway)."""
-    vis = _visibility_from(rig, image_points_h(rig, T_obj_rig, seg_obj), stop)
+    vis = _visibility_both(rig, image_points_both(rig, T_obj_rig, seg_obj), stop)
     if not with_conditioning:
         return vis
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -190,14 +199,14 @@ def measure(
 
     ``fits=False`` (a law that does not read the fits) skips the fit summaries of ideal lines.
     """
-    hs = image_points_h(true_rig, T_obj_rig, seg_obj)
-    vis = _visibility_from(true_rig, hs, stop)
+    H = image_points_both(true_rig, T_obj_rig, seg_obj)
+    vis = _visibility_both(true_rig, H, stop)
+    if noise.pixel == 0 and not fits:  # ideal lines straight from the homogeneous points, both cameras at once
+        l = lines_from_h(H)
+        return observation_from_lines(np.ascontiguousarray(l[:, 0]), np.ascontiguousarray(l[:, 1]), model_rig, target,
+                                      oriented, stop, vis.in_image), vis
     lines, out_fits = [], []
     for ci, px in enumerate((vis.px_left, vis.px_right)):
-        if noise.pixel == 0 and not fits:  # ideal lines straight from the homogeneous points
-            lines.append(lines_from_h(hs[ci]))
-            out_fits.append(None)
-            continue
         ok = np.isfinite(px).all(axis=(-1, -2))
         pxs = np.where(ok[..., None, None], px, np.array([[0.0, 0.0], [1.0, 1.0]]))
         if noise.pixel > 0:
