@@ -15,7 +15,9 @@ tracker's own ``StereoLineTracker.update`` of that frame (``ratio_to_tracker_upd
 the stream loop — pose, refinement, law, bookkeeping — adds to the tracking) and a 200×200
 float64 ``np.dot`` (as in ``bench_vision``; ``ratio_to_np_dot``); ratios of the medians.
 ``cpu_ms_*``: the thread's CPU time per frame (``time.thread_time``), which leaves out the
-time the process waits for a core on a loaded machine (the wall-clock ``ms_*`` do not). Keys read by ``stereovs bench``: ``stream_track_ms_median``,
+time the process waits for a core on a loaded machine (the wall-clock ``ms_*`` do not); the
+baselines in CPU time too (``*_cpu_ms_median``, ``ratio_to_*_cpu``: CPU time over CPU time, the
+comparison that still holds when other processes share the cores). Keys read by ``stereovs bench``: ``stream_track_ms_median``,
 ``stream_track_ms_p99``, ``stream_fps`` (frames per second of processing, 1000 / mean
 latency), for the 3-line 600×400 case; the others are under ``latency``.
 
@@ -105,15 +107,20 @@ def latency(width, height, n_lines, frames) -> dict:
     seq = _frames(rig, scene, frames, xi0, 0)
     eng = StreamTracker(rig, tgt, StreamSettings())
     A = np.random.default_rng(0).normal(size=(200, 200))
-    res, upd, dots, cpu = [], [], [], []
+    res, upd, dots, cpu, upd_cpu, dots_cpu = [], [], [], [], [], []
     for f in seq:
         # interleaved baselines, under the same machine load as the frame: the tracker's own
-        # update of the frame just processed (what the stream loop adds to it) and np.dot
+        # update of the frame just processed (what the stream loop adds to it) and np.dot,
+        # each in wall-clock and in thread CPU time
         c0 = time.thread_time()
         res.append(eng.process(f))
         cpu.append((time.thread_time() - c0) * 1e3)
+        c0 = time.thread_time()
         upd.append(_timeit(lambda: eng.tracker.update(f.left, f.right), 1)[0])
+        upd_cpu.append((time.thread_time() - c0) * 1e3)
+        c0 = time.thread_time()
         dots.append(_timeit(lambda: np.dot(A, A), 1)[0])
+        dots_cpu.append((time.thread_time() - c0) * 1e3)
     lat = np.array([r.latency_ms for r in res])
     track = lat[1:]
     status = [r.status for r in res]
@@ -124,6 +131,10 @@ def latency(width, height, n_lines, frames) -> dict:
             "ratio_to_np_dot": float(np.median(track) / np.median(dots[1:])),
             "ms_median": float(np.median(track)), "ms_p99": float(np.percentile(track, 99)), "ms_max": float(track.max()),
             "cpu_ms_median": float(np.median(cpu[1:])), "cpu_ms_p99": float(np.percentile(cpu[1:], 99)),
+            "tracker_update_cpu_ms_median": float(np.median(upd_cpu[1:])),
+            "ratio_to_tracker_update_cpu": float(np.median(cpu[1:]) / np.median(upd_cpu[1:])),
+            "np_dot_cpu_ms_median": float(np.median(dots_cpu[1:])),
+            "ratio_to_np_dot_cpu": float(np.median(cpu[1:]) / np.median(dots_cpu[1:])),
             "fps": float(1000.0 / track.mean()), "acquire_ms": float(lat[0]),
             "lines_tracked_min": int(min(r.n_lines for r in res[1:])),
             "status_counts": {s: status.count(s) for s in sorted(set(status))}}

@@ -546,3 +546,34 @@ def test_refine_step_exponential_is_se3_exp_bit_for_bit(x, scale):
 
     delta = np.array(x) * scale
     assert np.array_equal(_exp_one(delta), se3.exp(delta))
+
+
+def test_frame_fits_and_virtual_points_equal_tracked_fits_and_refine_pose():
+    """The stream's per-frame line fits (the tracker's inlier summaries, both images in one batch)
+    equal edge_fits.tracked_fits of each image, and the refinement from their virtual points
+    (refine_points) equals refine_pose on ImageLineFit objects built from tracked_fits."""
+    from stereovs.geometry.image_lines import ImageLineFit
+    from stereovs.vision.edge_fits import tracked_fits
+    from stereovs.vision.grey import grey
+    from stereovs.vision.stream_pose import _cameras, refine_points
+
+    rec = rec_of("noise")
+    eng = StreamTracker(rec.truth.rig, taught(rec))
+    frames = frames_of(rec)[:4]
+    for f in frames[:3]:
+        eng.process(f)
+    res = eng._track(*(grey(x) for x in (frames[3].left, frames[3].right)), frames[3].time_s)
+    f, P, sw = eng._fits(res)
+    M = len(res.ids)
+    ok = ~res.lost
+    assert ok.all()
+    for off, q in ((0, res.quality_left), (M, res.quality_right)):
+        ref = tracked_fits(q)
+        for key, val in ref.items():
+            np.testing.assert_allclose(f[key][off:off + M], val, rtol=1e-9, atol=1e-9, err_msg=key)
+    fl, fr = (ImageLineFit(**tracked_fits(q)) for q in (res.quality_left, res.quality_right))
+    T0 = eng._hist[-1][1]
+    v, w = eng.target.v, eng.target.w
+    Ta, rms_a, used_a = refine_pose(T0, v, w, eng.rig, fl, fr, iterations=3)
+    Tb, rms_b, used_b = refine_points(T0, v, w, _cameras(eng.rig), P, sw, iterations=3)
+    assert used_a == used_b >= 1 and abs(rms_a - rms_b) < 1e-9 and np.abs(Ta - Tb).max() < 1e-9
