@@ -33,8 +33,8 @@ def pose_from_observation(law: ControlLaw, obs: Observation, v_ref=None, w_ref=N
     v_ref = law.target.v if v_ref is None else v_ref
     w_ref = law.target.w if w_ref is None else w_ref
     wts = obs.valid.astype(float)
-    if obs.valid.all():  # nothing to mask (np.where would copy the same values)
-        v, w = obs.v, obs.w
+    if obs.valid.all():  # nothing to mask (np.where would copy the same values), unit weights
+        v, w, wts = obs.v, obs.w, None
     else:
         v = np.where(obs.valid[..., None], obs.v, 0.0)
         w = np.where(obs.valid[..., None], obs.w, 0.0)

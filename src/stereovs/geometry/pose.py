@@ -32,7 +32,7 @@ from stereovs.geometry.vec import det3 as _det3
 from stereovs.geometry.vec import dot as _dot
 from stereovs.geometry.vec import norm as _norm
 from stereovs.geometry.vec import rows_times
-from stereovs.geometry.vec import solve_sym3, sym_adjugate3
+from stereovs.geometry.vec import solve_adjugate3, solve_sym3, sym_adjugate3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
@@ -186,6 +186,11 @@ class _SharedReference:
     * ``A = Σ w (I − v_ref v_refᵀ)``: row ``w`` (n) times ``G_A[k] = vec(I − v_ref[k] v_ref[k]ᵀ)``;
     * ``b = Σ w v_ref × (w_ref − R w_cur) = Σ w (v_ref × w_ref) − Σ [v_ref]× (w R w_cur)``: rows
       ``w`` times ``v_ref × w_ref`` and ``w R w_cur`` (3n) times ``G_b[3k + j, i] = [v_ref[k]]×[i, j]``.
+
+    With unit weights (every line counts once, the servo loop with every line valid) ``A``,
+    its adjugate and determinant, the reference's direction spread and the first sum of ``b``
+    are the same for every run: they are computed once here, by the same functions on one
+    row, which give a run the same bits alone or inside a batch (``unit_*``).
     """
 
     def __init__(self, v_ref, w_ref):
@@ -196,6 +201,12 @@ class _SharedReference:
         self.G_A = (eye[None] - v_ref[:, :, None] * v_ref[:, None, :]).reshape(n, 9)
         self.c0 = _cross(v_ref, w_ref)
         self.G_b = np.swapaxes(so3.skew(v_ref), -1, -2).reshape(3 * n, 3)
+        ones = np.ones((1, n))
+        A1 = self.A(ones)
+        self.unit_A = A1
+        self.unit_spread_ref = _spread(np.sum(ones, axis=-1)[..., None, None] * eye - A1)
+        self.unit_adj, self.unit_det = sym_adjugate3(A1)
+        self.unit_c = rows_times(ones, self.c0)
 
     def C(self, wv_cur):
         lead = wv_cur.shape[:-2]
@@ -248,6 +259,8 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     wv = wts[..., None]
     shared = v_ref.ndim == 2 and w_ref.ndim == 2 and v_cur.ndim > 2  # one reference for a batch
     ref = _shared_reference(v_ref.tobytes(), w_ref.tobytes(), v_ref.shape[0]) if shared else None
+    if shared and weights is None:
+        return _estimate_unit(ref, v_ref, w_ref, v_cur, w_cur, residuals)
     # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
     wv_cur = wv * v_cur
     C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
@@ -269,6 +282,36 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
         t = solve_sym3(A, b)
     else:
         A_safe = np.where(valid[..., None, None], A, np.eye(3))
+        t = solve_sym3(A_safe, b)
+        t = np.where(valid[..., None], t, 0.0)
+        R = np.where(valid[..., None, None], R, np.eye(3))
+    if residuals:
+        Rv = v_cur @ np.swapaxes(R, -1, -2)
+        Rw = np.where(valid[..., None, None], Rw, w_cur)
+        rv = v_ref - Rv
+        rw = w_ref - Rw - _cross(t[..., None, :], Rv)
+        res = np.sqrt(np.mean(_dot(rv, rv) + _dot(rw, rw), axis=-1) / 2.0)
+    else:
+        res = np.full(valid.shape, np.nan)
+    return PoseEstimate(R, t, valid, spread, res)
+
+
+def _estimate_unit(ref: _SharedReference, v_ref, w_ref, v_cur, w_cur, residuals: bool) -> PoseEstimate:
+    """:func:`estimate` with one reference for the batch and unit weights: the same operations
+    on the same numbers (a weight of 1 multiplies exactly), with the sums that do not depend
+    on the current lines taken from ``ref``."""
+    lead = v_cur.shape[:-2]
+    C = ref.C(v_cur)
+    M = np.swapaxes(v_cur, -1, -2) @ v_cur
+    R = umeyama_rotation(C, M)
+    Rw = w_cur @ np.swapaxes(R, -1, -2)
+    b = ref.unit_c - rows_times(Rw.reshape(lead + (3 * ref.n,)), ref.G_b)
+    spread = np.minimum(_spread(M), ref.unit_spread_ref)
+    valid = spread > MIN_DIRECTION_SPREAD
+    if np.all(valid):
+        t = solve_adjugate3(ref.unit_adj, ref.unit_det, b)
+    else:
+        A_safe = np.where(valid[..., None, None], ref.unit_A, np.eye(3))
         t = solve_sym3(A_safe, b)
         t = np.where(valid[..., None], t, 0.0)
         R = np.where(valid[..., None, None], R, np.eye(3))

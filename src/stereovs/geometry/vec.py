@@ -94,8 +94,14 @@ def sym_adjugate3(A) -> tuple[np.ndarray, np.ndarray]:
 def solve_sym3(A, b) -> np.ndarray:
     """Solve ``A x = b`` for symmetric ``(..., 3, 3)`` matrices (read from the upper triangle)
     by Cramer's rule (A well conditioned)."""
-    adj, det = sym_adjugate3(A)
-    x = np.empty(np.broadcast_shapes(np.shape(b), det.shape + (3,)))
+    return solve_adjugate3(*sym_adjugate3(A), b)
+
+
+def solve_adjugate3(adj, det, b) -> np.ndarray:
+    """``x = adj b / det`` for 3×3 adjugates ``(..., 3, 3)`` and determinants ``(...)`` (broadcast
+    against ``b (..., 3)``): :func:`solve_sym3` once the adjugate is known, e.g. for a matrix
+    shared by a whole batch."""
+    x = np.empty(np.broadcast_shapes(np.shape(b), np.shape(det) + (3,)))
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     for i in range(3):
         np.divide(adj[..., i, 0] * b0 + adj[..., i, 1] * b1 + adj[..., i, 2] * b2, det, out=x[..., i])
