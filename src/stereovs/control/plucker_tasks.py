@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.control import rank_decisions
+from stereovs.control import lsq_small, rank_decisions
 from stereovs.geometry import vec
 
 RCOND = 1e-6
@@ -81,8 +81,12 @@ def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND)
     singular = rank_decisions.eigvalsh_singular(M, rcond)
     W = np.zeros((v.shape[0], 3))
     i = np.flatnonzero(~singular)
-    if i.size:  # np.linalg.solve factors each matrix alone: the solved runs give the same bits
-        W[i] = -gain * np.linalg.solve(M[i], g[i][..., None])[..., 0]
+    if i.size:  # λ_min > rcond·λ_max: M is positive definite, solved by L D Lᵀ (one refinement step)
+        Mi, gi = M[i], g[i]
+        x = lsq_small.solve_sym3((Mi[:, 0, 0], Mi[:, 0, 1], Mi[:, 0, 2], Mi[:, 1, 1], Mi[:, 1, 2], Mi[:, 2, 2]),
+                                 (gi[:, 0], gi[:, 1], gi[:, 2]))
+        for k in range(3):
+            W[i, k] = -gain * x[k]
     return W, e, singular
 
 
@@ -110,10 +114,39 @@ def translation_from_distances(v, w, d_des, valid, gain: float, form: str = "squ
     d_des = np.broadcast_to(np.asarray(d_des, float), s.shape)
     s_des = 0.5 * d_des**2 if form == "squared" else d_des
     e = np.where(valid, s - s_des, 0.0)
+    singular = translation_singular(H, rcond)
+    V = np.zeros(H.shape[:1] + (3,))
+    i = np.flatnonzero(~singular)
+    if i.size:  # not singular: every singular value is inverted, H⁺ e the least-squares solution
+        Hi, ei = H[i], e[i]
+        V[i] = -gain * lsq_small.lstsq3(Hi, ei, lambda j: _svd_solve(Hi[j], ei[j], rcond))[0]  # V = −λ H⁺ e
+    return V, e, singular
+
+
+def _svd_solve(H, e, rcond: float):
+    """``H⁺ e`` by the SVD, singular values ≤ ``rcond·σ_max`` dropped (the fallback of the
+    normal-equation solve, and the law's solve before it)."""
     U, S, Vt = np.linalg.svd(H, full_matrices=False)  # H (B, n, 3)
     smax = np.maximum(S[:, :1], 1e-300)
-    singular = (S.shape[1] < 3) | (S[:, -1] <= rcond * smax[:, 0])
     Sinv = np.where(S > rcond * smax, 1.0 / np.where(S > 0, S, 1.0), 0.0)
-    # V = −λ H⁺ e
-    V = -gain * _pinv_apply(Vt, Sinv, U, e)
-    return np.where(singular[:, None], 0.0, V), e, singular
+    return _pinv_apply(Vt, Sinv, U, e)
+
+
+def translation_singular(H, rcond: float = RCOND) -> np.ndarray:
+    """The SVD rule ``σ_min ≤ rcond · max(σ_max, 1e-300)`` of ``H (B, n, 3)`` (always for n < 3),
+    decided by :func:`stereovs.control.rank_decisions.gram_ratio_at_most` (the SVD on the runs
+    near the threshold only: the same decisions)."""
+    H = np.asarray(H, float)
+
+    def exact_at(idx):
+        S = np.linalg.svd(H[idx], compute_uv=False)
+        return S[:, -1] <= rcond * np.maximum(S[:, 0], 1e-300)
+
+    if H.shape[1] < 3:
+        return np.ones(H.shape[0], bool)
+    if not (0.0 < rcond < 1.0):
+        return exact_at(np.arange(H.shape[0]))
+    with np.errstate(invalid="ignore", over="ignore"):
+        g = rank_decisions.gram3(H)
+    zero = ~np.any(H != 0, axis=(1, 2))
+    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at)

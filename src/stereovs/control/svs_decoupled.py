@@ -104,8 +104,21 @@ class SVSDecoupled(ControlLaw):
         if not singular.all():
             i = np.flatnonzero(~singular)  # H_Ω built for the runs solved only (the same rows)
             HO = stack(svs.rotation_interaction(so[i], g), ok[i])
-            W[i] = -self.gains.rotation * svs.least_squares_all(HO, eO[i].reshape(i.size, -1))
-            V[i] = -self.gains.translation * svs.least_squares_all(H[i], e[i], rcond=max(tol, cut))
+            W[i] = -self.gains.rotation * svs.least_squares_full_rank(HO, eO[i].reshape(i.size, -1))
+            # V = −λ H⁺ e with H's singular values ≤ rcond·σ_max dropped: the SVD only for the runs
+            # where that truncation applies (decided as the SVD does), the full-rank solve elsewhere
+            rcond = max(tol, cut)
+            Hi, ei = H[i], e[i]
+            trunc = np.zeros(i.size, bool)
+            t = truncating[i]  # elsewhere the rank test above already made σ_min > tol·σ_max = rcond·σ_max
+            if t.any():
+                trunc[t] = svs.truncates(Hi[t], rcond)
+            Vi = np.empty((i.size, 3))
+            if trunc.any():
+                Vi[trunc] = svs.least_squares_all(Hi[trunc], ei[trunc], rcond=rcond)
+            if not trunc.all():
+                Vi[~trunc] = svs.least_squares_full_rank(Hi[~trunc], ei[~trunc])
+            V[i] = -self.gains.translation * Vi
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
         out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)

@@ -242,7 +242,9 @@ class SVSSequential(ControlLaw):
         rot = phase == 0
 
         # --- commands ---
-        # each run solves one phase: its matrix is built for that run only (the same rows)
+        # each run solves one phase: its matrix is built for that run only (the same rows); not
+        # singular, the stacked [v_i]× has full rank, so H_Ω and H_V do (M_r is invertible): H⁺ e
+        # is the unique least-squares solution, solved by normal equations (the SVD where not certified)
         W = -self.gains.rotation * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
         V = -self.gains.translation * np.zeros((B, 3))
         for out_, interaction, e, gain, runs in ((W, svs.rotation_interaction, eO, self.gains.rotation, ~singular & rot),
@@ -250,7 +252,7 @@ class SVSSequential(ControlLaw):
             if runs.any():
                 i = np.flatnonzero(runs)
                 H = stack(interaction(so[i], g), ok[i])
-                out_[i] = -gain * svs.least_squares_all(H, e[i].reshape(i.size, -1))
+                out_[i] = -gain * svs.least_squares_full_rank(H, e[i].reshape(i.size, -1))
 
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
         out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereovs.control import lsq_small, rank_decisions
 from stereovs.errors import ConfigError
 from stereovs.geometry import so3, vec
 from stereovs.geometry.stereo import StereoRig
@@ -265,6 +266,37 @@ def least_squares_all(A, b, rcond: float = 0.0) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         Sinv = np.where((S > 0) & (S > rcond * S[:, :1]), 1.0 / S, 0.0)
     return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, _finite(b)))
+
+
+def least_squares_full_rank(A, b) -> np.ndarray:
+    """``A⁺ b`` for ``A (B, p, 3)`` of full column rank (σ_min > 0: every singular value inverted,
+    the case of :func:`least_squares_all` with ``rcond`` below σ_min/σ_max), ``b (B, p)``: the normal
+    equations with one corrected semi-normal step (:func:`stereovs.control.lsq_small.lstsq3`,
+    which states the accuracy), :func:`least_squares_all` (the SVD) on the runs not certified well
+    conditioned. Agrees with the SVD to the accuracy of the solves, not bit for bit."""
+    A = np.asarray(A, float)
+    b = np.asarray(b, float)
+    x, _ = lsq_small.lstsq3(A, b, lambda i: least_squares_all(A[i], b[i]))
+    return x
+
+
+def truncates(A, rcond: float) -> np.ndarray:
+    """``(B,)``: where :func:`least_squares_all` with ``rcond`` drops a singular value of
+    ``A (B, p, 3)`` (``σ_min ≤ rcond · σ_max``, or ``σ_min = 0``) — its rule, decided without the
+    SVD away from the threshold (:func:`stereovs.control.rank_decisions.gram_ratio_at_most`)."""
+    A = np.asarray(A, float)
+
+    def exact_at(idx):
+        S = np.linalg.svd(_finite(A[idx]), compute_uv=False)
+        with np.errstate(invalid="ignore"):
+            return ~((S[:, -1] > 0) & (S[:, -1] > rcond * S[:, 0]))
+
+    if A.ndim != 3 or A.shape[-1] != 3 or A.shape[-2] < 3 or not (0.0 < rcond < 1.0):
+        return exact_at(np.arange(A.shape[0]))
+    with np.errstate(invalid="ignore", over="ignore"):
+        g = rank_decisions.gram3(A)
+    zero = ~np.any(A != 0, axis=(1, 2))
+    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at)
 
 
 def _finite(x) -> np.ndarray:

@@ -1,0 +1,131 @@
+"""Batched least squares with three unknowns, ``x = H⁺ e`` for ``H (B, p, 3)``, by normal equations.
+
+The SVS laws (thesis eq. 4.15, 4.16, 4.19) and the Plücker laws (eq. 3.6, 3.8) solve, at every
+iteration and for every run, a full-rank least-squares problem in three unknowns (a rotation
+or a translation velocity). numpy's batched SVD does it one LAPACK call per run; here the
+``3 × 3`` normal equations are solved by components over the batch, as
+:mod:`stereovs.control.lsq` does for six unknowns (that module's method, for ``p = 3``)::
+
+    G = HᵀH,  b = Hᵀe,   G = L D Lᵀ (L unit lower triangular, written out),  x = G⁻¹ b
+
+followed by one corrected semi-normal step (Björck 1987): ``r = e − H x``, ``x += G⁻¹ Hᵀ r``.
+
+Conditioning. The normal equations square the condition number ``κ = σ_max/σ_min`` of ``H``:
+their solution has a relative error of order ``κ² ε``; the corrected step brings it back to
+order ``κ ε (1 + κ² ε)``, the SVD's own order while ``κ² ε ≪ 1``
+(``tests/control/test_lsq_small.py`` measures both against ``numpy.linalg.lstsq`` as ``κ``
+grows). Each run is *certified* before its solution is used: with ``λ_max ≤ tr G`` and
+``λ_min ≥ 1/tr G⁻¹``, ``tr G⁻¹`` from the ``L D Lᵀ`` factors::
+
+    σ_min/σ_max ≥ ρ_lo = 1/√(tr G · tr G⁻¹)      (ρ_lo ≥ (σ_min/σ_max)/3)
+
+and the run takes the fast path only when ``ρ_lo ≥`` :func:`stereovs.control.lsq.certify_floor`
+``(p, 3)`` (``(p + 3) √(1000 ε)``, ≈ 5.6·10⁻⁶ for ``p = 9``: ``κ ≤ 3/ρ_lo`` ≲ 5·10⁵, where
+``κ² ε ≤ 6·10⁻⁵``) and its solution is finite. The factorisation is backward stable (its factors
+are exact for a matrix within ``c ε ‖G‖`` of ``G``), so rounding can raise the computed ``ρ_lo``
+of a nearly singular ``G`` only to about ``√(c ε)`` ≈ 10⁻⁷, far below the floor: an
+ill-conditioned run is never certified. Every other
+run goes to the caller's ``fallback`` (the SVD of today's law, on that subset only: numpy
+decomposes each matrix alone, so the subset has the bits of the whole batch).
+
+What this module does *not* decide: whether ``H⁺`` truncates singular values. The callers
+decide their rank rules first (:mod:`stereovs.control.rank_decisions`, the same decisions as
+the SVD) and call :func:`lstsq3` only on the runs whose pseudo-inverse inverts every singular
+value, where ``H⁺ e`` is the unique least-squares solution.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereovs.control.lsq import certify_floor
+
+
+def ldl3(g):
+    """``(d0, d1, d2, l10, l20, l21)``: ``G = L D Lᵀ`` of symmetric 3×3 matrices given by their
+    upper triangle ``g = (g00, g01, g02, g11, g12, g22)`` (arrays of one shape)."""
+    g00, g01, g02, g11, g12, g22 = g
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        d0 = g00
+        l10 = g01 / d0
+        l20 = g02 / d0
+        d1 = g11 - l10 * g01
+        t = g12 - l20 * g01
+        l21 = t / d1
+        d2 = g22 - l20 * g02 - l21 * t
+    return d0, d1, d2, l10, l20, l21
+
+
+def ldl3_solve(f, b):
+    """``x = G⁻¹ b`` from the factors ``f`` of :func:`ldl3` and ``b = (b0, b1, b2)``."""
+    d0, d1, d2, l10, l20, l21 = f
+    b0, b1, b2 = b
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        y1 = b1 - l10 * b0
+        x2 = (b2 - l20 * b0 - l21 * y1) / d2
+        x1 = y1 / d1 - l21 * x2
+        x0 = b0 / d0 - l10 * x1 - l20 * x2
+    return x0, x1, x2
+
+
+def solve_sym3(g, b, refine: int = 1):
+    """``x = G⁻¹ b`` for symmetric positive definite 3×3 ``G`` (upper triangle ``g``) and
+    ``b = (b0, b1, b2)`` by ``L D Lᵀ``, with ``refine`` steps of iterative refinement
+    (``r = b − G x``, ``x += G⁻¹ r``); returns ``(x0, x1, x2)`` (not finite where ``G`` is singular)."""
+    g00, g01, g02, g11, g12, g22 = g
+    f = ldl3(g)
+    x = ldl3_solve(f, b)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for _ in range(refine):
+            x0, x1, x2 = x
+            r = (b[0] - (g00 * x0 + g01 * x1 + g02 * x2),
+                 b[1] - (g01 * x0 + g11 * x1 + g12 * x2),
+                 b[2] - (g02 * x0 + g12 * x1 + g22 * x2))
+            dx = ldl3_solve(f, r)
+            x = (x0 + dx[0], x1 + dx[1], x2 + dx[2])
+    return x
+
+
+def ratio_lower3(g, f=None) -> np.ndarray:
+    """``ρ_lo = 1/√(tr G · tr G⁻¹) ≤ σ_min/σ_max`` of ``H`` with ``G = HᵀH`` given by its upper
+    triangle ``g`` (``f``: its :func:`ldl3` factors, when already computed); NaN where a pivot of
+    the factorisation is not positive. ``tr G⁻¹ = Σ_k ‖(L⁻¹)_k‖² / d_k`` from the factors, so the
+    bound is that of a matrix within ``c ε ‖G‖`` of ``G`` (the backward error of the
+    factorisation): it cannot exceed the true ratio by more than about ``√(c ε)``."""
+    g00, g01, g02, g11, g12, g22 = g
+    d0, d1, d2, l10, l20, l21 = ldl3(g) if f is None else f
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        m20 = l10 * l21 - l20  # (L⁻¹)₂₀; (L⁻¹)₁₀ = −l10, (L⁻¹)₂₁ = −l21
+        tr_inv = 1.0 / d0 + (1.0 + l10 * l10) / d1 + (1.0 + l21 * l21 + m20 * m20) / d2
+        pd = (d0 > 0) & (d1 > 0) & (d2 > 0)
+        return np.where(pd, 1.0 / np.sqrt((g00 + g11 + g22) * tr_inv), np.nan)
+
+
+def lstsq3(H, e, fallback, refine: int = 1):
+    """``x = H⁺ e (B, 3)`` for full-rank ``H (B, p, 3)``, ``e (B, p)`` (module docstring), and
+    ``by_fallback (B,)``: the runs not certified well conditioned (or with a non-finite
+    solution), whose ``x`` is ``fallback(idx)`` (an ``(idx.size, 3)`` array) instead."""
+    H = np.asarray(H, float)
+    e = np.asarray(e, float)
+    B, p = H.shape[:2]
+    x = np.empty((B, 3))
+    if B == 0:
+        return x, np.zeros(0, bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        G = np.einsum("bpi,bpj->bij", H, H)
+        g = (G[:, 0, 0], G[:, 0, 1], G[:, 0, 2], G[:, 1, 1], G[:, 1, 2], G[:, 2, 2])
+        rhs = np.einsum("bpj,bp->jb", H, e)
+        f = ldl3(g)
+        x0, x1, x2 = ldl3_solve(f, (rhs[0], rhs[1], rhs[2]))
+        for _ in range(refine):  # corrected semi-normal step
+            r = e - (H[:, :, 0] * x0[:, None] + H[:, :, 1] * x1[:, None] + H[:, :, 2] * x2[:, None])
+            rr = np.einsum("bpj,bp->jb", H, r)
+            d0, d1, d2 = ldl3_solve(f, (rr[0], rr[1], rr[2]))
+            x0, x1, x2 = x0 + d0, x1 + d1, x2 + d2
+        x[:, 0], x[:, 1], x[:, 2] = x0, x1, x2
+        fast = (ratio_lower3(g, f) >= certify_floor(p, 3)) & np.isfinite(x0 + x1 + x2)
+    slow = ~fast
+    if slow.any():
+        idx = np.flatnonzero(slow)
+        x[idx] = fallback(idx)
+    return x, slow
