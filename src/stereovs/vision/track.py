@@ -239,11 +239,16 @@ def _profiles(images, groups, base, K) -> np.ndarray:
     ``groups``: ``(image, step, lines)`` with ``lines`` a slice or an index array. One gather per
     group through a strided view of the image (``(K, size − (K − 1) step)``: row ``j`` starts
     ``j · step`` pixels in), indexed by the ``M × N`` profile starts only — no ``K × M × N`` index
-    array. ``base`` must lie in the view (the caller clamps the starts)."""
+    array. ``base`` must lie in the view (the caller clamps the starts); a group whose profiles
+    are longer than the image (no view) is left at 0."""
     M, N = base.shape
     P = np.empty((K, M, N), np.float32)
     for img, st, lines in groups:
-        view = np.ndarray((K, img.size - (K - 1) * st), img.dtype, buffer=img, strides=(st * img.itemsize, img.itemsize))
+        n_start = img.size - (K - 1) * st
+        if n_start <= 0:  # no view (profiles longer than the image): the caller reads these pixel by pixel
+            P[:, lines] = 0.0
+            continue
+        view = np.ndarray((K, n_start), img.dtype, buffer=img, strides=(st * img.itemsize, img.itemsize))
         P[:, lines] = view[:, base[lines]]
     return P
 
@@ -311,9 +316,9 @@ def _measure(images, lines, seg, polarity, image_index, cfg: TrackConfig, min_co
     # one gather per image and scan direction; the starts clamped into the strided view (only
     # samples not measured, or crossing ones, which are overwritten below, are moved)
     srcs = [np.ascontiguousarray(im).reshape(-1) for im in images]
-    if any(src.size - (K - 1) * Wd <= 0 for src in srcs):
-        raise GeometryError(f"track_lines: images of {Wd}×{H} px are too small for profiles of {K} px")
-    lim = np.array([srcs[0].size - (K - 1) * st - 1 for st in cols[13]], np.int64)[:, None] if M else np.zeros((0, 1), np.int64)
+    # (an image at most K − 1 px high has no column view: its column profiles all cross, and
+    # are read pixel by pixel below)
+    lim = np.array([max(srcs[0].size - (K - 1) * st - 1, 0) for st in cols[13]], np.int64)[:, None] if M else np.zeros((0, 1), np.int64)
     base = np.minimum(np.maximum(rowoff + start * step, 0), lim)
     groups = {}
     for i, (im, st) in enumerate(zip(np.asarray(image_index).tolist(), cols[13])):
