@@ -185,3 +185,18 @@ def test_inlier_summaries_equal_tracked_fits_and_a_plain_median_irls(rig, scene)
                                      iterations=cfg.iterations)
         got = fit.orient_lines(got, line)
         assert np.abs(got - line).max() < 1e-9, (i, got, line)
+
+
+def test_an_image_lower_than_a_profile_is_read_pixel_by_pixel():
+    """A 28-px-high image (profiles of 33 px: no column view): the near-horizontal edge is found
+    from the clipped profiles, within 0.02 px of the truth."""
+    H, W = 28, 160
+    yy, xx = np.mgrid[0:H, 0:W]
+    d = (yy + 0.5 - 14.0) - 0.02 * (xx + 0.5 - 80.0)  # edge at y = 14 + 0.02 (x − 80), pixel corners at integers
+    img = (40.0 + 160.0 / (1.0 + np.exp(-d / 0.6))).astype(np.float32)
+    m = tr.track_lines(img, np.array([[[10.0, 12.9], [150.0, 15.5]]]), config=tr.TrackConfig(min_inliers=15))
+    assert not m.lost[0], m.reasons
+    x = np.array([20.0, 80.0, 140.0])
+    y_fit = -(m.lines[0, 0] * x + m.lines[0, 2]) / m.lines[0, 1]
+    y_true = 13.5 + 0.02 * (x + 0.5 - 80.0)  # in OpenCV pixel centres
+    assert np.abs(y_fit - y_true).max() < 0.02, y_fit - y_true
