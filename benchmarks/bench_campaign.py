@@ -14,7 +14,7 @@ anyway), or ``fig3_4_euclidean`` (with as many of its lines as the law takes) wh
 none. ``per_law`` says which scenario and how many lines. Then, timing only the simulation:
 
 * ``batched`` — :func:`stereovs.sim.engine.simulate` on ``batch`` runs at once in this
-  process, ``record=False``;
+  process, ``record=False`` (this process runs one BLAS thread, as each runner worker does);
 * ``naive`` — the baseline: the *same* engine and law called with ``B = 1``, one run after
   the other in a Python loop over the first ``naive_runs`` runs (set-up of each call
   included, as a per-run script would pay it). ``batched_matches_naive`` checks that those
@@ -38,6 +38,11 @@ naive loop and batched figure (``per_law``), ``runner_speedup_vs_naive``,
 ``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the one-process batched figure: 1 is a
 runner that costs nothing beyond the batches on each core).
 
+The ``*_per_cpu_s`` figures divide by CPU seconds instead (this process, and the pool's
+workers once joined), so ``runner_cpu_efficiency`` — the runner's steps per CPU second over the
+batched loop's — is the runner's own overhead even on a machine that other work shares, where
+the wall-clock figures measure the share of the cores the benchmark got.
+
 ``runner_gap`` splits ``pbvs-euclidean``'s runner at B = 1,000 into its parts: the same
 campaign in this process (``workers = 1``: sampling, chunk files, gathering, no pool),
 2 workers with chunks of 1,000 and of 4,000 runs (other batch sizes, for comparison only: the
@@ -58,6 +63,7 @@ import time
 import tomllib
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from stereovs.campaign import runner, sampling, spec
 from stereovs.control import registry
@@ -94,13 +100,25 @@ def _case(law: str):
     return camp, case, case.scenario()
 
 
-def _best(fn, repeats: int):
-    best, out = np.inf, None
+def _best(fn, repeats: int, cpu: list | None = None):
+    """Best wall time of ``repeats`` calls and the last result; ``cpu`` (a list) receives the
+    best CPU time of this process over the calls."""
+    best, best_cpu, out = np.inf, np.inf, None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t)
+        best_cpu = min(best_cpu, time.process_time() - c)
+    if cpu is not None:
+        cpu.append(best_cpu)
     return best, out
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that ended (the pool's workers, once
+    joined): a runner's cost whatever else runs on the machine."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict:
@@ -110,7 +128,8 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
     ids = np.flatnonzero(st.found)
     T = st.T_rig_obj_initial[ids]
     engine.simulate(sc, T[:1], run_ids=ids[:1], record=False)  # warm-up (imports, caches)
-    t_b, res = _best(lambda: engine.simulate(sc, T, run_ids=ids, record=False), repeats)
+    cpu_b: list = []
+    t_b, res = _best(lambda: engine.simulate(sc, T, run_ids=ids, record=False), repeats, cpu_b)
     steps_b = int(res.iterations.sum())
     k = min(naive_runs, ids.size)
 
@@ -134,6 +153,7 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
         "mean_iterations": float(res.iterations.mean()) if ids.size else 0.0,
         "statuses": {str(s): int(c) for s, c in zip(statuses, counts)},
         "batched_run_steps_per_s": b_rate,
+        "batched_run_steps_per_cpu_s": steps_b / cpu_b[0] if cpu_b[0] > 0 else float("nan"),
         "naive_runs": k,
         "naive_run_steps_per_s": n_rate,
         "speedup_vs_naive": b_rate / n_rate if np.isfinite(n_rate) and n_rate > 0 else None,
@@ -154,12 +174,13 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repea
     camp = spec.from_dict({"laws": [law], "scenario": _scenario_for(law), "start": START, "runs": runs,
                            "chunk_runs": chunk_runs, **NOISE_FREE}, source="<bench campaign>", name="bench")
     opts = runner.RunOptions(workers=workers, progress=False)
-    walls, steps, res = [], 0, None
+    walls, cpus, steps, res = [], [], 0, None
     for _ in range(repeats):
         with tempfile.TemporaryDirectory(prefix="stereovs-bench-") as tmp:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), _cpu_s()
             res = runner.run_campaign(camp, tmp, opts, write_report=False)
             walls.append(time.perf_counter() - t)
+            cpus.append(_cpu_s() - c)
         if res.failed_chunks:
             raise RuntimeError(f"campaign runner: {len(res.failed_chunks)} chunk(s) failed: {res.failed_chunks[0]['error']}")
         steps = res.run_steps_computed  # the same runs every time
@@ -167,7 +188,8 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repea
     return {"runs": runs, "chunk_runs": chunk_runs, "workers": opts.n_workers, "engine": res.engine.get("mode"),
             "run_steps": steps, "wall_s": wall, "repeats": repeats,
             "run_steps_per_s": steps / wall if wall > 0 else float("nan"),
-            "run_steps_per_s_each": [steps / w if w > 0 else float("nan") for w in walls]}
+            "run_steps_per_s_each": [steps / w if w > 0 else float("nan") for w in walls],
+            "run_steps_per_cpu_s": steps / min(cpus) if min(cpus) > 0 else float("nan")}
 
 
 def law_runs(batched_run_steps_per_s: float, mean_iterations: float) -> int:
@@ -204,6 +226,11 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
             "batched_run_steps_per_s": batched,
             "runner_speedup_vs_naive": rate / naive if naive and np.isfinite(naive) else None,
             "runner_efficiency": rate / (r["workers"] * batched) if batched and np.isfinite(batched) else None,
+            # the same in CPU time (this process and its workers): the runner's own cost, whatever
+            # else the machine runs; 1 − it is the CPU the runner spends beyond the batches
+            "runner_run_steps_per_cpu_s": r["run_steps_per_cpu_s"],
+            "runner_cpu_efficiency": r["run_steps_per_cpu_s"] / d["batched_run_steps_per_cpu_s"]
+            if d.get("batched_run_steps_per_cpu_s") else None,
             "runs": r["runs"], "chunk_runs": r["chunk_runs"], "workers": r["workers"], "engine": r["engine"],
             "wall_s": r["wall_s"], "runner_run_steps_per_s_each": r["run_steps_per_s_each"],
             "scenario": d["scenario"], "mean_iterations": d["mean_iterations"],
@@ -214,23 +241,32 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
     return table, notes
 
 
-def runner_gap(batched: float, quick: bool = False) -> dict:
+def runner_gap(batched: float, quick: bool = False, batched_cpu: float | None = None) -> dict:
     """``pbvs-euclidean``'s runner in this process and with 2 workers at chunks of 1,000 and
     4,000 runs, each against ``LAW_WORKERS ×`` the batched figure ``batched`` (same process)."""
     if quick:
         return {}
-    out = {"batched_run_steps_per_s": batched}
+    out = {"batched_run_steps_per_s": batched, "batched_run_steps_per_cpu_s": batched_cpu}
     for key, (runs, chunk, workers) in {"in_process_chunk_1000": (4000, 1000, 1),
                                         "workers_2_chunk_1000": (8000, 1000, 2),
                                         "workers_2_chunk_4000": (8000, 4000, 2)}.items():
         r = measure_runner(runs, chunk, workers=workers, repeats=LAW_REPEATS)
         out[key] = {"run_steps_per_s": r["run_steps_per_s"], "runs": runs, "chunk_runs": chunk, "workers": workers,
-                    "engine": r["engine"], "wall_s": r["wall_s"],
-                    "ratio_to_workers_x_batched": r["run_steps_per_s"] / (workers * batched) if batched else None}
+                    "engine": r["engine"], "wall_s": r["wall_s"], "run_steps_per_cpu_s": r["run_steps_per_cpu_s"],
+                    "ratio_to_workers_x_batched": r["run_steps_per_s"] / (workers * batched) if batched else None,
+                    "cpu_ratio_to_batched": r["run_steps_per_cpu_s"] / batched_cpu if batched_cpu else None}
     return out
 
 
 def run(quick: bool = False, laws: list[str] | None = None) -> dict:
+    # one BLAS thread in this process too, as in each worker of the runner (engines.WORKER_ENV):
+    # the batched and naive loops are then the work of one core, and their CPU time is not
+    # inflated by a second BLAS thread waiting for work
+    with threadpool_limits(limits=1):
+        return _run(quick, laws)
+
+
+def _run(quick: bool, laws: list[str] | None) -> dict:
     batch, naive_runs, repeats = (16, 1, 1) if quick else (1000, 10, 1)
     names = laws or registry.names()
     per_law, notes = {}, []
@@ -255,7 +291,8 @@ def run(quick: bool = False, laws: list[str] | None = None) -> dict:
         "law_run_steps_per_s": table,
         "law_runner_settings": {"workers": LAW_WORKERS, "chunk_runs": LAW_CHUNK_RUNS, "repeats": LAW_REPEATS,
                                 "target_s": LAW_TARGET_S, "quick": quick},
-        "runner_gap": runner_gap(ref.get("batched_run_steps_per_s") or float("nan"), quick),
+        "runner_gap": runner_gap(ref.get("batched_run_steps_per_s") or float("nan"), quick,
+                                 ref.get("batched_run_steps_per_cpu_s")),
         "campaign_law": REFERENCE_LAW,
         "campaign_baseline": "naive: the same engine and law with B = 1, one run after the other in a Python loop "
                              "(per-call set-up included), same process",

@@ -102,6 +102,15 @@ def test_bench_json_quick(capsys):
     measured = set(camp["per_law"]) | {n.split(":")[0] for n in camp["notes"]}
     assert measured == set(registry.names())
     assert all(v["batched_matches_naive"] for v in camp["per_law"].values())
+    # the per-law runner table, copied to the top level: every law measured, with its ratios
+    table = res["law_run_steps_per_s"]
+    assert table == camp["law_run_steps_per_s"] and set(table) == set(camp["per_law"])
+    for law, row in table.items():
+        assert row["runner_run_steps_per_s"] > 0 and row["runs"] > 0, law
+        assert row["runner_speedup_vs_naive"] == pytest.approx(row["runner_run_steps_per_s"] / row["naive_run_steps_per_s"])
+        assert row["runner_efficiency"] == pytest.approx(
+            row["runner_run_steps_per_s"] / (row["workers"] * row["batched_run_steps_per_s"]))
+    assert table["pbvs-euclidean"]["runner_ratio_to_pbvs_euclidean"] == 1.0
     for key in REQUIRED:  # each key is a number, or null with a note saying why
         assert isinstance(res[key], (int, float)) or any(key.split("_")[0] in n for n in res["notes"])
 

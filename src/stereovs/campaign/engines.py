@@ -11,12 +11,12 @@ parent's PID from a thread (every platform), so a SIGKILL of the campaign ends t
 ``close(abort=True)`` terminates and joins them.
 
 Start method (:func:`start_method`): ``fork`` where the platform has it and this process runs
-a single thread — the workers start in milliseconds with everything already imported and
-the campaign's scenarios already built, instead of ~0.9 s for a fresh interpreter to import
-numpy and stereovs (measured on the 2-core machine: a third of a 12,000-run campaign of
-``pbvs-euclidean``, see ``benchmarks/bench_campaign.py``) — else ``spawn`` (a process with
-other threads running is never forked: a lock held by one of them would stay locked in the
-child). A forked worker restores the default SIGTERM/SIGHUP handlers (the campaign's own
+a single thread — the workers start within tens of milliseconds with everything already
+imported and the campaign's scenarios already built, where a spawned worker first starts a
+fresh interpreter that imports numpy and stereovs (about 0.9 s before its first chunk on the
+2-core machine, the whole start-up of a campaign of a few seconds) — else ``spawn`` (a
+process with other threads running is never forked: a lock held by one of them would stay
+locked in the child). A forked worker restores the default SIGTERM/SIGHUP handlers (the campaign's own
 handlers are inherited) and limits the numerical libraries' thread pools to one thread with
 ``threadpoolctl``, as :data:`WORKER_ENV` does for spawned workers.
 

@@ -65,7 +65,7 @@ class PBVSEuclidean(ControlLaw):
     def step(self, obs: Observation, state):
         R, t, valid = pose_from_observation(self, obs, refine=self.opts["refine"])
         eV = np.einsum("...ji,...j->...i", R, t)  # Rᵀ t
-        eW = so3.log(R)  # θu
+        eW = so3.log(R, checked=self.opts["refine"])  # θu (unrefined R: a rotation or the identity)
         V = -self.gains.translation * eV
         W = -self.gains.rotation * eW
         task = np.concatenate([eV, eW], axis=-1)

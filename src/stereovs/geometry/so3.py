@@ -88,14 +88,16 @@ def _sin_cos(R):
     return a, c
 
 
-def log(R) -> np.ndarray:
+def log(R, checked: bool = True) -> np.ndarray:
     """Rotation vector ``θu`` (radians, θ ∈ [0, π]) of rotation matrices ``(..., 3, 3) -> (..., 3)``.
 
     ``θ = atan2(|vee(R − Rᵀ)|/2, (tr R − 1)/2)`` (accurate at every angle) and
     ``u = vee(R − Rᵀ) / (2 sin θ)``; within 0.01 rad of π, where that axis is ill-conditioned,
     it goes through scipy's quaternion conversion. At θ = π the axis sign is arbitrary.
+    ``checked=False`` skips the shape and finite-value checks (a servo loop's own rotations).
     """
-    R = as_array("R", R, (3, 3))
+    if checked:
+        R = as_array("R", R, (3, 3))
     a, c = _sin_cos(R)
     s2 = norm(a)  # 2 sin θ
     th = np.arctan2(0.5 * s2, c)
