@@ -94,10 +94,11 @@ class StereoRig:
         _check_conditioning(min_conditioning)
         l_left = as_array("l_left", l_left, (3,), finite=False)
         l_right = as_array("l_right", l_right, (3,), finite=False)
-        try:
-            np.broadcast_shapes(l_left.shape, l_right.shape)
-        except ValueError:
-            raise GeometryError(f"reconstruct: shapes do not broadcast: l_left {l_left.shape}, l_right {l_right.shape}") from None
+        if l_left.shape != l_right.shape:
+            try:
+                np.broadcast_shapes(l_left.shape, l_right.shape)
+            except ValueError:
+                raise GeometryError(f"reconstruct: shapes do not broadcast: l_left {l_left.shape}, l_right {l_right.shape}") from None
         nl, dl = self.left.plane_parts(l_left)
         nr, dr = self.right.plane_parts(l_right)
         v = cross(nl, nr)

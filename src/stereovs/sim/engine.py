@@ -206,9 +206,19 @@ def simulate(
             at_floor = m_new <= settle_ratio * e0a
             if noisy:  # noise-dominated task: its mean within noise_floor_ratio × its spread
                 at_floor |= m_new <= stop.noise_floor_ratio * np.std(new_w, axis=0)
-        code = plant_code[a]
-        for mask, c in ((lost, LOST), (sing, SING), (div, DIV), (stuck, BLOCKED), (conv, CONV), (settled & at_floor, CONV), (settled, LOCAL)):
-            code = np.where((code == 0) & mask, c, code)
+        # first match wins: the plant's own outcome, then the rules in this order; applied from the
+        # last rule to the first (each overwrites the later ones), the rules that cannot hold
+        # this iteration left out (no visibility layer, a settle window not yet full)
+        rules = [(lost, LOST), (sing, SING), (div, DIV), (conv, CONV)]
+        if layer is not None:
+            rules.insert(3, (stuck, BLOCKED))
+        if it >= 2 * W:
+            rules += [(settled & at_floor, CONV), (settled, LOCAL)]
+        rule_code = np.zeros(tn.shape, np.int8)
+        for mask, c in reversed(rules):
+            rule_code = np.where(mask, np.int8(c), rule_code)
+        pc = plant_code[a]
+        code = np.where(pc != 0, pc, rule_code)
         newly = active & (code != 0)
         status[a] = np.where(newly, code, status[a])
         last_task[a] = np.where(active, tn, last_task[a])
