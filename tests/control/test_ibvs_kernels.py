@@ -51,7 +51,8 @@ def test_chaumette_kernels_match_the_plucker_feature_module(segs, rig):
         L = line_plucker.interaction(s_old[..., i, :], sign * vc, np.hypot(wc[..., 0], wc[..., 1]), on_degenerate="nan")
         return stacking.to_rig_frame(L, cam)
 
-    _close(ibvs_chaumette.rig_interaction(v, w, s, rc), _per_camera(old, rig), 1e-12)
+    L_old = _per_camera(old, rig)
+    _close(ibvs_chaumette.rig_interaction(v, w, s, rc), L_old, 1e-14 * np.nanmax(np.abs(L_old)))
 
 
 @given(st.lists(segments_in_front(n=3), min_size=1, max_size=4), RIGS)
@@ -72,7 +73,8 @@ def test_rho_theta_kernels_match_the_feature_module(segs, rig):
         L = line_rho_theta.interaction(s_old[..., i, 0], s_old[..., i, 1], plane, on_degenerate="nan")
         return stacking.to_rig_frame(L, cam)
 
-    _close(line_rho_theta.stereo_rig_interaction(v, w, s, rc), _per_camera(old, rig), 1e-12)
+    L_old = _per_camera(old, rig)
+    _close(line_rho_theta.stereo_rig_interaction(v, w, s, rc), L_old, 1e-14 * np.nanmax(np.abs(L_old)))
 
 
 @given(st.lists(segments_in_front(n=3), min_size=1, max_size=4), RIGS)

@@ -218,3 +218,29 @@ def test_a_workspace_changes_nothing_and_transposed_inputs_are_read_in_place():
             assert np.array_equal(ref.x, got.x) and np.array_equal(ref.singular, got.singular)
     a = work.get("name", (4, 5))
     assert a.shape == (4, 5) and a.flags.c_contiguous and np.shares_memory(a, work.get("name", (2, 3)))
+
+
+def test_the_batch_last_solve_is_the_same_least_squares_and_the_same_bits_in_any_batch():
+    rng = np.random.default_rng(12)
+    B, m = 40, 18
+    L = rng.normal(size=(B, m, 6))
+    L[4, :, 3] = L[4, :, 0]  # rank deficient: the SVD rule
+    L[9, 2, 1] = np.nan  # non-finite in a valid row: singular
+    e = rng.normal(size=(B, m))
+    valid = rng.random((B, m)) > 0.1
+    Lb, eb, vb = (np.ascontiguousarray(np.moveaxis(a, 0, -1).swapaxes(0, 1)) if a.ndim == 3 else np.ascontiguousarray(a.T)
+                  for a in (L, e, valid))
+    assert Lb.shape == (6, m, B)
+    ref = lsq.lstsq(L, e, valid)
+    work = lsq.Workspace()
+    got = lsq.lstsq_batch_last(Lb, eb, vb, work=work)
+    assert np.array_equal(ref.singular, got.singular) and np.array_equal(ref.by_svd, got.by_svd)
+    assert got.singular[4] and got.singular[9] and np.all(got.x[[4, 9]] == 0)
+    np.testing.assert_allclose(got.x, ref.x, rtol=0, atol=1e-12 * np.abs(ref.x).max())
+    for lo, hi in ((0, 1), (5, 6), (0, 2), (3, 10), (0, 40), (31, 40)):  # a single run is padded to two
+        for rows in (None, vb[:, lo:hi]):
+            part = lsq.lstsq_batch_last(Lb[:, :, lo:hi], eb[:, lo:hi], rows, work=work)
+            whole = got if rows is not None else lsq.lstsq_batch_last(Lb, eb, work=work)
+            assert np.array_equal(part.x, whole.x[lo:hi]) and np.array_equal(part.singular, whole.singular[lo:hi])
+    with pytest.raises(GeometryError, match="Lb must be"):
+        lsq.lstsq_batch_last(Lb, eb[:-1])

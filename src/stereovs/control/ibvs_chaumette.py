@@ -24,6 +24,7 @@ from stereovs.features.stacking import (
     CameraMatrices,
     RigConstants,
     batch_last,
+    camera_frame_lines_batched,
     image_lines_times_K,
 )
 
@@ -56,20 +57,13 @@ def rig_interaction(v, w, s, rc: RigConstants, out=None, work=None) -> np.ndarra
     translation block, for ``a = L`` the rotation block. ``Δ ≤ 1e-12`` (a line through the
     centre or with no image line): NaN matrix.
     """
-    vT, wT, sT = batch_last(v), batch_last(w), batch_last(s)  # (3, n, B), (3, n, B), (3, 2, n, B)
-    v0, v1, v2 = vT
-    w0, w1, w2 = wT
-    R = [[rc.r(i, j) for j in range(3)] for i in range(3)]
-    vc = [R[i][0] * v0 + R[i][1] * v1 + R[i][2] * v2 for i in range(3)]  # (2, n, B): R v
-    t0, t1, t2 = rc.tr(0), rc.tr(1), rc.tr(2)
-    wc = [R[0][0] * w0 + R[0][1] * w1 + R[0][2] * w2 + (t1 * vc[2] - t2 * vc[1]),  # R w + t × R v
-          R[1][0] * w0 + R[1][1] * w1 + R[1][2] * w2 + (t2 * vc[0] - t0 * vc[2]),
-          R[2][0] * w0 + R[2][1] * w1 + R[2][2] * w2 + (t0 * vc[1] - t1 * vc[0])]
+    sT = batch_last(s)  # (3 components, 2 cameras, n, B)
+    (vc, wc) = camera_frame_lines_batched(v, w, rc, work)  # (3, 2, n, B) each: R v, R w + t × R v
     s0, s1, s2 = sT
     sign = np.where(wc[0] * s0 + wc[1] * s1 + wc[2] * s2 < 0, -1.0, 1.0)
     delta = np.hypot(wc[0], wc[1])
     scale = sign / np.where(delta > line_plucker.EPS, delta, np.nan)
-    B, n = vT.shape[2], vT.shape[1]
+    B, n = sT.shape[3], sT.shape[2]
     cm = CameraMatrices(B, n, 3, work)
     X = cm.cam  # (6 columns, 3 rows, 2, n, B)
     for col, a in ((0, [scale * x for x in vc]), (3, [s0, s1, s2])):
@@ -79,7 +73,7 @@ def rig_interaction(v, w, s, rc: RigConstants, out=None, work=None) -> np.ndarra
             sr = sT[r]
             for jj, (ej, hj) in enumerate(((e0, h0), (e1, h1), (e2, h2))):
                 np.subtract(ej, sr * hj, out=X[col + jj, r])
-    return cm.to_rig(rc, None if out is None else out.T)
+    return cm.to_rig(rc, out).T
 
 
 class IBVSChaumette(PerCameraIBVSLaw):

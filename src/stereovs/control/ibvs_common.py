@@ -21,7 +21,7 @@ A subclass defines its feature: per line and camera a ``k``-vector ``s``, its er
 How it is computed (batch-first laws, B runs at once): the features and matrices of both
 cameras come from batch-last kernels written by components (:mod:`stereovs.features.stacking`,
 one numpy operation per formula over all runs, lines and cameras), and ``L̂⁺ e`` from
-:func:`stereovs.control.lsq.lstsq` — the normal equations with a 6×6 Cholesky by components,
+:func:`stereovs.control.lsq.lstsq_batch_last` on the batch-last matrices — the normal equations with a 6×6 Cholesky by components,
 one corrected semi-normal step, and a certified lower bound of ``σ_min/σ_max`` that sends every
 run it cannot certify far above ``rcond`` to numpy's SVD: the ``singular`` decision is the SVD
 rule's, the command the SVD pseudo-inverse's to ≈ ``κ ε`` (``tests/control/test_lsq.py``,
@@ -137,24 +137,25 @@ class IBVSLaw(ControlLaw):
         mode = self.opts["interaction"]
         B, n = obs.valid.shape
         k, ws = self.k, self._work
+        # batch-last buffers, rows in the stacking order (line, camera, component), runs innermost
+        e_bl = ws.get("e", (n, 2, k, B))
+        L_bl = ws.get("L", (6, n, 2, k, B))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             s = self.current_features(obs, out=ws.get("s", (k, 2, n, B)), work=ws)
-            e = self.feature_error(s, self.s_star, out=ws.get("e", (B, n, 2, k)))
+            self.feature_error(s, self.s_star, out=e_bl.transpose(3, 0, 1, 2))
             if mode == "desired":
-                L = np.broadcast_to(self.L_star.reshape(1, -1, 6), (B, n * 2 * k, 6))
-            else:  # the kernels write Lᵀ (B, 6, m), which the least squares read (lsq.lstsq)
-                Lt = ws.get("Lt", (B, 6, n * 2 * k))
-                self.current_interaction(obs, s, out=Lt.reshape(B, 6, n, 2, k).transpose(1, 4, 3, 2, 0), work=ws)
-                L = Lt.transpose(0, 2, 1)  # (B, m, 6)
+                np.copyto(L_bl, self.L_star.transpose(3, 0, 1, 2)[..., None])
+            else:
+                self.current_interaction(obs, s, out=L_bl.transpose(0, 3, 2, 1, 4), work=ws)
                 if mode == "mean":  # ½ (L + L*), stacking.select
-                    L += self.L_star.reshape(-1, 6)
-                    L *= 0.5
-        rows = np.broadcast_to(obs.valid[:, :, None, None], e.shape).reshape(B, -1)
-        es = e.reshape(B, -1)
-        x, singular = solve(L, es, rows, self.opts["rcond"], work=ws)
+                    L_bl += self.L_star.transpose(3, 0, 1, 2)[..., None]
+                    L_bl *= 0.5
+            sol = lsq.lstsq_batch_last(L_bl, e_bl, obs.valid.T[:, None, None, :], self.opts["rcond"], work=ws)
+        x, singular = sol.x, sol.singular
+        rows = np.broadcast_to(obs.valid[:, :, None], (B, n, 2 * k)).reshape(B, -1)
+        task = np.where(rows, e_bl.reshape(-1, B).T, np.nan)
         V = -self.gains.translation * x[:, :3]
         W = -self.gains.rotation * x[:, 3:]
-        task = np.where(rows, es, np.nan)
         out = self.rigid_output(V, W, task, vec.norm(x[:, 3:]), vec.norm(x[:, :3]), singular, self.target.n_joints)
         return out, state
 

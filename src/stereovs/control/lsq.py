@@ -49,7 +49,9 @@ Use::
 
 with a :class:`Workspace` (``work=``) kept by a caller that solves at every iteration. The
 products read ``Lᵀ``: a caller that builds ``Lᵀ (B, p, m)`` contiguous and passes its
-transposed view saves a copy.
+transposed view saves a copy. :func:`lstsq_batch_last` takes the same problem batch-last
+(``L (p, m, B)``, ``e (m, B)``), the layout of by-component kernels, and is faster still
+(its products are ``einsum`` over the rows with the runs innermost: no per-run BLAS call).
 
 Row masks: ``valid_rows (B, m)`` (True: the row counts). Invalid rows are replaced by zero
 rows before anything else; a valid row with a non-finite entry makes the run singular
@@ -316,6 +318,66 @@ def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1, work: Wo
     slow = ~fast
     if slow.any():
         x[slow], singular[slow] = pinv_svd(L[slow], e[slow], None if valid is None else valid[slow], rcond)
+    return Solution(x=x, singular=singular, by_svd=slow, ratio_lower=lo)
+
+
+def lstsq_batch_last(Lb, eb, valid_rows=None, rcond: float = RCOND, refine: int = 1,
+                     work: Workspace | None = None) -> Solution:
+    """:func:`lstsq` for batch-last arrays: ``Lb (p, m, B)``, ``eb (m, B)``, ``valid_rows (m, B)``
+    (or ``(p, *rows, B)``, ``(*rows, B)`` and a mask broadcast to ``eb``'s shape): the layout in
+    which the batched kernels build the matrices (:mod:`stereovs.features.stacking`). The
+    products are ``einsum`` over the rows with the runs the innermost axis (no transposed copy,
+    no per-run BLAS call); the same certification, SVD rule and result (``x (B, p)``).
+
+    A run's bits do not depend on the batch: with at least two runs the batch is the inner
+    loop of every product and each sum runs over the rows in order; a single run is padded to
+    two (``tests/control/test_lsq.py`` checks it).
+    """
+    Lb = np.asarray(Lb, dtype=float)
+    eb = np.asarray(eb, dtype=float)
+    if Lb.ndim < 3 or eb.shape != Lb.shape[1:]:
+        raise GeometryError(f"lsq: Lb must be (p, m, B) and eb (m, B) (or (p, *rows, B) and (*rows, B)), got Lb {Lb.shape} and eb {eb.shape}")
+    p, B = Lb.shape[0], Lb.shape[-1]
+    valid = None
+    if valid_rows is not None:
+        try:
+            valid = np.broadcast_to(np.asarray(valid_rows, bool), eb.shape).reshape(-1, B)
+        except ValueError:
+            raise GeometryError(f"lsq: valid_rows must broadcast to {eb.shape} like eb, got {np.shape(valid_rows)}") from None
+    Lb = Lb.reshape(p, -1, B)
+    eb = eb.reshape(-1, B)
+    m = eb.shape[0]
+    masked = valid is not None and not valid.all()
+    Lm, em = Lb, eb
+    if masked or B < 2:
+        Bp = max(B, 2)  # one run: padded with a well-conditioned dummy run, so that the batch stays the inner loop
+        Lm = _scratch(work, "Lb", (p, m, Bp))
+        em = _scratch(work, "eb", (m, Bp))
+        np.copyto(Lm[:, :, :B], Lb)
+        np.copyto(em[:, :B], eb)
+        if masked:
+            np.copyto(Lm[:, :, :B], 0.0, where=~valid)
+            np.copyto(em[:, :B], 0.0, where=~valid)
+        Lm[:, :, B:] = np.eye(p, m)[:, :, None]
+        em[:, B:] = 1.0
+    Bp = Lm.shape[-1]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        Gc = np.einsum("jrb,krb->jkb", Lm, Lm, out=_scratch(work, "Gc", (p, p, Bp)))
+        R = _cholesky_c(Gc, work)
+        xc = _solve_c(R, np.einsum("jrb,rb->jb", Lm, em))
+        for _ in range(refine):
+            r = np.einsum("jrb,jb->rb", Lm, xc, out=_scratch(work, "rb", (m, Bp)))
+            np.subtract(em, r, out=r)
+            xc += _solve_c(R, np.einsum("jrb,rb->jb", Lm, r))
+        lo = _ratio_lower_c(Gc, R, work)[:B]
+        fast = (lo >= max(CERTIFY_MARGIN * rcond, certify_floor(m, p))) & np.isfinite(xc[:, :B].sum(axis=0))
+    x = np.ascontiguousarray(xc[:, :B].T)
+    singular = np.zeros(B, bool)
+    slow = ~fast
+    if slow.any():
+        idx = np.flatnonzero(slow)
+        x[idx], singular[idx] = pinv_svd(np.moveaxis(Lb[:, :, idx], -1, 0).transpose(0, 2, 1), eb[:, idx].T,
+                                         None if valid is None else valid[:, idx].T, rcond)
     return Solution(x=x, singular=singular, by_svd=slow, ratio_lower=lo)
 
 

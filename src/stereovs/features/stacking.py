@@ -31,6 +31,7 @@ result as the batch-first view ``(B, n, 2, k[, 6])`` of its batch-last array.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -109,6 +110,19 @@ class RigConstants:
                    center=np.stack([np.asarray(c.center, float) for c in cams]), K=K,
                    Minv_t=np.linalg.inv(K).transpose(0, 2, 1) @ R, Ad=np.stack([twist_transform(c) for c in cams]))
 
+    @cached_property
+    def line_transform(self) -> np.ndarray:
+        """``M (6, 12)`` with ``[v, w] M = [v_c, w_c]`` for both cameras (left then right):
+        ``v_c = R v``, ``w_c = R w + t × R v`` (eq. 3.3–3.4) for row vectors."""
+        M = np.zeros((6, 12))
+        for c in range(2):
+            R, t = self.R[c], self.t[c]
+            tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+            M[:3, 6 * c:6 * c + 3] = R.T
+            M[:3, 6 * c + 3:6 * c + 6] = (tx @ R).T
+            M[3:, 6 * c + 3:6 * c + 6] = R.T
+        return M
+
     def r(self, i: int, j: int) -> np.ndarray:
         return self.R[:, i, j].reshape(2, 1, 1)
 
@@ -151,6 +165,27 @@ def moments_about_centres(vT, wT, rc: RigConstants) -> tuple[np.ndarray, np.ndar
     return w0 - (c1 * v2 - c2 * v1), w1 - (c2 * v0 - c0 * v2), w2 - (c0 * v1 - c1 * v0)
 
 
+def camera_frame_lines_batched(v, w, rc: RigConstants, work=None) -> np.ndarray:
+    """Rig-frame lines ``(v, w) (B, n, 3)`` in both camera frames, batch-last ``(2, 3, 2, n, B)``
+    (``[v_c, w_c]``, component, camera, line, run): one BLAS product ``[v, w] M``
+    (:attr:`RigConstants.line_transform`) over all the lines, rows padded to a multiple of
+    :data:`ROW_MULTIPLE` (a row's result does not depend on the others), then one transposed
+    copy. ``work``: a :class:`stereovs.control.lsq.Workspace` for the buffers (or None)."""
+    v, w = np.asarray(v, float), np.asarray(w, float)
+    B, n = v.shape[0], v.shape[1]
+    rows = B * n
+    padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
+    get = (lambda name, shape: np.empty(shape)) if work is None else work.get
+    X = get("lines_rig", (padded, 6))
+    X[:rows, :3] = v.reshape(rows, 3)
+    X[:rows, 3:] = w.reshape(rows, 3)
+    X[rows:] = 0.0
+    Y = np.matmul(X, rc.line_transform, out=get("lines_cam", (padded, 12)))
+    out = get("lines_cam_bl", (2, 3, 2, n, B))
+    np.copyto(out, Y[:rows].reshape(B, n, 2, 2, 3).transpose(3, 4, 2, 1, 0))
+    return out
+
+
 def image_lines_times_K(l_left, l_right, rc: RigConstants, work=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Components ``(2, n, B)`` of ``Kᵀ l`` for the batch-first image lines ``(B, n, 3)`` (pixels) of
     both cameras: the normalised image lines up to scale (``(x, y, 1) ∝ K⁻¹ (u, v, 1)``).
@@ -164,39 +199,43 @@ def image_lines_times_K(l_left, l_right, rc: RigConstants, work=None) -> tuple[n
     return tuple(a * rc.k(0, j) + b * rc.k(1, j) + c * rc.k(2, j) for j in range(3))
 
 
-#: rows of the camera-frame matrices are padded to a multiple of this before the BLAS product
-#: (as :func:`stereovs.geometry.vec.rows_times` does: a row's result then does not depend on
-#: the rows around it, so a run gives the same bits alone or in a batch)
+#: the runs' entries of the camera-frame matrices are padded to a multiple of this before the
+#: BLAS product (as :func:`stereovs.geometry.vec.rows_times` pads its rows: a run's result then
+#: does not depend on the entries around it, so a run gives the same bits alone or in a batch;
+#: ``tests/control/test_ibvs_kernels.py`` checks it on the machine that runs the tests)
 ROW_MULTIPLE = 8
 
 
 class CameraMatrices:
-    """Camera-frame matrices of both cameras, ``(2, B, n, k, 6)`` rows padded for one BLAS
-    product per camera, moved to the rig frame by ``L_cam Ad(T_cam_rig)`` (:func:`to_rig_frame`).
+    """Camera-frame matrices of both cameras, batch-last, moved to the rig frame by
+    ``L_cam Ad(T_cam_rig)`` as one BLAS product per camera (:func:`to_rig_frame`).
 
     ``cam`` is the batch-last view ``(6, k, 2, n, B)`` (columns, rows, cameras, lines, runs) a
-    kernel fills entry by entry; :meth:`to_rig` writes ``L_cam Ad`` into the batch-first
-    ``(B, n, 2, k, 6)`` matrices ``out``. ``work``: a
-    :class:`stereovs.control.lsq.Workspace` for the two buffers (or None).
+    kernel fills entry by entry (each entry a contiguous ``(n, B)`` block per camera); the
+    buffer is ``(2, 6, N)`` with the ``k n B`` entries of a column padded to ``N``, a multiple
+    of :data:`ROW_MULTIPLE`, and :meth:`to_rig` computes ``Ad_cᵀ X_c`` per camera (one batched
+    matrix product) and writes it into the batch-last ``(6, k, 2, n, B)`` matrices ``out``.
+    ``work``: a :class:`stereovs.control.lsq.Workspace` for the two buffers (or None).
     """
 
     def __init__(self, B: int, n: int, k: int, work=None):
-        rows = B * n * k
-        padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
+        size = k * n * B
+        padded = max(ROW_MULTIPLE, -(-size // ROW_MULTIPLE) * ROW_MULTIPLE)
         get = (lambda name, shape: np.empty(shape)) if work is None else work.get
-        self._X = get("camera_matrices", (2, padded, 6))
-        self._Y = get("rig_matrices", (2, padded, 6))
-        self._X[:, rows:] = 0.0
-        self._shape = (2, B, n, k, 6)
-        self._rows = rows
-        self.cam = self._X[:, :rows].reshape(self._shape).transpose(4, 3, 0, 2, 1)
+        self._X = get("camera_matrices", (2, 6, padded))
+        self._Y = get("rig_matrices", (2, 6, padded))
+        self._X[:, :, size:] = 0.0
+        self._shape = (2, 6, k, n, B)
+        self._size = size
+        self.cam = self._X[:, :, :size].reshape(self._shape).transpose(1, 2, 0, 3, 4)
 
     def to_rig(self, rc: RigConstants, out=None) -> np.ndarray:
-        """``L_cam Ad(T_cam_rig)`` per camera, batch-first ``(B, n, 2, k, 6)`` (written into ``out``
-        if given)."""
-        np.matmul(self._X, rc.Ad, out=self._Y)
-        Y = self._Y[:, :self._rows].reshape(self._shape).transpose(1, 2, 0, 3, 4)
+        """``L_cam Ad(T_cam_rig)`` per camera, batch-last ``(6, k, 2, n, B)`` (written into ``out``
+        if given, e.g. a transposed view of a batch-last buffer)."""
+        np.matmul(np.swapaxes(rc.Ad, 1, 2), self._X, out=self._Y)
+        Y = self._Y[:, :, :self._size].reshape(self._shape).transpose(1, 2, 0, 3, 4)
         if out is None:
             return np.ascontiguousarray(Y)
         np.copyto(out, Y)
         return out
+
