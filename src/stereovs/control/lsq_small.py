@@ -104,23 +104,24 @@ def ratio_lower3(g, f=None) -> np.ndarray:
 def lstsq3(H, e, fallback, refine: int = 1):
     """``x = H⁺ e (B, 3)`` for full-rank ``H (B, p, 3)``, ``e (B, p)`` (module docstring), and
     ``by_fallback (B,)``: the runs not certified well conditioned (or with a non-finite
-    solution), whose ``x`` is ``fallback(idx)`` (an ``(idx.size, 3)`` array) instead."""
+    solution), whose ``x`` is ``fallback(idx)`` (an ``(idx.size, 3)`` array) instead. ``H`` given as
+    the transposed view of a contiguous ``(B, 3, p)`` array is used without a copy."""
     H = np.asarray(H, float)
     e = np.asarray(e, float)
     B, p = H.shape[:2]
     x = np.empty((B, 3))
     if B == 0:
         return x, np.zeros(0, bool)
+    Ht = np.ascontiguousarray(np.swapaxes(H, 1, 2))  # (B, 3, p); free when H is the transposed view of one
+    c0, c1, c2 = Ht[:, 0], Ht[:, 1], Ht[:, 2]  # the columns of H, contiguous rows (B, p)
+    dot = lambda a, b: np.einsum("bp,bp->b", a, b)  # noqa: E731  (one pass, no temporary)
     with np.errstate(invalid="ignore", over="ignore"):
-        G = np.einsum("bpi,bpj->bij", H, H)
-        g = (G[:, 0, 0], G[:, 0, 1], G[:, 0, 2], G[:, 1, 1], G[:, 1, 2], G[:, 2, 2])
-        rhs = np.einsum("bpj,bp->jb", H, e)
+        g = (dot(c0, c0), dot(c0, c1), dot(c0, c2), dot(c1, c1), dot(c1, c2), dot(c2, c2))
         f = ldl3(g)
-        x0, x1, x2 = ldl3_solve(f, (rhs[0], rhs[1], rhs[2]))
+        x0, x1, x2 = ldl3_solve(f, (dot(c0, e), dot(c1, e), dot(c2, e)))
         for _ in range(refine):  # corrected semi-normal step
-            r = e - (H[:, :, 0] * x0[:, None] + H[:, :, 1] * x1[:, None] + H[:, :, 2] * x2[:, None])
-            rr = np.einsum("bpj,bp->jb", H, r)
-            d0, d1, d2 = ldl3_solve(f, (rr[0], rr[1], rr[2]))
+            r = e - (c0 * x0[:, None] + c1 * x1[:, None] + c2 * x2[:, None])
+            d0, d1, d2 = ldl3_solve(f, (dot(c0, r), dot(c1, r), dot(c2, r)))
             x0, x1, x2 = x0 + d0, x1 + d1, x2 + d2
         x[:, 0], x[:, 1], x[:, 2] = x0, x1, x2
         fast = (ratio_lower3(g, f) >= certify_floor(p, 3)) & np.isfinite(x0 + x1 + x2)

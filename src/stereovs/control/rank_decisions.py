@@ -124,10 +124,24 @@ def rank_ratio_at_most(A, tol: float, exact) -> np.ndarray:
     return gram_ratio_at_most(g, zero, tol, lambda idx: exact(A[idx]) <= tol)
 
 
-def gram_ratio_at_most(g, zero, tol: float, exact_at) -> np.ndarray:
+def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True) -> np.ndarray:
     """The SVD rule ``σ_min/σ_max ≤ tol`` of matrices ``A`` given by the upper triangle ``g`` of
     ``AᵀA`` (however computed: only the decision depends on it) and ``zero (B,)``, where ``A`` is
-    exactly zero; ``exact_at(idx)`` gives the exact decisions of the runs ``idx`` near the threshold."""
+    exactly zero; ``exact_at(idx)`` gives the exact decisions of the runs ``idx`` near the threshold.
+
+    Most runs are far above the threshold: where the certified lower bound
+    :func:`stereovs.control.lsq_small.ratio_lower3` of ``σ_min/σ_max`` (one ``L D Lᵀ`` factorisation)
+    is at least :data:`SURE_FACTOR` ``· tol`` the answer is False without the eigenvalue test (see
+    :func:`_surely_above`)."""
+    sure = _surely_above(g, tol) if prefilter else None
+    if sure is not None:
+        if sure.all():
+            return np.zeros(sure.shape, bool)
+        out = np.zeros(sure.shape, bool)
+        rest = np.flatnonzero(~sure)
+        out[rest] = gram_ratio_at_most(tuple(e[rest] for e in g), np.asarray(zero)[rest], tol,
+                                       lambda idx: exact_at(rest[idx]), prefilter=False)
+        return out
     out, uncertain = _at_most(g, tol * tol)
     out |= zero
     uncertain &= ~zero
@@ -137,6 +151,27 @@ def gram_ratio_at_most(g, zero, tol: float, exact_at) -> np.ndarray:
     return out
 
 
+#: a certified lower bound of the ratio at least this × the threshold decides "above" at once
+SURE_FACTOR = 2.0
+#: smallest threshold (on σ_min/σ_max) for which that shortcut is used
+SURE_MIN_TOL = 1e-6
+
+
+def _surely_above(g, tol: float):
+    """``(B,)`` where ``σ_min/σ_max ≥ ρ_lo ≥ SURE_FACTOR · tol`` for the Gram matrix of upper triangle
+    ``g`` (None when ``tol < SURE_MIN_TOL``). ``ρ_lo`` (:func:`stereovs.control.lsq_small.ratio_lower3`)
+    is computed from a backward-stable factorisation, so it bounds the ratio of a matrix within
+    ``c ε ‖G‖`` of ``G`` (``c`` ≲ 100 with the rounding of ``G`` itself): the true ratio is at least
+    ``√(ρ_lo² − 2c ε)`` ≥ 1.97 tol for ``tol ≥ 10⁻⁶``, and the SVD's computed ratio (accurate to a few
+    ``ε``) is above ``tol`` as well. NaN bounds (non-finite or not positive definite) are not sure."""
+    if not (tol >= SURE_MIN_TOL):
+        return None
+    from stereovs.control.lsq_small import ratio_lower3
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        return ratio_lower3(g) >= SURE_FACTOR * tol
+
+
 def eigvalsh_singular(M, rcond: float) -> np.ndarray:
     """``λ_min ≤ rcond · max(λ_max, 1e-300)`` of symmetric ``M (B, 3, 3)`` with numpy's
     ``eigvalsh`` eigenvalues, decided by the closed form away from the threshold and by
@@ -144,6 +179,24 @@ def eigvalsh_singular(M, rcond: float) -> np.ndarray:
     M = np.asarray(M, float)
     with np.errstate(invalid="ignore", over="ignore"):
         # the lower triangle, which eigvalsh reads (UPLO='L')
+        low = (M[:, 0, 0], M[:, 1, 0], M[:, 2, 0], M[:, 1, 1], M[:, 2, 1], M[:, 2, 2])
+    # λ_min/λ_max of M is (σ_min/σ_max)² of any factor of M = FᵀF: surely above rcond where
+    # the bound of _surely_above for √rcond holds (positive definite M only)
+    sure = _surely_above(low, np.sqrt(rcond)) if rcond > 0 else None
+    if sure is not None and sure.any():
+        out = np.zeros(M.shape[0], bool)
+        rest = np.flatnonzero(~sure)
+        if rest.size:
+            out[rest] = eigvalsh_singular_exact(M[rest], rcond)
+        return out
+    return eigvalsh_singular_exact(M, rcond)
+
+
+def eigvalsh_singular_exact(M, rcond: float) -> np.ndarray:
+    """:func:`eigvalsh_singular` without the shortcut of :func:`_surely_above` (closed form and
+    ``eigvalsh`` near the threshold only)."""
+    M = np.asarray(M, float)
+    with np.errstate(invalid="ignore", over="ignore"):
         low = (M[:, 0, 0], M[:, 1, 0], M[:, 2, 0], M[:, 1, 1], M[:, 2, 1], M[:, 2, 2])
         out, uncertain = _at_most(low, rcond)
     zero = _zero(*low)

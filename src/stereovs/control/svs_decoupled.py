@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.features import svs_state as svs
-from stereovs.control import rank_decisions
+from stereovs.control import lsq_small, rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.svs_sequential import (
     ROBUST_OPTIONS,
@@ -74,6 +74,7 @@ class SVSDecoupled(ControlLaw):
         check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, s_v_des = desired_state(self, self.geom)
+        self._C_rot = self.geom.M_r / self.geom.m  # H_Ω = C [v_i]×
         self.s_des = svs.half_squared_distance(s_v_des, self.geom)
         # never truncate what the goal itself needs: at most a tenth of σ_min/σ_max of H at the goal
         goal_ratio = float(svs.rank_ratio(svs.distance_interaction(self.s_omega_des, s_v_des, self.geom)[None])[0])
@@ -102,9 +103,12 @@ class SVSDecoupled(ControlLaw):
         W = -self.gains.rotation * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
         V = -self.gains.translation * np.zeros((B, 3))
         if not singular.all():
-            i = np.flatnonzero(~singular)  # H_Ω built for the runs solved only (the same rows)
-            HO = stack(svs.rotation_interaction(so[i], g), ok[i])
-            W[i] = -self.gains.rotation * svs.least_squares_full_rank(HO, eO[i].reshape(i.size, -1))
+            i = np.flatnonzero(~singular)  # H_Ω built for the runs solved only
+            # H_Ω = [(1/m) M_r [v_i]×] (= (1/m) K_r K_rᵀ [s_Ω]× M_r, zero blocks where not ok: v = 0 there)
+            eOi = eO[i].reshape(i.size, -1)
+            W[i] = -self.gains.rotation * lsq_small.lstsq3(
+                svs.stacked_skew_blocks(v[i], self._C_rot), eOi,
+                lambda j: svs.least_squares_all(stack(svs.rotation_interaction(so[i[j]], g), ok[i[j]]), eOi[j]))[0]
             # V = −λ H⁺ e with H's singular values ≤ rcond·σ_max dropped: the SVD only for the runs
             # where that truncation applies (decided as the SVD does), the full-rank solve elsewhere
             rcond = max(tol, cut)

@@ -65,10 +65,10 @@ from dataclasses import replace
 import numpy as np
 
 from stereovs.features import svs_state as svs
-from stereovs.control import rank_decisions
+from stereovs.control import lsq_small, rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
-from stereovs.geometry import so3
+from stereovs.geometry import so3, vec
 
 #: Ratio of window geometric means of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
 STALL_RATIO = 0.9
@@ -100,11 +100,15 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
     ok = ok & np.asarray(obs.valid, bool)
     masked = ok & ~(cond > mask_conditioning)
     ok = ok & ~masked
-    if s_omega_ref is not None:
-        so, sv = svs.align_orientation(np.nan_to_num(so), np.nan_to_num(sv), s_omega_ref, geom)
-    so = np.where(ok[..., None], so, 0.0)
-    sv = np.where(ok[..., None], sv, 0.0)
-    v = svs.directions_from_state(so, geom)
+    okc = ok[..., None]
+    a = svs.times(np.where(okc, so, 0.0), geom.M_r_inv.T)  # M_r⁻¹ s_Ω (0 where not ok)
+    if s_omega_ref is not None:  # align_orientation's rule, v·v_ref < 0, from the same products
+        b = svs.times(np.asarray(s_omega_ref, float), geom.M_r_inv.T)
+        k = np.where(vec.dot(a, b) < 0, -1.0, 1.0)[..., None]
+        so, sv, a = so * k, sv * k, a * k
+    so = np.where(okc, so, 0.0)
+    sv = np.where(okc, sv, 0.0)
+    v = geom.m * a  # v = m M_r⁻¹ s_Ω (eq. 4.9)
     if return_masked:
         return so, sv, ok, v, masked
     return so, sv, ok, v
@@ -204,6 +208,7 @@ class SVSSequential(ControlLaw):
         check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, self.s_v_des = desired_state(self, self.geom)
+        self._C_rot, self._C_tr = self.geom.M_r / self.geom.m, self.geom.M_r_inv.T  # H_Ω, H_V = C [v_i]×
 
     def initial_state(self, batch: int):
         return {
@@ -213,6 +218,39 @@ class SVSSequential(ControlLaw):
             "recent": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # last 2P values of ‖e_Ω‖
             "scale": np.ones(batch),  # σ of the translation-phase stop-rule norm
         }
+
+    def commands(self, so, v, ok, eO, eV, rot, solved):
+        """``(W, V) (B, 3)``: eq. 4.15 on the runs ``solved & rot``, eq. 4.16 on ``solved & ~rot``
+        (−0.0 elsewhere). Not singular, the stacked ``[v_i]×`` has full rank, so ``H_Ω`` and ``H_V``
+        (``C [v_i]×`` with ``C = M_r/m`` or ``M_r⁻ᵀ`` invertible) do: ``H⁺ e`` is the unique
+        least-squares solution, solved for every run at once (each with its phase's ``C`` and task)
+        by normal equations (:func:`stereovs.control.lsq_small.lstsq3`); the runs not certified
+        well conditioned by the SVD of :func:`stereovs.features.svs_state.least_squares_all`."""
+        g = self.geom
+        B = so.shape[0]
+        lr, lt = self.gains.rotation, self.gains.translation
+        W = -lr * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
+        V = -lt * np.zeros((B, 3))
+        if not solved.any():
+            return W, V
+        r3 = rot[:, None, None]
+        H = svs.stacked_skew_blocks(v, np.where(r3, self._C_rot, self._C_tr))
+        e = np.where(r3, eO, eV).reshape(B, -1)
+
+        def fallback(idx):  # today's matrices and SVD, on the runs solved among idx
+            x = np.zeros((idx.size, 3))
+            for interaction, err, phase in ((svs.rotation_interaction, eO, rot), (svs.translation_interaction, eV, ~rot)):
+                k = np.flatnonzero(solved[idx] & phase[idx])
+                if k.size:
+                    i = idx[k]
+                    x[k] = svs.least_squares_all(stack(interaction(so[i], g), ok[i]), err[i].reshape(i.size, -1))
+            return x
+
+        x, _ = lsq_small.lstsq3(H, e, fallback)
+        with np.errstate(invalid="ignore"):
+            np.copyto(W, -lr * x, where=(solved & rot)[:, None])
+            np.copyto(V, -lt * x, where=(solved & ~rot)[:, None])
+        return W, V
 
     def step(self, obs: Observation, state):
         g = self.geom
@@ -242,18 +280,7 @@ class SVSSequential(ControlLaw):
         rot = phase == 0
 
         # --- commands ---
-        # each run solves one phase: its matrix is built for that run only (the same rows); not
-        # singular, the stacked [v_i]× has full rank, so H_Ω and H_V do (M_r is invertible): H⁺ e
-        # is the unique least-squares solution, solved by normal equations (the SVD where not certified)
-        W = -self.gains.rotation * np.zeros((B, 3))  # −λ·0 = −0.0 where not solved, as before
-        V = -self.gains.translation * np.zeros((B, 3))
-        for out_, interaction, e, gain, runs in ((W, svs.rotation_interaction, eO, self.gains.rotation, ~singular & rot),
-                                                 (V, svs.translation_interaction, eV, self.gains.translation, ~singular & ~rot)):
-            if runs.any():
-                i = np.flatnonzero(runs)
-                H = stack(interaction(so[i], g), ok[i])
-                out_[i] = -gain * svs.least_squares_full_rank(H, e[i].reshape(i.size, -1))
-
+        W, V = self.commands(so, v, ok, eO, eV, rot, ~singular)
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
         out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)
         with np.errstate(invalid="ignore", divide="ignore"):

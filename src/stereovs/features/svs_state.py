@@ -120,28 +120,39 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
     """
     lr = np.asarray(l_left, float)  # thesis r
     ll = np.asarray(l_right, float)  # thesis l
-    kr = lr @ geom.Kt_r
-    kl = ll @ geom.Kt_l
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # vec.norm / vec.cross: the bits of np.linalg.norm / np.cross (same operations, same order)
+    # products with the rig's constant vectors and matrices by components (times): one numpy
+    # operation per entry on all the lines, instead of a small matrix product per line
+    kr = times(lr, geom.Kt_r)
+    kl = times(ll, geom.Kt_l)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         ok_r = np.abs(kr) > min_conditioning * vec.norm(lr) * np.linalg.norm(geom.Kt_r)
         ok_l = np.abs(kl) > min_conditioning * vec.norm(ll) * np.linalg.norm(geom.Kt_l)
         lr = lr / np.where(ok_r, -kr, np.nan)[..., None]  # l_rᵀ K_r t_r = −1
         ll = ll / np.where(ok_l, kl, np.nan)[..., None]  # l_lᵀ K_l t_l = +1
-        hl = ll @ geom.H_inf  # H∞ᵀ l_l (row form)
+        hl = times(ll, geom.H_inf)  # H∞ᵀ l_l (row form)
         S1 = vec.cross(hl, lr)
         S2 = lr + hl
-        v_raw = geom.m * (S1 @ geom.M_r_inv.T)
-        q = vec.norm(v_raw)
+        q = vec.norm(times(S1, geom.M_r_inv.T)) * abs(geom.m)  # ‖m M_r⁻¹ S1‖
         # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r
-        nr = lr @ geom.M_r
-        nl = hl @ geom.M_r
-        cond = q / (vec.norm(nr) * vec.norm(nl))
+        cond = q / (vec.norm(times(lr, geom.M_r)) * vec.norm(times(hl, geom.M_r)))
         valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
         qs = np.where(valid, q, np.nan)[..., None]
         if return_conditioning:
             return S1 / qs, S2 / qs, valid, np.where(np.isfinite(cond), cond, 0.0)
         return S1 / qs, S2 / qs, valid
+
+
+def times(X, M) -> np.ndarray:
+    """``X @ M`` for rows ``X (..., 3)`` and a constant ``M (3, m)`` (or ``(3,)``), by components
+    (the same value for a row alone or in a batch)."""
+    x0, x1, x2 = X[..., 0], X[..., 1], X[..., 2]
+    M = np.asarray(M, float)
+    if M.ndim == 1:
+        return x0 * M[0] + x1 * M[1] + x2 * M[2]
+    out = np.empty(X.shape[:-1] + M.shape[1:])
+    for j in range(M.shape[1]):
+        np.add(x0 * M[0, j] + x1 * M[1, j], x2 * M[2, j], out=out[..., j])
+    return out
 
 
 #: orientation rules of the state vectors (``align_orientation``)
@@ -177,8 +188,9 @@ def lines_from_state(s_omega, s_v, geom: SVSGeometry):
 
 
 def directions_from_state(s_omega, geom: SVSGeometry) -> np.ndarray:
-    """``v = m M_r⁻¹ s_Ω`` (eq. 4.9) alone: the ``v`` of :func:`lines_from_state` (same bits)."""
-    return geom.m * (np.asarray(s_omega, float) @ geom.M_r_inv.T)
+    """``v = m M_r⁻¹ s_Ω`` (eq. 4.9) alone: the ``v`` of :func:`lines_from_state` up to rounding (the
+    product by components)."""
+    return geom.m * times(np.asarray(s_omega, float), geom.M_r_inv.T)
 
 
 def rotation_interaction(s_omega, geom: SVSGeometry) -> np.ndarray:
@@ -229,7 +241,7 @@ def distance_interaction(s_omega, s_v, geom: SVSGeometry, v=None) -> np.ndarray:
     if v is None:
         v, w = lines_from_state(s_omega, s_v, geom)
     else:
-        w = np.asarray(s_v, float) @ geom.M_r
+        w = times(np.asarray(s_v, float), geom.M_r)
     return -vec.cross(v, w)
 
 
@@ -278,6 +290,30 @@ def least_squares_full_rank(A, b) -> np.ndarray:
     b = np.asarray(b, float)
     x, _ = lsq_small.lstsq3(A, b, lambda i: least_squares_all(A[i], b[i]))
     return x
+
+
+def skew_blocks(v, C) -> np.ndarray:
+    """``(B, n, 3, 3)`` blocks ``C [v_i]×`` for directions ``v (B, n, 3)`` and ``C (B, 3, 3)`` (one
+    per run) or ``(3, 3)``: column k of ``C [v]×`` is ``C (v × e_k)``, written out (no stacked
+    skew matrices). With ``C = M_r / m`` these are the rotation blocks ``(1/m) K_r K_rᵀ [s_Ω]× M_r``
+    (eq. 4.11), with ``C = M_r⁻ᵀ`` the translation blocks ``[s_Ω]× M_r``, for ``v = m M_r⁻¹ s_Ω``
+    (:func:`rotation_interaction`, :func:`translation_interaction`: the same matrices, other roundings)."""
+    v = np.asarray(v, float)
+    C = np.asarray(C, float)
+    Cc = C[:, None] if C.ndim == 3 else C  # (B, 1, 3, 3) or (3, 3): its column k is Cc[..., :, k]
+    v0, v1, v2 = v[..., 0:1], v[..., 1:2], v[..., 2:3]
+    Ht = np.empty(v.shape[:-2] + (3,) + v.shape[-2:])  # (B, 3, n, 3): column k of every block, contiguous
+    np.subtract(Cc[..., :, 1] * v2, Cc[..., :, 2] * v1, out=Ht[..., 0, :, :])  # C (0, v2, −v1)
+    np.subtract(Cc[..., :, 2] * v0, Cc[..., :, 0] * v2, out=Ht[..., 1, :, :])  # C (−v2, 0, v0)
+    np.subtract(Cc[..., :, 0] * v1, Cc[..., :, 1] * v0, out=Ht[..., 2, :, :])  # C (v1, −v0, 0)
+    return np.moveaxis(Ht, -3, -1)
+
+
+def stacked_skew_blocks(v, C) -> np.ndarray:
+    """The blocks of :func:`skew_blocks` stacked, ``H (B, 3n, 3)``, as the transposed view of a
+    contiguous ``Hᵀ (B, 3, 3n)`` (what :func:`stereovs.control.lsq_small.lstsq3` reads without a copy)."""
+    Ht = np.moveaxis(skew_blocks(v, C), -1, -3)
+    return np.swapaxes(Ht.reshape(Ht.shape[0], 3, -1), 1, 2)
 
 
 def truncates(A, rcond: float) -> np.ndarray:
