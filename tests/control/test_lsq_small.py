@@ -141,3 +141,49 @@ def test_least_squares_full_rank_against_the_svd_solve():
     _, slow = lsq_small.lstsq3(H, e, lambda idx: ref[idx])
     assert slow.any() and not slow.all()
     assert np.array_equal(x[slow], ref[slow])  # the fallback is the SVD, bit for bit
+
+
+def test_rank_rules_with_the_certified_shortcut():
+    """rank_decisions' shortcut (ρ_lo ≥ 2 tol decides 'above' at once) gives the SVD / eigvalsh
+    decisions on batches spread around both the threshold and the shortcut's own boundary 2 tol."""
+    from stereovs.control import rank_decisions as rd
+
+    rng = np.random.default_rng(8)
+    B = 600
+    for tol in (1e-4, 1e-3, 1e-2):
+        r = tol * 10.0 ** rng.uniform(-1, 1.5, B)
+        r[:100] = 2 * tol * (1 + rng.uniform(-0.7, 0.7, 100))  # around the shortcut's boundary
+        H = _with_singular_values(rng, B, 6, np.stack([np.ones(B), 10.0 ** rng.uniform(np.log10(r), 0), r], axis=1))
+        S = np.linalg.svd(H, compute_uv=False)
+        got = rd.rank_ratio_at_most(H, tol, svs.rank_ratio)
+        assert np.array_equal(got, S[:, -1] / S[:, 0] <= tol)
+        assert got.any() and not got.all()
+    rcond = 1e-6
+    lam = rcond * 10.0 ** rng.uniform(-1, 2, B)
+    lam[:100] = 4 * rcond * (1 + rng.uniform(-0.7, 0.7, 100))
+    Q = np.linalg.qr(rng.normal(size=(B, 3, 3)))[0]
+    M = np.einsum("bij,bj,bkj->bik", Q, np.stack([np.ones(B), np.full(B, 0.3), lam], axis=1), Q)
+    M = 0.5 * (M + np.swapaxes(M, 1, 2))
+    ev = np.linalg.eigvalsh(M)
+    want = ev[:, 0] <= rcond * np.maximum(ev[:, 2], 1e-300)
+    assert np.array_equal(rd.eigvalsh_singular(M, rcond), want)
+    assert np.array_equal(rd.eigvalsh_singular_exact(M, rcond), want)
+    assert want.any() and not want.all()
+
+
+def test_skew_blocks_are_the_svs_interaction_matrices():
+    """C [v_i]× with C = M_r/m and M_r⁻ᵀ (v = m M_r⁻¹ s_Ω) are H_Ω and H_V of eq. 4.11–4.12
+    (stereovs.features.svs_state.rotation_interaction / translation_interaction), and the stacked
+    form is the transposed view of a contiguous Hᵀ."""
+    from stereovs.geometry.stereo import StereoRig
+
+    g = svs.geometry(StereoRig.thesis())
+    rng = np.random.default_rng(9)
+    so = rng.normal(size=(50, 4, 3)) * 1e-6
+    v = svs.directions_from_state(so, g)
+    for C, ref in ((g.M_r / g.m, svs.rotation_interaction(so, g)), (g.M_r_inv.T, svs.translation_interaction(so, g))):
+        H = svs.skew_blocks(v, C)
+        np.testing.assert_allclose(H, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        Hs = svs.stacked_skew_blocks(v, np.broadcast_to(C, (50, 3, 3)))
+        np.testing.assert_allclose(Hs, ref.reshape(50, -1, 3), rtol=0, atol=1e-12 * np.abs(ref).max())
+        assert np.swapaxes(Hs, 1, 2).flags.c_contiguous
