@@ -1,7 +1,9 @@
 """Stream benchmark: ``stereovs track`` latency per stereo frame, and its accuracy per disturbance and per source.
 
 ``run() -> dict``; ``python benchmarks/bench_stream.py`` prints it as JSON. Single thread for
-OpenCV (``cv2.setNumThreads(1)``).
+OpenCV (``cv2.setNumThreads(1)``) and for BLAS (``threadpoolctl``: the 200×200 ``np.dot``
+baseline then measures one core, as the stream loop uses, instead of two BLAS threads fighting
+over the cores with other processes).
 
 Latency (decode excluded, as ``latency_ms`` in ``frames.csv``): the frames are rendered in
 memory first, then one :meth:`StreamTracker.process` per frame is timed — grey conversion,
@@ -40,6 +42,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from stereovs.geometry import se3, so3
 from stereovs.geometry.camera import Camera
@@ -201,6 +204,11 @@ def accuracy() -> dict:
 
 
 def run(frames: int = 300, accuracy_table: bool = True) -> dict:
+    with threadpool_limits(limits=1):
+        return _run(frames, accuracy_table)
+
+
+def _run(frames: int, accuracy_table: bool) -> dict:
     cv2.setNumThreads(1)
     A = np.random.default_rng(0).normal(size=(200, 200))
     base = float(np.median(_timeit(lambda: np.dot(A, A), 200)))
