@@ -52,7 +52,7 @@ from stereovs.features import stacking
 from stereovs.geometry import vec
 
 #: Default threshold on σ_min/σ_max of the stacked matrix below which it counts as singular.
-RCOND = 1e-7
+RCOND = lsq.RCOND
 
 IBVS_OPTIONS = {
     "interaction": OptionSpec(
