@@ -120,8 +120,8 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
     """
     lr = np.asarray(l_left, float)  # thesis r
     ll = np.asarray(l_right, float)  # thesis l
-    # products with the rig's constant vectors and matrices by components (times): one numpy
-    # operation per entry on all the lines, instead of a small matrix product per line
+    # products with the rig's constant vectors and matrices as one BLAS product over all the lines
+    # (times), instead of a small matrix product per line
     kr = times(lr, geom.Kt_r)
     kl = times(ll, geom.Kt_l)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -143,16 +143,13 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
 
 
 def times(X, M) -> np.ndarray:
-    """``X @ M`` for rows ``X (..., 3)`` and a constant ``M (3, m)`` (or ``(3,)``), by components
-    (the same value for a row alone or in a batch)."""
-    x0, x1, x2 = X[..., 0], X[..., 1], X[..., 2]
+    """``X @ M`` for rows ``X (..., 3)`` and a constant ``M (3, m)`` (or ``(3,)``): one BLAS product
+    over all the rows (:func:`stereovs.geometry.vec.rows_times`: the same value for a row alone or
+    in a batch), faster than numpy's broadcast matrix product on many short rows."""
     M = np.asarray(M, float)
     if M.ndim == 1:
-        return x0 * M[0] + x1 * M[1] + x2 * M[2]
-    out = np.empty(X.shape[:-1] + M.shape[1:])
-    for j in range(M.shape[1]):
-        np.add(x0 * M[0, j] + x1 * M[1, j], x2 * M[2, j], out=out[..., j])
-    return out
+        return vec.rows_times(X, M[:, None])[..., 0]
+    return vec.rows_times(X, M)
 
 
 #: orientation rules of the state vectors (``align_orientation``)
