@@ -134,15 +134,24 @@ def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
         return direction_rank(v, ok) <= tol
     ok = np.asarray(ok, bool)
     vm = np.where(ok[..., None], v, 0.0)
-    x, y, z = vm[..., 0], vm[..., 1], vm[..., 2]
-    xx, yy, zz = np.sum(x * x, axis=-1), np.sum(y * y, axis=-1), np.sum(z * z, axis=-1)
-    g = (yy + zz, -np.sum(x * y, axis=-1), -np.sum(x * z, axis=-1), xx + zz, -np.sum(y * z, axis=-1), xx + yy)
-    zero = ~np.any(vm != 0, axis=(1, 2))
+    t = np.ascontiguousarray(np.moveaxis(vm, -1, 1))  # (B, 3, n): the x, y, z of the lines as contiguous rows
+    x, y, z = t[:, 0], t[:, 1], t[:, 2]
+    xx, yy, zz = _dot(x, x), _dot(y, y), _dot(z, z)
+    g = (yy + zz, -_dot(x, y), -_dot(x, z), xx + zz, -_dot(y, z), xx + yy)
+    zero = (xx + yy + zz) == 0  # candidates (squares may underflow), checked on the lines themselves
+    if zero.any():
+        i = np.flatnonzero(zero)
+        zero[i] = ~np.any(vm[i] != 0, axis=(1, 2))
     finite = np.isfinite(vm)
     if not finite.all():  # lines not finite: NaN entries, decided by the SVD
         rows = np.all(finite, axis=(1, 2))
         g = tuple(np.where(rows, e, np.nan) for e in g)
     return rank_decisions.gram_ratio_at_most(g, zero, tol, lambda i: direction_rank(v[i], ok[i]) <= tol)
+
+
+def _dot(a, b) -> np.ndarray:
+    """``Σ_k a_k b_k`` over the last axis of two ``(B, n)`` arrays (one pass, no temporary)."""
+    return np.einsum("bn,bn->b", a, b)
 
 
 def stack(A, ok) -> np.ndarray:
