@@ -137,9 +137,12 @@ def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True) ->
     if sure is not None:
         if sure.all():
             return np.zeros(sure.shape, bool)
-        out = np.zeros(sure.shape, bool)
-        rest = np.flatnonzero(~sure)
-        out[rest] = gram_ratio_at_most(tuple(e[rest] for e in g), np.asarray(zero)[rest], tol,
+        zero = np.asarray(zero, bool) & ~sure
+        out = zero.copy()  # a zero matrix is singular by both rules
+        rest = np.flatnonzero(~sure & ~zero)
+        if rest.size == 0:
+            return out
+        out[rest] = gram_ratio_at_most(tuple(e[rest] for e in g), zero[rest], tol,
                                        lambda idx: exact_at(rest[idx]), prefilter=False)
         return out
     out, uncertain = _at_most(g, tol * tol)
