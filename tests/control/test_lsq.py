@@ -126,6 +126,9 @@ def test_bad_shapes_raise():
         lsq.lstsq(np.zeros((2, 8, 6)), np.zeros((2, 8)), np.ones((2, 7), bool))
     with pytest.raises(GeometryError, match="damping"):
         lsq.damped(np.zeros((2, 8, 6)), np.zeros((2, 8)), 0.0)
+    # an empty batch (every run of a campaign chunk finished) is no error
+    assert lsq.lstsq(np.zeros((0, 8, 6)), np.zeros((0, 8)), np.ones((0, 8), bool)).x.shape == (0, 6)
+    assert lsq.lstsq_batch_last(np.zeros((6, 8, 0)), np.zeros((8, 0))).singular.shape == (0,)
 
 
 def test_conditioning_normal_equations_against_the_svd_and_an_exact_reference():

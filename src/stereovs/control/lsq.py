@@ -272,8 +272,10 @@ def _rows(L, e, valid_rows):
             valid_rows = np.broadcast_to(np.asarray(valid_rows, bool), e.shape)
         except ValueError:
             raise GeometryError(f"lsq: valid_rows must broadcast to {e.shape} like e, got {np.shape(valid_rows)}") from None
-        valid_rows = valid_rows.reshape(B, -1)
-    return L.reshape(B, -1, p), e.reshape(B, -1), valid_rows
+    m = int(np.prod(e.shape[1:]))
+    if valid_rows is not None:
+        valid_rows = valid_rows.reshape(B, m)
+    return L.reshape(B, m, p), e.reshape(B, m), valid_rows
 
 
 def lstsq(L, e, valid_rows=None, rcond: float = RCOND, refine: int = 1, work: Workspace | None = None) -> Solution:
@@ -341,12 +343,12 @@ def lstsq_batch_last(Lb, eb, valid_rows=None, rcond: float = RCOND, refine: int 
     valid = None
     if valid_rows is not None:
         try:
-            valid = np.broadcast_to(np.asarray(valid_rows, bool), eb.shape).reshape(-1, B)
+            valid = np.broadcast_to(np.asarray(valid_rows, bool), eb.shape).reshape(int(np.prod(eb.shape[:-1])), B)
         except ValueError:
             raise GeometryError(f"lsq: valid_rows must broadcast to {eb.shape} like eb, got {np.shape(valid_rows)}") from None
-    Lb = Lb.reshape(p, -1, B)
-    eb = eb.reshape(-1, B)
-    m = eb.shape[0]
+    m = int(np.prod(eb.shape[:-1]))
+    Lb = Lb.reshape(p, m, B)
+    eb = eb.reshape(m, B)
     masked = valid is not None and not valid.all()
     Lm, em = Lb, eb
     if masked or B < 2:
