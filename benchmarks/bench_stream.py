@@ -63,6 +63,10 @@ DISTURBANCES = {
 }
 
 
+#: the latency sequence's start, T_desired_current = exp(xi0) (m, rad), reached linearly in twist
+APPROACH_XI0 = np.concatenate([[0.04, -0.03, -0.08], np.radians([3.0, -5.0, 8.0])])
+
+
 def _rig(width, height):
     f = 1200.0 if width == 600 else 2400.0
     K = np.array([[f, 0, width / 2.0], [0, f, height / 2.0], [0, 0, 1]])
@@ -72,14 +76,15 @@ def _rig(width, height):
 
 def _scene(n_lines):
     """3 lines: the thesis triangle frontal at 1 m before the rig's midpoint, tilted 10°; 7 lines: a
-    smaller triangle beside a rectangle, both inside the two images' common field with ≥ 40 px
-    to spare at 1 m, so that all 7 lines stay in both images along the whole approach (an
+    smaller triangle beside a rectangle, centred in the two images' common field, so that every
+    vertex stays ≥ 30 px inside both images along the whole approach (checked in
+    ``tests/vision/test_bench_stream_scene.py``; an
     earlier layout had a rectangle edge leave the left image in 31 of 150 frames, which timed
     re-detection attempts rather than 7 tracked lines)."""
     if n_lines == 3:
         return rd.triangle(0.1).transformed(T=se3.make(so3.exp(np.radians([10.0, 0, 0])), np.array([0.1, 0.0, 1.0])))
-    tri = rd.triangle(0.06).transformed(T=se3.make(np.eye(3), np.array([0.05, 0.0, 1.0])))
-    rect = rd.rectangle(0.08, 0.05, 30.0).transformed(T=se3.make(np.eye(3), np.array([0.165, 0.01, 1.0])))
+    tri = rd.triangle(0.06).transformed(T=se3.make(np.eye(3), np.array([0.018, 0.0, 1.0])))
+    rect = rd.rectangle(0.08, 0.05, 30.0).transformed(T=se3.make(np.eye(3), np.array([0.133, 0.01, 1.0])))
     return rd.PlanarObject((tri.polygons[0], rect.polygons[0]), (None, None), "tri+rect")
 
 
@@ -106,7 +111,7 @@ def latency(width, height, n_lines, frames) -> dict:
     scene = _scene(n_lines)
     still = _frames(rig, scene, 3, np.zeros(6), 1000)
     tgt = teach(still, rig)
-    xi0 = np.concatenate([[0.04, -0.03, -0.08], np.radians([3.0, -5.0, 8.0])])
+    xi0 = APPROACH_XI0
     seq = _frames(rig, scene, frames, xi0, 0)
     eng = StreamTracker(rig, tgt, StreamSettings())
     A = np.random.default_rng(0).normal(size=(200, 200))
