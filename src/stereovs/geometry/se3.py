@@ -88,7 +88,7 @@ def exp_rt(twist, checked: bool = True) -> tuple[np.ndarray, np.ndarray]:
     # J V = V + b Ω × V + c Ω × (Ω × V), with Ω × (Ω × V) = Ω (Ω·V) − θ² V
     WxV = cross(W, V)
     WW_V = W * dot(W, V)[..., None] - th2[..., None] * V
-    return so3.rodrigues(W, a_rod, b_rod), V + b[..., None] * WxV + c[..., None] * WW_V
+    return so3._rodrigues(W, a_rod, b_rod), V + b[..., None] * WxV + c[..., None] * WW_V
 
 
 def exp(twist) -> np.ndarray:

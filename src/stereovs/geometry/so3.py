@@ -42,10 +42,10 @@ def exp(rotvec) -> np.ndarray:
     Uses Taylor expansions below θ = 1e-4 so that it is accurate at and near zero.
     """
     r = as_array("rotvec", rotvec, (3,), finite=False)  # NaN rows stay NaN (batch masks)
-    return rodrigues(r, *_rodrigues_coeffs(dot(r, r)))
+    return _rodrigues(r, *_rodrigues_coeffs(dot(r, r)))
 
 
-def rodrigues(r, a, b) -> np.ndarray:
+def _rodrigues(r, a, b) -> np.ndarray:
     """``I + a [r]× + b [r]×²`` for ``r (..., 3)`` and coefficients ``a, b (...)`` (Rodrigues'
     formula with ``a = sin θ/θ``, ``b = (1 − cos θ)/θ²``, see :func:`exp`)."""
     # entry by entry ([r]×² = r rᵀ − θ² I): no 3×3 products
