@@ -2,7 +2,8 @@
 and the SVD rules decided without the SVD (svs_state.truncates, plucker_tasks.translation_singular)."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stereovs.control import lsq_small, plucker_tasks
 from stereovs.features import svs_state as svs
@@ -64,7 +65,10 @@ def test_corrected_step_recovers_the_svd_accuracy():
     H = _with_singular_values(rng, B, p, s)
     e = rng.normal(size=(B, p))
     ref = _reference(H, e)
-    fb = lambda idx: ref[idx]  # noqa: E731
+
+    def fb(idx):
+        return ref[idx]
+
     x0, slow0 = lsq_small.lstsq3(H, e, fb, refine=0)
     x1, slow1 = lsq_small.lstsq3(H, e, fb, refine=1)
     assert not slow0.any() and not slow1.any()

@@ -92,7 +92,7 @@ def ratio_lower3(g, f=None) -> np.ndarray:
     the factorisation is not positive. ``tr G⁻¹ = Σ_k ‖(L⁻¹)_k‖² / d_k`` from the factors, so the
     bound is that of a matrix within ``c ε ‖G‖`` of ``G`` (the backward error of the
     factorisation): it cannot exceed the true ratio by more than about ``√(c ε)``."""
-    g00, g01, g02, g11, g12, g22 = g
+    g00, g11, g22 = g[0], g[3], g[5]
     d0, d1, d2, l10, l20, l21 = ldl3(g) if f is None else f
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         m20 = l10 * l21 - l20  # (L⁻¹)₂₀; (L⁻¹)₁₀ = −l10, (L⁻¹)₂₁ = −l21
@@ -114,7 +114,10 @@ def lstsq3(H, e, fallback, refine: int = 1):
         return x, np.zeros(0, bool)
     Ht = np.ascontiguousarray(np.swapaxes(H, 1, 2))  # (B, 3, p); free when H is the transposed view of one
     c0, c1, c2 = Ht[:, 0], Ht[:, 1], Ht[:, 2]  # the columns of H, contiguous rows (B, p)
-    dot = lambda a, b: np.einsum("bp,bp->b", a, b)  # noqa: E731  (one pass, no temporary)
+
+    def dot(a, b):  # Σ_p a_p b_p per run: one pass, no temporary
+        return np.einsum("bp,bp->b", a, b)
+
     with np.errstate(invalid="ignore", over="ignore"):
         g = (dot(c0, c0), dot(c0, c1), dot(c0, c2), dot(c1, c1), dot(c1, c2), dot(c2, c2))
         f = ldl3(g)

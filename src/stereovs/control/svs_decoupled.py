@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.features import svs_state as svs
 from stereovs.control import lsq_small, rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.svs_sequential import (
@@ -47,6 +46,7 @@ from stereovs.control.svs_sequential import (
     stack,
 )
 from stereovs.errors import ConfigError
+from stereovs.features import svs_state as svs
 
 
 class SVSDecoupled(ControlLaw):

@@ -64,10 +64,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from stereovs.features import svs_state as svs
 from stereovs.control import lsq_small, rank_decisions
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.errors import ConfigError
+from stereovs.features import svs_state as svs
 from stereovs.geometry import so3, vec
 
 #: Ratio of window geometric means of ‖e_Ω‖ above which the rotation task counts as stalled (noise floor).
@@ -262,7 +262,6 @@ class SVSSequential(ControlLaw):
         return W, V
 
     def step(self, obs: Observation, state):
-        g = self.geom
         so, sv, ok, v, _ = robust_state(self, obs)
         eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
         eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
