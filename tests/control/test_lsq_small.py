@@ -191,3 +191,26 @@ def test_skew_blocks_are_the_svs_interaction_matrices():
         Hs = svs.stacked_skew_blocks(v, np.broadcast_to(C, (50, 3, 3)))
         np.testing.assert_allclose(Hs, ref.reshape(50, -1, 3), rtol=0, atol=1e-12 * np.abs(ref).max())
         assert np.swapaxes(Hs, 1, 2).flags.c_contiguous
+
+
+def test_a_run_has_the_same_bits_alone_and_in_a_batch():
+    """lstsq3 and the laws' kernels built on it give each run the bits it gets alone (runs are
+    independent whatever the batching: the campaigns' chunks and the naive loop agree)."""
+    rng = np.random.default_rng(10)
+    H = rng.normal(size=(37, 9, 3))
+    e = rng.normal(size=(37, 9))
+    x, _ = lsq_small.lstsq3(H, e, lambda idx: svs.least_squares_all(H[idx], e[idx]))
+    for i in (0, 5, 36):
+        Hi, ei = H[i:i + 1], e[i:i + 1]
+        xi, _ = lsq_small.lstsq3(Hi, ei, lambda idx, Hi=Hi, ei=ei: svs.least_squares_all(Hi[idx], ei[idx]))
+        assert np.array_equal(xi[0], x[i])
+    v = rng.normal(size=(37, 4, 3))
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    w = np.cross(v, rng.normal(size=(37, 4, 3)))
+    valid = rng.random((37, 4)) > 0.1
+    W, _, sw = plucker_tasks.rotation_from_directions(v, v[0], valid, 0.5)
+    V, _, sv = plucker_tasks.translation_from_distances(v, w, np.ones(4), valid, 0.5)
+    for i in (1, 17, 30):
+        Wi, _, swi = plucker_tasks.rotation_from_directions(v[i:i + 1], v[0], valid[i:i + 1], 0.5)
+        Vi, _, svi = plucker_tasks.translation_from_distances(v[i:i + 1], w[i:i + 1], np.ones(4), valid[i:i + 1], 0.5)
+        assert np.array_equal(Wi[0], W[i]) and np.array_equal(Vi[0], V[i]) and swi[0] == sw[i] and svi[0] == sv[i]
