@@ -220,8 +220,9 @@ def simulate(
         pc = plant_code[a]
         code = np.where(pc != 0, pc, rule_code)
         newly = active & (code != 0)
-        status[a] = np.where(newly, code, status[a])
-        last_task[a] = np.where(active, tn, last_task[a])
+        if newly.any():
+            status[a] = np.where(newly, code, status[a])
+        last_task[a] = tn if active.all() else np.where(active, tn, last_task[a])
         if record:
             hist["T_obj_rig"].append(T.copy())
             hist["task_norm"].append(tn.copy())
@@ -240,11 +241,14 @@ def simulate(
             break
         # --- command and integration (finished runs stand still) ---
         run = ~done[a]
-        twist = np.where(run[:, None], saturate(cmd, sc.saturation), 0.0)
+        twist = saturate(cmd, sc.saturation)
+        if not run.all():
+            twist = np.where(run[:, None], twist, 0.0)
         with np.errstate(over="ignore", invalid="ignore"):  # a step τ·dt beyond floats: `diverged` below
             step_bad = ~np.all(np.isfinite(twist * sc.dt), axis=1)
         step_bad &= not plant.screens_commands  # else the plant's safety layer stops it with its own outcome
-        twist = np.where(step_bad[:, None], 0.0, twist)
+        if step_bad.any():
+            twist = np.where(step_bad[:, None], 0.0, twist)
         jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
         jr = np.where(run[:, None], jr, 0.0)
         if record:

@@ -233,9 +233,14 @@ def observation_from_lines(
     ll, lr = l_left, l_right
     usable = np.asarray(usable, bool)
     valid = rec.valid & (usable[:, None] if usable.ndim == 1 else usable)
-    k = np.where(valid, 1.0, np.nan)  # sign of each line (sign rule), NaN where not valid
-    if target is not None and not oriented:
-        k *= _align(rec.v, target.v)
+    align = target is not None and not oriented
+    if align and valid.all():  # the signs alone (1 × s: the same numbers)
+        k = _align(rec.v, target.v)
+    else:
+        k = np.where(valid, 1.0, np.nan)  # sign of each line (sign rule), NaN where not valid
+        if align:
+            k *= _align(rec.v, target.v)
+    if align:
         ll = ll * _align_image(ll, target.l_left)[..., None]
         lr = lr * _align_image(lr, target.l_right)[..., None]
     k3 = k[..., None]
