@@ -16,8 +16,9 @@ Without ``--noise`` that is all: bit-for-bit arithmetic passes, any other fails 
 run's final errors are about 1e-10 m and 1e-8°, so the rounding of one changed product already
 moves them by more than 1e-9 relative).
 
-``--noise P1 P2 …``: the same campaigns run by the OLD code with its screw scaled by
-``1 + k·eps`` (a few ulps, one ``k`` per folder): the old code's own numerical noise floor.
+``--noise P1 P2 …``: the same campaigns run by the OLD code with every law's screw perturbed
+by a few ulps (``benchmarks/noise_floor.py``: a uniform scale ``1 + k·eps`` or random
+per-component scales, one probe per folder): the old code's own numerical noise floor.
 Then a run whose discrete columns flip under such a perturbation is *sensitive* (it sits on a
 stop-rule threshold; which side it lands on is rounding) and its discrete columns are not
 compared (they are counted and listed); and a numeric column passes when

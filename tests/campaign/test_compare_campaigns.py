@@ -72,3 +72,26 @@ def test_unusable_input_exits_2(old, tmp_path, capsys):
     other = _write(tmp_path / "other", [_row(0), _row(1)])
     assert cc.main([str(old), str(other)]) == 1  # different runs: reported, not a crash
     assert "different runs" in capsys.readouterr().out
+
+
+def test_the_noise_floor_probe_scales_every_laws_screw():
+    """``benchmarks/noise_floor.py`` patches the law classes (in a child process: the patch must not
+    leak into this one): one pbvs-euclidean step's twist is the unpatched one × (1 + K eps)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib.util, numpy as np\n"
+        "from stereovs.sim import scenario, engine\n"
+        "sc = scenario.load('fig3_4_euclidean', ['iterations=1'])\n"
+        "a = engine.simulate(sc, record=True)\n"
+        f"spec = importlib.util.spec_from_file_location('nf', {str(ROOT / 'benchmarks' / 'noise_floor.py')!r})\n"
+        "nf = importlib.util.module_from_spec(spec); spec.loader.exec_module(nf)\n"
+        "nf.patch_laws(1e12, None)\n"
+        "b = engine.simulate(sc, record=True)\n"
+        "ta, tb = a.history['twist'][0, 0], b.history['twist'][0, 0]\n"
+        "print(float(np.max(np.abs(tb / ta - (1 + 1e12 * np.finfo(float).eps)))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert float(out.stdout.split()[-1]) < 1e-12
