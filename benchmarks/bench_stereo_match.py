@@ -150,7 +150,12 @@ def _diagnostics(calib, left, right, disparity) -> dict:
 
     ``oracle``: our left segments with right lines computed from the *true* disparity at their
     points (the metric's floor for those lines); ``median_abs_disparity_error_px``: |x_left −
-    x_right(row) − d_true| at 20 points of each of our lines, median over points then lines.
+    x_right(row) − d_true| at 20 points of each of our lines, median over points then lines;
+    ``median_signed_disparity_error_px`` the same without the absolute value, and both on the
+    lines within 10° of vertical (``near_vertical_*``: there a line's disparity is its
+    horizontal position, no slope amplifies its localisation error, so what remains is mostly
+    an offset between the images and their ground truth — compare the photometric check's
+    ``median_px`` in :func:`_evaluation_checks`).
     """
     found = sm.detect_stereo_lines(calib, left, right)
     rig = calib.rig
@@ -169,10 +174,18 @@ def _diagnostics(calib, left, right, disparity) -> dict:
     lr = found.l_right
     with np.errstate(invalid="ignore", divide="ignore"):
         xr = -(lr[:, 1:2] * P[..., 1] + lr[:, 2:3]) / lr[:, 0:1]
-        de = np.nanmedian(np.abs(P[..., 0] - xr - d), axis=1)
+        signed = P[..., 0] - xr - d  # our disparity − the true one, per point (px)
+        de = np.nanmedian(np.abs(signed), axis=1)
+        ds = np.nanmedian(signed, axis=1)
+    u = S[:, 1] - S[:, 0]
+    steep = np.abs(u[:, 1]) >= np.abs(u[:, 0]) * np.tan(np.radians(80.0))  # within 10° of vertical
     return {"oracle_median_rel_depth_error": oracle["median_rel_depth_error"],
             "oracle_share_within_5pct": oracle["share_within"],
-            "median_abs_disparity_error_px": float(np.nanmedian(de))}
+            "median_abs_disparity_error_px": float(np.nanmedian(de)),
+            "median_signed_disparity_error_px": float(np.nanmedian(ds)),
+            "near_vertical_lines": int(np.count_nonzero(steep)),
+            "near_vertical_median_signed_disparity_error_px": float(np.nanmedian(ds[steep])) if steep.any() else None,
+            "near_vertical_median_abs_disparity_error_px": float(np.nanmedian(de[steep])) if steep.any() else None}
 
 
 def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
