@@ -155,7 +155,8 @@ def _diagnostics(calib, left, right, disparity) -> dict:
     lines within 10° of vertical (``near_vertical_*``: there a line's disparity is its
     horizontal position, no slope amplifies its localisation error, so what remains is mostly
     an offset between the images and their ground truth — compare the photometric check's
-    ``median_px`` in :func:`_evaluation_checks`).
+    ``median_px`` in :func:`_evaluation_checks`); ``median_d_plus_doffs_px`` (``f·B/Z`` of the
+    lines, median) turns that offset into a relative depth, ``near_vertical_offset_as_rel_depth``.
     """
     found = sm.detect_stereo_lines(calib, left, right)
     rig = calib.rig
@@ -178,6 +179,7 @@ def _diagnostics(calib, left, right, disparity) -> dict:
         de = np.nanmedian(np.abs(signed), axis=1)
         ds = np.nanmedian(signed, axis=1)
     u = S[:, 1] - S[:, 0]
+    dd = np.nanmedian(np.nanmedian(d, axis=1)) + MOTORCYCLE["doffs_px"]  # d + doffs = f·B/Z
     steep = np.abs(u[:, 1]) >= np.abs(u[:, 0]) * np.tan(np.radians(80.0))  # within 10° of vertical
     return {"oracle_median_rel_depth_error": oracle["median_rel_depth_error"],
             "oracle_share_within_5pct": oracle["share_within"],
@@ -185,7 +187,9 @@ def _diagnostics(calib, left, right, disparity) -> dict:
             "median_signed_disparity_error_px": float(np.nanmedian(ds)),
             "near_vertical_lines": int(np.count_nonzero(steep)),
             "near_vertical_median_signed_disparity_error_px": float(np.nanmedian(ds[steep])) if steep.any() else None,
-            "near_vertical_median_abs_disparity_error_px": float(np.nanmedian(de[steep])) if steep.any() else None}
+            "near_vertical_median_abs_disparity_error_px": float(np.nanmedian(de[steep])) if steep.any() else None,
+            "median_d_plus_doffs_px": float(dd),
+            "near_vertical_offset_as_rel_depth": float(np.nanmedian(ds[steep]) / dd) if steep.any() else None}
 
 
 def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
