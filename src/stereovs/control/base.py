@@ -176,7 +176,7 @@ class ControlLaw(ABC):
     implement :meth:`step` (and :meth:`initial_state` if they keep per-run state).
 
     ``min_lines`` / ``max_lines`` state how many object lines the law needs; ``articulated``
-    whether it drives object joints; ``needs_fits`` whether it reads the line fits. ``goal`` says what the law can bring to the goal, which
+    whether it drives object joints; ``needs_fits`` whether it reads the line fits, ``needs_lines`` the Plücker lines ``v, w``. ``goal`` says what the law can bring to the goal, which
     the simulator's ground-truth ``reached_goal`` checks: ``"pose"`` (the full 6-DOF rig pose)
     or ``"lines"`` (the object lines at their desired Plücker coordinates — e.g. one line fixes
     only 4 DOF; sliding along it and turning about it stay free).
@@ -192,6 +192,10 @@ class ControlLaw(ABC):
     goal: ClassVar[str] = "pose"
     #: whether the law reads ``Observation.fits_left/right`` (the measurer may skip them otherwise)
     needs_fits: bool = False
+    #: whether the law reads the reconstructed Plücker lines ``Observation.v/w`` (a law that
+    #: reads only the image lines lets the measurer skip the reconstruction; the engine still
+    #: asks for them when the ``[visibility]`` layer is on, which reads them)
+    needs_lines: bool = True
 
     def __init__(self, target: Target, rig: StereoRig, gains: Gains = Gains(), options: Mapping[str, Any] | None = None):
         self.target = target

@@ -51,6 +51,7 @@ from stereovs.features import svs_state as svs
 
 class SVSDecoupled(ControlLaw):
     name = "svs-decoupled"
+    needs_lines = False  # reads only the image lines and the validity mask
     summary = "stereo-space servoing, Ω = −λ H_Ω⁺ e_Ω and V = −λ H⁺ (½‖K_rᵀ s_V‖² − s*) at once"
     thesis_ref = "§4.5, eq. 4.15, 4.17–4.19, Fig. 4.9–4.10"
     min_lines = 3

@@ -190,6 +190,7 @@ def robust_state(law: ControlLaw, obs: Observation):
 
 class SVSSequential(ControlLaw):
     name = "svs-sequential"
+    needs_lines = False  # reads only the image lines and the validity mask
     summary = "stereo-space servoing, rotation Ω = −λ H_Ω⁺ e_Ω first, then translation V = −λ H_V⁺ e_V"
     thesis_ref = "§4.3–4.4, eq. 4.5–4.16, Fig. 4.7–4.8"
     min_lines = 2

@@ -143,6 +143,8 @@ def simulate(
     # runs are computed.
     subset = not record and plant.moves_subsets and measurer.measures_subsets
     fits = law.needs_fits  # a law that does not read the line fits lets the measurer skip them
+    # nor the Plücker lines, when neither the law nor the [visibility] layer reads them
+    opts = {"lines": False} if measurer.omits_lines and not law.needs_lines and layer is None else {}
     T_des = sc.T_rig_obj_desired
     # outcomes as small integers while looping (index into `names`; 0 = still running)
     names = ["", "feature_lost", "singular", "diverged", "converged", "local_minimum", "max_iterations", "visibility_infeasible"]
@@ -165,7 +167,7 @@ def simulate(
         a = np.flatnonzero(~done) if subset and done.any() else slice(None)
         Ta, qa = T[a], q[a]
         seg = sc.object.segments_at(qa) if k else sc.object.segments  # (B, n, 2, 3) per run, or (n, 2, 3) shared
-        obs, vis = measurer.measure(Ta, seg, it, runs=a, fits=fits)
+        obs, vis = measurer.measure(Ta, seg, it, runs=a, fits=fits, **opts)
         plant.observe(obs, vis, it * sc.dt)  # e.g. a robot plant's safety layer watches the measurements
         out, new_state = law.step(obs, {key: val[a] for key, val in state.items()})
         active = ~done[a]

@@ -15,7 +15,7 @@ import numpy as np
 
 from stereovs.control.base import Observation, Target
 from stereovs.geometry import se3
-from stereovs.geometry.vec import cross, dot, rows_times
+from stereovs.geometry.vec import cross, dot, norm, rows_times
 from stereovs.geometry.image_lines import ImageLineFit, fit_line_tls, sample_segment
 from stereovs.geometry.camera import pixels_from_homogeneous
 from stereovs.geometry.stereo import StereoRig
@@ -194,18 +194,21 @@ def measure(
     oriented: bool,
     stop,
     fits: bool = True,
+    lines: bool = True,
 ) -> tuple[Observation, Visibility]:
     """One measurement of every run: an :class:`Observation` and the true :class:`Visibility`.
 
-    ``fits=False`` (a law that does not read the fits) skips the fit summaries of ideal lines.
+    ``fits=False`` (a law that does not read the fits) skips the fit summaries of ideal lines;
+    ``lines=False`` (a law that reads only the image lines) skips the Plücker reconstruction
+    (:func:`observation_from_lines`).
     """
     H = image_points_both(true_rig, T_obj_rig, seg_obj)
     vis = _visibility_both(true_rig, H, stop)
     if noise.pixel == 0 and not fits:  # ideal lines straight from the homogeneous points, both cameras at once
         l = lines_from_h(H)
         return observation_from_lines(np.ascontiguousarray(l[:, 0]), np.ascontiguousarray(l[:, 1]), model_rig, target,
-                                      oriented, stop, vis.in_image), vis
-    lines, out_fits = [], []
+                                      oriented, stop, vis.in_image, lines=lines), vis
+    l_cams, out_fits = [], []
     for ci, px in enumerate((vis.px_left, vis.px_right)):
         ok = np.isfinite(px).all(axis=(-1, -2))
         pxs = np.where(ok[..., None, None], px, np.array([[0.0, 0.0], [1.0, 1.0]]))
@@ -214,21 +217,26 @@ def measure(
         else:
             f = exact_fits(pxs)
         f = ImageLineFit(np.where(ok[..., None], f.line, np.nan), f.centroid, f.direction, f.spread, f.count, f.residual_rms)
-        lines.append(f.line)
+        l_cams.append(f.line)
         out_fits.append(f)
-    return observation_from_lines(lines[0], lines[1], model_rig, target, oriented, stop, vis.in_image, *out_fits), vis
+    return observation_from_lines(l_cams[0], l_cams[1], model_rig, target, oriented, stop, vis.in_image, *out_fits,
+                                  lines=lines), vis
 
 
 def observation_from_lines(
     l_left, l_right, model_rig: StereoRig, target: Target | None, oriented: bool, stop, usable,
-    fits_left: ImageLineFit | None = None, fits_right: ImageLineFit | None = None,
+    fits_left: ImageLineFit | None = None, fits_right: ImageLineFit | None = None, lines: bool = True,
 ) -> Observation:
     """The controller's :class:`Observation` from measured image lines ``(B, n, 3)`` of both cameras.
 
     Reconstructs with the controller's rig model, aligns signs with the target (sign rule
     ``v·v* > 0`` and ``(a, b)·(a*, b*) > 0``) unless the lines are oriented, and masks runs
     or lines that are not ``usable`` (``(B,)`` or ``(B, n)``) — NaN, never stale values.
+    ``lines=False`` (the law reads no Plücker lines) computes only the conditioning and the
+    validity of each line (the same numbers as the reconstruction's) and leaves ``v, w`` NaN.
     """
+    if not lines:
+        return _image_observation(l_left, l_right, model_rig, target, oriented, stop, usable, fits_left, fits_right)
     rec = model_rig.reconstruct(l_left, l_right, min_conditioning=stop.min_conditioning)
     ll, lr = l_left, l_right
     usable = np.asarray(usable, bool)
@@ -254,3 +262,26 @@ def observation_from_lines(
         fits_left=fits_left,
         fits_right=fits_right,
     )
+
+
+def _image_observation(l_left, l_right, model_rig: StereoRig, target: Target | None, oriented: bool, stop, usable,
+                       fits_left, fits_right) -> Observation:
+    """:func:`observation_from_lines` without the Plücker lines: the conditioning
+    ``|n_l × n_r| / (|n_l| |n_r|)`` of the interpretation planes and the validity, computed as in
+    :meth:`StereoRig.reconstruct` (the same bits), the image lines' signs aligned with the target;
+    ``v, w`` NaN (not reconstructed)."""
+    nl, _ = model_rig.left.plane_parts(l_left)
+    nr, _ = model_rig.right.plane_parts(l_right)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cond = norm(cross(nl, nr)) / (norm(nl) * norm(nr))
+        valid = np.isfinite(cond) & (cond > stop.min_conditioning)
+    cond = np.where(np.isfinite(cond), cond, 0.0)
+    usable = np.asarray(usable, bool)
+    valid &= usable[:, None] if usable.ndim == 1 else usable
+    ll, lr = l_left, l_right
+    if target is not None and not oriented:
+        ll = ll * _align_image(ll, target.l_left)[..., None]
+        lr = lr * _align_image(lr, target.l_right)[..., None]
+    nan = np.full(np.shape(l_left), np.nan)
+    return Observation(v=nan, w=nan, valid=valid, conditioning=cond, l_left=ll, l_right=lr,
+                       fits_left=fits_left, fits_right=fits_right)

@@ -24,16 +24,18 @@ class LineMeasurer(ports.Measurer):
     name = "lines"
     measures_subsets = True
     ideal = True  # exact lines but for the thesis noise model of [noise]
+    omits_lines = True  # measure(..., lines=False) skips the Plücker reconstruction
 
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys
 
-    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True):
+    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True, lines: bool = True):
         """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice);
-        ``fits=False`` when the law does not read the line fits."""
+        ``fits=False`` when the law does not read the line fits, ``lines=False`` when nothing reads
+        the Plücker lines ``v, w`` (left NaN)."""
         sc = self.sc
         return measure(T_obj_rig, seg_obj, sc.rig, self.model_rig, self.target, sc.noise, self.keys[runs], iteration,
-                       sc.oriented_lines, sc.stop, fits=fits)
+                       sc.oriented_lines, sc.stop, fits=fits, lines=lines)
 
 
 def measurer_class(mode: str, source: str = "<scenario>"):

@@ -96,6 +96,10 @@ class Measurer(Protocol):
     #: the stop rule then waits for the numerical floor; False for a measurer with noise of its
     #: own (rendered images, sensor noise)
     ideal: ClassVar[bool] = False
+    #: ``measure(..., lines=False)`` is accepted: it may skip the Plücker lines (``Observation.v/w``
+    #: NaN; the conditioning and validity still computed). The engine passes ``lines`` only to a
+    #: measurer that declares it, when neither the law nor the ``[visibility]`` layer reads them
+    omits_lines: ClassVar[bool] = False
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
