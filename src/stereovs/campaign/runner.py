@@ -238,8 +238,10 @@ def run_campaign(spec: CampaignSpec, out: str | Path, options: RunOptions = RunO
             result.engine = {"engine": options.engine, "workers": 0, "mode": "nothing to compute (all chunks on disk)"}
         result.elapsed_s = time.perf_counter() - t0
         # the chunks found at the start and those just written (the same columns as read back
-        # from their files, without reading every chunk again)
-        result.columns = collect(spec, {law: stored.get(law, []) + written.get(law, []) for law in spec.laws})
+        # from their files, without reading every chunk again) — only those still on disk: a
+        # chunk removed meanwhile (another process, a full disk) counts as runs missing
+        result.columns = collect(spec, {law: [(c, cols) for c, cols in stored.get(law, []) + written.get(law, [])
+                                              if chunk_path(out, c).is_file()] for law in spec.laws})
         if write_report:
             from stereovs.campaign import report
 
