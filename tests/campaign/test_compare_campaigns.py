@@ -4,6 +4,7 @@ on small hand-made ``runs.csv`` files (the real use compares whole built-in camp
 from __future__ import annotations
 
 import csv
+import json
 import importlib.util
 from pathlib import Path
 
@@ -95,3 +96,26 @@ def test_the_noise_floor_probe_scales_every_laws_screw():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     assert float(out.stdout.split()[-1]) < 1e-12
+
+
+def test_the_campaign_tables_print_the_benchmarks_own_figures(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("campaign_tables", ROOT / "benchmarks" / "campaign_tables.py")
+    ct = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ct)
+    law = {"runner_run_steps_per_s": 301_000.0, "naive_run_steps_per_s": 600.0, "batched_run_steps_per_s": 180_000.0,
+           "runner_speedup_vs_naive": 501.7, "runner_ratio_to_pbvs_euclidean": 0.78, "scenario": "fig4_3_ibvs_chaumette"}
+    ref = {**law, "runner_run_steps_per_s": 385_000.0, "runner_ratio_to_pbvs_euclidean": 1.0, "scenario": "fig3_4_euclidean"}
+    gap = {"batched_run_steps_per_s": 245_000.0,
+           "workers_2_chunk_4000": {"run_steps_per_s": 493_000.0, "ratio_to_workers_x_batched": 1.01}}
+    f = tmp_path / "bench.json"
+    f.write_text(json.dumps({"benchmarks": {"campaign": {"law_run_steps_per_s": {"ibvs-chaumette": law,
+                                                                                   "pbvs-euclidean": ref},
+                                                           "per_law": {"ibvs-chaumette": {"lines": 3}},
+                                                           "runner_gap": gap}}}))
+    assert ct.main([str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "| ibvs-chaumette | fig4_3_ibvs_chaumette (3) | 301 k | 502× | 0.78 | 180 k | 600 | yes |" in out
+    assert "| pbvs-euclidean | fig3_4_euclidean (?) | 385 k | 502× | 1.00 | 180 k | 600 | no (≥ 600 k) |" in out
+    assert "| runner, 2 workers, chunks of 4,000 | 493 k | 1.01 |" in out
+    f.write_text("{}")
+    assert ct.main([str(f)]) == 2
