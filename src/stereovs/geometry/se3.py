@@ -65,9 +65,17 @@ def _left_jacobian_coeffs(th2):
 def _exp_coeffs(th2):
     """Rodrigues' ``(sin θ/θ, (1 − cos θ)/θ²)`` (:func:`so3._rodrigues_coeffs`) and the left
     Jacobian's ``(b, c)`` (:func:`_left_jacobian_coeffs`) of ``θ² = th2`` from one ``sin`` and one
-    ``cos``: the same expressions, so the same bits as the two functions called apart."""
+    ``cos``: the same expressions, so the same bits as the two functions called apart (a batch of
+    angles all above or all below the Taylor threshold computes only its own branch)."""
     th = np.sqrt(th2)
     small = th < 1e-4
+    if th.ndim and not small.any():  # no Taylor series needed (NaN angles too, as below)
+        sin, cos = np.sin(th), np.cos(th)
+        one_minus_cos = (1.0 - cos) / (th * th)
+        return sin / th, one_minus_cos, one_minus_cos, (th - sin) / (th**3)
+    if th.ndim and small.all():  # only Taylor series (a converging servo loop's last steps)
+        th4, b = th2 * th2, 0.5 - th2 / 24.0
+        return 1.0 - th2 / 6.0 + th4 / 120.0, b + th4 / 720.0, b, 1.0 / 6.0 - th2 / 120.0
     ths = np.where(small, 1.0, th)
     sin, cos = np.sin(ths), np.cos(ths)
     one_minus_cos = (1.0 - cos) / (ths * ths)

@@ -71,6 +71,11 @@ def _rodrigues_coeffs(th2):
     """``sin θ / θ`` and ``(1 − cos θ) / θ²`` of ``θ² = th2``, by Taylor series below θ = 1e-4."""
     th = np.sqrt(th2)
     small = th < 1e-4
+    if th.ndim and not small.any():  # one branch when every angle is on the same side (same bits)
+        return np.sin(th) / th, (1.0 - np.cos(th)) / (th * th)
+    if th.ndim and small.all():
+        th4 = th2 * th2
+        return 1.0 - th2 / 6.0 + th4 / 120.0, 0.5 - th2 / 24.0 + th4 / 720.0
     ths = np.where(small, 1.0, th)
     a = np.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, np.sin(ths) / ths)
     b = np.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - np.cos(ths)) / (ths * ths))
