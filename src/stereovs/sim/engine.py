@@ -177,11 +177,12 @@ def simulate(
             cmd, infeasible = layer.apply(out.twist, obs, vis, joints=plant.joint_rate_model(a))
             blocked[a] = np.where(infeasible, blocked[a] + 1, 0)
             stuck = blocked[a] >= layer.spec.patience
+        all_active = bool(active.all())  # always, when only the active runs are computed
         for key, val in new_state.items():
             val = np.asarray(val)
             if key not in state:
                 state[key] = np.zeros((B,) + val.shape[1:], val.dtype)
-            state[key][a] = np.where(active.reshape((-1,) + (1,) * (val.ndim - 1)), val, state[key][a])
+            state[key][a] = val if all_active else np.where(active.reshape((-1,) + (1,) * (val.ndim - 1)), val, state[key][a])
         if record or it == 0:  # ground truth; without a history only the start and the end are needed
             rot_err, tr_err = _gt_errors(T_des, Ta)
         tn = out.task_norm
@@ -252,7 +253,8 @@ def simulate(
         if step_bad.any():
             twist = np.where(step_bad[:, None], 0.0, twist)
         jr = out.joint_rates if (out.joint_rates is not None and k) else np.zeros((run.size, k))
-        jr = np.where(run[:, None], jr, 0.0)
+        if k and not run.all():
+            jr = np.where(run[:, None], jr, 0.0)
         if record:
             hist["twist"].append(twist.copy())
             hist["joint_rates"].append(jr.copy())
