@@ -285,14 +285,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
         t = solve_sym3(A_safe, b)
         t = np.where(valid[..., None], t, 0.0)
         R = np.where(valid[..., None, None], R, np.eye(3))
-    if residuals:
-        Rv = v_cur @ np.swapaxes(R, -1, -2)
-        Rw = np.where(valid[..., None, None], Rw, w_cur)
-        rv = v_ref - Rv
-        rw = w_ref - Rw - _cross(t[..., None, :], Rv)
-        res = np.sqrt(np.mean(_dot(rv, rv) + _dot(rw, rw), axis=-1) / 2.0)
-    else:
-        res = np.full(valid.shape, np.nan)
+    res = _residual_rms(v_ref, w_ref, v_cur, w_cur, R, t, Rw, valid) if residuals else np.full(valid.shape, np.nan)
     return PoseEstimate(R, t, valid, spread, res)
 
 
@@ -315,15 +308,19 @@ def _estimate_unit(ref: _SharedReference, v_ref, w_ref, v_cur, w_cur, residuals:
         t = solve_sym3(A_safe, b)
         t = np.where(valid[..., None], t, 0.0)
         R = np.where(valid[..., None, None], R, np.eye(3))
-    if residuals:
-        Rv = v_cur @ np.swapaxes(R, -1, -2)
-        Rw = np.where(valid[..., None, None], Rw, w_cur)
-        rv = v_ref - Rv
-        rw = w_ref - Rw - _cross(t[..., None, :], Rv)
-        res = np.sqrt(np.mean(_dot(rv, rv) + _dot(rw, rw), axis=-1) / 2.0)
-    else:
-        res = np.full(valid.shape, np.nan)
+    res = _residual_rms(v_ref, w_ref, v_cur, w_cur, R, t, Rw, valid) if residuals else np.full(valid.shape, np.nan)
     return PoseEstimate(R, t, valid, spread, res)
+
+
+def _residual_rms(v_ref, w_ref, v_cur, w_cur, R, t, Rw, valid) -> np.ndarray:
+    """RMS line residual of the pose ``(R, t)``: the current lines moved into the reference
+    frame against the reference ones (``Rw = w_cur Rᵀ`` already computed; invalid problems use
+    the identity, as their ``R`` and ``t`` do)."""
+    Rv = v_cur @ np.swapaxes(R, -1, -2)
+    Rw = np.where(valid[..., None, None], Rw, w_cur)
+    rv = v_ref - Rv
+    rw = w_ref - Rw - _cross(t[..., None, :], Rv)
+    return np.sqrt(np.mean(_dot(rv, rv) + _dot(rw, rw), axis=-1) / 2.0)
 
 
 def _spread(M) -> np.ndarray:
