@@ -5,6 +5,7 @@ process a command started."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -68,8 +69,16 @@ def start(argv: list[str]) -> tuple[subprocess.Popen, str]:
     mark = uuid.uuid4().hex
     env = {**os.environ, MARK_VAR: mark}
     proc = subprocess.Popen([sys.executable, "-m", "stereovs", *argv], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=default_sigint)
     return proc, mark
+
+
+def default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default. A test runner started in the
+    background of a non-interactive shell (``cmd &``) has SIGINT ignored, every child inherits
+    that, and Python then installs no KeyboardInterrupt handler: the Ctrl-C being tested would
+    never arrive."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_for(cond, proc, timeout_s: float = 120.0) -> bool:
