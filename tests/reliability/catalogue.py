@@ -373,7 +373,7 @@ def shape_probe_cases() -> list[LibCase]:
     import inspect
 
     from stereovs import StereoRig
-    from stereovs.geometry import image_lines, plucker, pose, se3, so3
+    from stereovs.geometry import plucker, pose, se3, so3
 
     rig = StereoRig.thesis()
     targets = []

@@ -114,7 +114,7 @@ def associate_lines(v_t, w_t, v_o, w_o, *, max_rotation_deg: float = 40.0, max_t
     """
     v_t, w_t = np.asarray(v_t, float).reshape(-1, 3), np.asarray(w_t, float).reshape(-1, 3)
     v_o, w_o = np.asarray(v_o, float).reshape(-1, 3), np.asarray(w_o, float).reshape(-1, 3)
-    n, m = len(v_t), len(v_o)
+    n = len(v_t)
     fin = np.all(np.isfinite(v_o), -1) & np.all(np.isfinite(w_o), -1)
     obs_idx = np.flatnonzero(fin)
     v_o, w_o = v_o[fin], w_o[fin]
