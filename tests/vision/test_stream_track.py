@@ -456,7 +456,9 @@ def test_cli_track_on_a_bag_and_its_errors(recorded, tmp_path, capsys):
     assert "unknown robot 'nobot'" in capsys.readouterr().err
 
 
-def test_sigint_stops_the_robot_then_writes_the_outputs(recorded, tmp_path):
+@pytest.mark.parametrize("sig,code", [("SIGINT", 130), ("SIGTERM", 143), ("SIGHUP", 129)])
+def test_sigint_stops_the_robot_then_writes_the_outputs(recorded, tmp_path, sig, code):
+    """Ctrl-C, and the termination signals a process manager sends, all stop the robot first."""
     d, _ = recorded
     out = tmp_path / "sig"
     env = dict(os.environ, MPLBACKEND="Agg")
@@ -475,16 +477,16 @@ def test_sigint_stops_the_robot_then_writes_the_outputs(recorded, tmp_path):
             time.sleep(0.05)
         else:
             pytest.fail("the track process wrote no frames")
-        p.send_signal(signal.SIGINT)
+        p.send_signal(getattr(signal, sig))
         _, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
             p.communicate()
-    assert p.returncode == 130, err
+    assert p.returncode == code, err
     s = json.loads((out / "summary.json").read_text())
     rows = list(csv.DictReader((out / "frames.csv").open()))
-    assert s["interrupted"] and "SIGINT" in s["error"] and 3 <= s["frames"] < 30 and len(rows) == s["frames"]
+    assert s["interrupted"] and f"({sig})" in s["error"] and 3 <= s["frames"] < 30 and len(rows) == s["frames"]
     assert s["robot"]["stop_reason"] == "interrupted" and s["robot"]["stopped_before_outputs"]
     assert s["robot"]["final_command"]["mode"] == "joint" and not any(s["robot"]["final_command"]["values"])
     assert (out / "screw.png").is_file() and (out / "overlay.png").is_file()
@@ -580,3 +582,24 @@ def test_frame_fits_and_virtual_points_equal_tracked_fits_and_refine_pose():
     Ta, rms_a, used_a = refine_pose(T0, v, w, eng.rig, fl, fr, iterations=3)
     Tb, rms_b, used_b = refine_points(T0, v, w, _cameras(eng.rig), P, sw, iterations=3)
     assert used_a == used_b >= 1 and abs(rms_a - rms_b) < 1e-9 and np.abs(Ta - Tb).max() < 1e-9
+
+
+def test_an_ignored_hangup_stays_ignored_while_streaming():
+    """``nohup stereovs track …``: SIGHUP stays ignored; SIGTERM still stops the stream; both
+    handlers are put back afterwards."""
+    from stereovs.cli.track import _termination_stops_the_stream
+    from stereovs.vision.stream_run import TerminationSignal
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGHUP, signal.SIGTERM)}
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with pytest.raises(TerminationSignal) as info, _termination_stops_the_stream():
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler raises at the next bytecode
+        assert info.value.signal_name == "SIGTERM" and isinstance(info.value, KeyboardInterrupt)
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) == before[signal.SIGTERM]
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)

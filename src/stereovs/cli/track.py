@@ -8,12 +8,13 @@ Writes ``DIR/frames.csv`` (one row per input frame), ``DIR/summary.json``, ``DIR
 ``DIR/pose.png`` and ``DIR/overlay.png`` (:mod:`stereovs.vision.stream_outputs`).
 
 ``--robot NAME`` (``sim-viper650``, ``sim-viper850`` or ``module:factory``) sends each screw
-through the safety layer to the robot. SIGINT (Ctrl-C) stops the robot first, then writes
-everything gathered so far, and exits with 130. Bad inputs exit 2 with the file and the reason.
+through the safety layer to the robot. SIGINT (Ctrl-C), SIGTERM and SIGHUP stop the robot first,
+then write everything gathered so far, and exit with 130, 143 and 129. Bad inputs exit 2 with the file and the reason.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
@@ -92,7 +93,8 @@ def run(args) -> int:
         if link is not None:
             print(f"track: robot {args.robot} connected; Ctrl-C stops it", file=sys.stderr)
         try:
-            res = run_stream(src, engine, robot=link, on_frame=on_frame, realtime=args.realtime)
+            with _termination_stops_the_stream():
+                res = run_stream(src, engine, robot=link, on_frame=on_frame, realtime=args.realtime)
         finally:
             writer.close()
         # from here on a second Ctrl-C must not cut the outputs short (the robot is already stopped)
@@ -113,8 +115,38 @@ def run(args) -> int:
           + f"; latency median {summary['latency_ms']['median']:.2f} ms → {out}", file=sys.stderr)
     if res.interrupted:
         print(f"track: {res.error}; robot stopped, outputs written", file=sys.stderr)
-        return 130
+        return 128 + _signal_number(res.error)
     return 0
+
+
+def _signal_number(error: str) -> int:
+    """The signal named in ``run_stream``'s ``interrupted (SIGxxx)``; SIGINT otherwise."""
+    for name in ("SIGTERM", "SIGHUP"):
+        if f"({name})" in error:
+            return int(getattr(signal, name))
+    return int(signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _termination_stops_the_stream():
+    """While streaming, SIGTERM and SIGHUP end the stream like Ctrl-C (the robot stopped first,
+    then the outputs written; exit 143 / 129) instead of killing the process with the robot
+    still moving. A signal the caller ignores (``nohup`` ignores SIGHUP) stays ignored."""
+    from stereovs.vision.stream_run import TerminationSignal
+
+    def handler(signum, frame):
+        raise TerminationSignal(signum)
+
+    old = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        s = getattr(signal, name, None)
+        if s is not None and signal.getsignal(s) is not signal.SIG_IGN:
+            old[s] = signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _summary(args, target, engine, res, link, source, calib, written_at) -> dict:

@@ -20,6 +20,7 @@ rate, as a robot must see it).
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable
@@ -38,6 +39,16 @@ class RunResult:
     interrupted: bool = False
     error: str = ""
     robot_stopped_at: float | None = None
+
+
+class TerminationSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP received while streaming (raised by the handler the ``track`` command
+    installs): handled like Ctrl-C — the robot is stopped first, then the outputs written."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+        self.signal_name = signal.Signals(signum).name
 
 
 def run_stream(frames: Iterable, engine: StreamTracker, *, robot=None,
@@ -63,9 +74,9 @@ def run_stream(frames: Iterable, engine: StreamTracker, *, robot=None,
             out.results.append(r)
             if on_frame is not None:
                 on_frame(fr, r, d)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a termination signal turned into one (TerminationSignal)
         out.interrupted = True
-        out.error = "interrupted (SIGINT)"
+        out.error = f"interrupted ({getattr(exc, 'signal_name', 'SIGINT')})"
     except BaseException as exc:
         out.interrupted = True
         out.error = f"{type(exc).__name__}: {exc}"
