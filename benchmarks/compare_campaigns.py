@@ -53,18 +53,6 @@ def _read(path: Path) -> dict[tuple[str, str], dict[str, str]]:
     return {(r["law"], r["run"]): r for r in rows}
 
 
-def _rel(old: str, new: str) -> float:
-    """Relative difference of two numeric cells (0 when both are the same text or both NaN)."""
-    if old == new:
-        return 0.0
-    a, b = float(old), float(new)
-    if math.isnan(a) or math.isnan(b):
-        return 0.0 if math.isnan(a) and math.isnan(b) else math.inf
-    if a == b:
-        return 0.0
-    return abs(b - a) / abs(a) if a != 0 else math.inf
-
-
 def _abs(old: str, new: str) -> float:
     """Absolute difference of two numeric cells (0 for the same text or two NaN; inf for NaN against a number)."""
     if old == new:
@@ -73,6 +61,15 @@ def _abs(old: str, new: str) -> float:
     if math.isnan(a) or math.isnan(b):
         return 0.0 if math.isnan(a) and math.isnan(b) else math.inf
     return abs(b - a)
+
+
+def _rel(old: str, new: str) -> float:
+    """:func:`_abs` relative to ``|old|`` (inf against an old value of 0 or an infinite difference)."""
+    d = _abs(old, new)
+    if d == 0.0 or math.isinf(d):
+        return d
+    a = abs(float(old))
+    return d / a if a != 0 else math.inf
 
 
 def noise_floor(old: dict, perturbed: list[dict]) -> tuple[set, dict]:
