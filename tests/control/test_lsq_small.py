@@ -81,7 +81,7 @@ def test_corrected_step_recovers_the_svd_accuracy():
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), log_kappa=st.floats(0.0, 6.0))
-def test_solve_sym3_matches_numpy_solve(seed, log_kappa):
+def test_solve_spd3_matches_numpy_solve(seed, log_kappa):
     rng = np.random.default_rng(seed)
     B = 32
     kappa = 10.0 ** log_kappa
@@ -92,7 +92,7 @@ def test_solve_sym3_matches_numpy_solve(seed, log_kappa):
     b = rng.normal(size=(B, 3))
     ref = np.linalg.solve(M, b[..., None])[..., 0]
     g = (M[:, 0, 0], M[:, 0, 1], M[:, 0, 2], M[:, 1, 1], M[:, 1, 2], M[:, 2, 2])
-    x = np.stack(lsq_small.solve_sym3(g, (b[:, 0], b[:, 1], b[:, 2])), axis=1)
+    x = np.stack(lsq_small.solve_spd3(g, (b[:, 0], b[:, 1], b[:, 2])), axis=1)
     err = np.linalg.norm(x - ref, axis=1) / np.linalg.norm(ref, axis=1)
     assert np.all(err <= 100 * kappa * EPS)
 

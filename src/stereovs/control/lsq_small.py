@@ -68,7 +68,7 @@ def ldl3_solve(f, b):
     return x0, x1, x2
 
 
-def solve_sym3(g, b, refine: int = 1):
+def solve_spd3(g, b, refine: int = 1):
     """``x = G⁻¹ b`` for symmetric positive definite 3×3 ``G`` (upper triangle ``g``) and
     ``b = (b0, b1, b2)`` by ``L D Lᵀ``, with ``refine`` steps of iterative refinement
     (``r = b − G x``, ``x += G⁻¹ r``); returns ``(x0, x1, x2)`` (not finite where ``G`` is singular)."""

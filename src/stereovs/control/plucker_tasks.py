@@ -83,7 +83,7 @@ def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND)
     i = np.flatnonzero(~singular)
     if i.size:  # λ_min > rcond·λ_max: M is positive definite, solved by L D Lᵀ (one refinement step)
         Mi, gi = M[i], g[i]
-        x = lsq_small.solve_sym3((Mi[:, 0, 0], Mi[:, 0, 1], Mi[:, 0, 2], Mi[:, 1, 1], Mi[:, 1, 2], Mi[:, 2, 2]),
+        x = lsq_small.solve_spd3((Mi[:, 0, 0], Mi[:, 0, 1], Mi[:, 0, 2], Mi[:, 1, 1], Mi[:, 1, 2], Mi[:, 2, 2]),
                                  (gi[:, 0], gi[:, 1], gi[:, 2]))
         for k in range(3):
             W[i, k] = -gain * x[k]
