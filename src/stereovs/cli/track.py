@@ -115,16 +115,8 @@ def run(args) -> int:
           + f"; latency median {summary['latency_ms']['median']:.2f} ms → {out}", file=sys.stderr)
     if res.interrupted:
         print(f"track: {res.error}; robot stopped, outputs written", file=sys.stderr)
-        return 128 + _signal_number(res.error)
+        return 128 + (res.signum or int(signal.SIGINT))
     return 0
-
-
-def _signal_number(error: str) -> int:
-    """The signal named in ``run_stream``'s ``interrupted (SIGxxx)``; SIGINT otherwise."""
-    for name in ("SIGTERM", "SIGHUP"):
-        if f"({name})" in error:
-            return int(getattr(signal, name))
-    return int(signal.SIGINT)
 
 
 @contextlib.contextmanager

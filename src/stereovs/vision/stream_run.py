@@ -28,16 +28,19 @@ from typing import Callable, Iterable
 
 from stereovs.vision.stream_track import StreamTracker
 
-__all__ = ["RunResult", "run_stream"]
+__all__ = ["RunResult", "TerminationSignal", "run_stream"]
 
 @dataclass
 class RunResult:
-    """``results`` per frame; ``interrupted`` (SIGINT or an error); ``error`` the error's text;
-    ``robot_stopped_at`` the wall-clock time ``robot.stop()`` returned (None without robot)."""
+    """``results`` per frame; ``interrupted`` (a signal or an error); ``error`` the error's text;
+    ``signum`` the signal that ended the stream (SIGINT, or SIGTERM/SIGHUP through
+    :class:`TerminationSignal`; None otherwise); ``robot_stopped_at`` the wall-clock time
+    ``robot.stop()`` returned (None without robot)."""
 
     results: list
     interrupted: bool = False
     error: str = ""
+    signum: int | None = None
     robot_stopped_at: float | None = None
 
 
@@ -76,7 +79,8 @@ def run_stream(frames: Iterable, engine: StreamTracker, *, robot=None,
                 on_frame(fr, r, d)
     except KeyboardInterrupt as exc:  # Ctrl-C, or a termination signal turned into one (TerminationSignal)
         out.interrupted = True
-        out.error = f"interrupted ({getattr(exc, 'signal_name', 'SIGINT')})"
+        out.signum = getattr(exc, "signum", int(signal.SIGINT))
+        out.error = f"interrupted ({signal.Signals(out.signum).name})"
     except BaseException as exc:
         out.interrupted = True
         out.error = f"{type(exc).__name__}: {exc}"
