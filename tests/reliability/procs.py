@@ -69,16 +69,18 @@ def start(argv: list[str]) -> tuple[subprocess.Popen, str]:
     mark = uuid.uuid4().hex
     env = {**os.environ, MARK_VAR: mark}
     proc = subprocess.Popen([sys.executable, "-m", "stereovs", *argv], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=default_sigint)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=default_signals)
     return proc, mark
 
 
-def default_sigint() -> None:
-    """In the child before exec: SIGINT back to its default. A test runner started in the
-    background of a non-interactive shell (``cmd &``) has SIGINT ignored, every child inherits
-    that, and Python then installs no KeyboardInterrupt handler: the Ctrl-C being tested would
-    never arrive."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+def default_signals() -> None:
+    """In the child before exec: SIGINT, SIGTERM and SIGHUP back to their defaults. A test runner
+    started in the background of a non-interactive shell (``cmd &``, under ``make``) has SIGINT
+    ignored, one under ``nohup`` SIGHUP; every child inherits that, and the signal being tested
+    would never arrive (Python installs no KeyboardInterrupt handler for an ignored SIGINT, and
+    the commands keep an ignored signal ignored on purpose)."""
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        signal.signal(getattr(signal, name), signal.SIG_DFL)
 
 
 def wait_for(cond, proc, timeout_s: float = 120.0) -> bool:

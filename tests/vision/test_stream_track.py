@@ -464,10 +464,10 @@ def test_sigint_stops_the_robot_then_writes_the_outputs(recorded, tmp_path, sig,
     env = dict(os.environ, MPLBACKEND="Agg")
     cmd = [sys.executable, "-m", "stereovs", "track", str(d), "--fps", "5", "--realtime", "--calib",
            str(d / "calibration.yaml"), "--target", str(d / "target.json"), "--out", str(out), "--robot", "sim-viper650"]
-    from tests.reliability.procs import default_sigint  # a background test runner ignores SIGINT
+    from tests.reliability.procs import default_signals  # a background or nohup test runner ignores some
 
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=default_sigint)
+                         preexec_fn=default_signals)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
