@@ -68,12 +68,13 @@ def ldl3_solve(f, b):
     return x0, x1, x2
 
 
-def solve_spd3(g, b, refine: int = 1):
+def solve_spd3(g, b, refine: int = 1, f=None):
     """``x = G⁻¹ b`` for symmetric positive definite 3×3 ``G`` (upper triangle ``g``) and
     ``b = (b0, b1, b2)`` by ``L D Lᵀ``, with ``refine`` steps of iterative refinement
-    (``r = b − G x``, ``x += G⁻¹ r``); returns ``(x0, x1, x2)`` (not finite where ``G`` is singular)."""
+    (``r = b − G x``, ``x += G⁻¹ r``); returns ``(x0, x1, x2)`` (not finite where ``G`` is singular).
+    ``f``: the :func:`ldl3` factors of ``g`` when already computed."""
     g00, g01, g02, g11, g12, g22 = g
-    f = ldl3(g)
+    f = ldl3(g) if f is None else f
     x = ldl3_solve(f, b)
     with np.errstate(invalid="ignore", over="ignore"):
         for _ in range(refine):
@@ -101,6 +102,48 @@ def ratio_lower3(g, f=None) -> np.ndarray:
         return np.where(pd, 1.0 / np.sqrt((g00 + g11 + g22) * tr_inv), np.nan)
 
 
+def columns3(H):
+    """``(c0, c1, c2)``: the columns of ``H (B, p, 3)`` as contiguous rows ``(B, p)`` (free when ``H``
+    is the transposed view of a contiguous ``(B, 3, p)`` array)."""
+    Ht = np.ascontiguousarray(np.swapaxes(np.asarray(H, float), 1, 2))
+    return Ht[:, 0], Ht[:, 1], Ht[:, 2]
+
+
+def _dot(a, b):
+    """``Σ_p a_p b_p`` per run of two ``(B, p)`` arrays: one pass, no temporary."""
+    return np.einsum("bp,bp->b", a, b)
+
+
+def gram3_columns(cols):
+    """Upper triangle ``(g00, g01, g02, g11, g12, g22)`` of ``G = HᵀH`` from the columns of
+    :func:`columns3` (the sums of :func:`lstsq3`)."""
+    c0, c1, c2 = cols
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (_dot(c0, c0), _dot(c0, c1), _dot(c0, c2), _dot(c1, c1), _dot(c1, c2), _dot(c2, c2))
+
+
+def normal_solve3(cols, e, f, refine: int = 1):
+    """``(x0, x1, x2)``: the normal-equation solution of :func:`lstsq3` with one corrected
+    semi-normal step per ``refine``, from the columns ``cols`` of ``H`` (:func:`columns3`), ``e (B, p)``
+    and the :func:`ldl3` factors ``f`` of ``HᵀH`` (:func:`gram3_columns`); no certification (not
+    finite where ``G`` is singular)."""
+    c0, c1, c2 = cols
+    with np.errstate(invalid="ignore", over="ignore"):
+        x0, x1, x2 = ldl3_solve(f, (_dot(c0, e), _dot(c1, e), _dot(c2, e)))
+        for _ in range(refine):  # corrected semi-normal step
+            r = e - (c0 * x0[:, None] + c1 * x1[:, None] + c2 * x2[:, None])
+            d0, d1, d2 = ldl3_solve(f, (_dot(c0, r), _dot(c1, r), _dot(c2, r)))
+            x0, x1, x2 = x0 + d0, x1 + d1, x2 + d2
+    return x0, x1, x2
+
+
+def certified(ratio, x, p: int) -> np.ndarray:
+    """``(B,)``: the runs whose solution ``x = (x0, x1, x2)`` :func:`lstsq3` takes from the normal
+    equations: ``ratio`` (:func:`ratio_lower3` of ``HᵀH``) at least ``certify_floor(p, 3)`` and ``x`` finite."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (ratio >= certify_floor(p, 3)) & np.isfinite(x[0] + x[1] + x[2])
+
+
 def lstsq3(H, e, fallback, refine: int = 1):
     """``x = H⁺ e (B, 3)`` for full-rank ``H (B, p, 3)``, ``e (B, p)`` (module docstring), and
     ``by_fallback (B,)``: the runs not certified well conditioned (or with a non-finite
@@ -112,23 +155,12 @@ def lstsq3(H, e, fallback, refine: int = 1):
     x = np.empty((B, 3))
     if B == 0:
         return x, np.zeros(0, bool)
-    Ht = np.ascontiguousarray(np.swapaxes(H, 1, 2))  # (B, 3, p); free when H is the transposed view of one
-    c0, c1, c2 = Ht[:, 0], Ht[:, 1], Ht[:, 2]  # the columns of H, contiguous rows (B, p)
-
-    def dot(a, b):  # Σ_p a_p b_p per run: one pass, no temporary
-        return np.einsum("bp,bp->b", a, b)
-
-    with np.errstate(invalid="ignore", over="ignore"):
-        g = (dot(c0, c0), dot(c0, c1), dot(c0, c2), dot(c1, c1), dot(c1, c2), dot(c2, c2))
-        f = ldl3(g)
-        x0, x1, x2 = ldl3_solve(f, (dot(c0, e), dot(c1, e), dot(c2, e)))
-        for _ in range(refine):  # corrected semi-normal step
-            r = e - (c0 * x0[:, None] + c1 * x1[:, None] + c2 * x2[:, None])
-            d0, d1, d2 = ldl3_solve(f, (dot(c0, r), dot(c1, r), dot(c2, r)))
-            x0, x1, x2 = x0 + d0, x1 + d1, x2 + d2
-        x[:, 0], x[:, 1], x[:, 2] = x0, x1, x2
-        fast = (ratio_lower3(g, f) >= certify_floor(p, 3)) & np.isfinite(x0 + x1 + x2)
-    slow = ~fast
+    cols = columns3(H)
+    g = gram3_columns(cols)
+    f = ldl3(g)
+    xs = normal_solve3(cols, e, f, refine)
+    x[:, 0], x[:, 1], x[:, 2] = xs
+    slow = ~certified(ratio_lower3(g, f), xs, p)
     if slow.any():
         idx = np.flatnonzero(slow)
         x[idx] = fallback(idx)

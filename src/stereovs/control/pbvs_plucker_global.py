@@ -65,6 +65,25 @@ def rotated_back(R, w_des) -> np.ndarray:
             + w_des[None, :, 2, None] * R[:, None, 2, :])
 
 
+def _finite(x) -> np.ndarray:
+    """``np.nan_to_num(x)`` (a float array), without its copy when every value is finite."""
+    x = np.asarray(x, float)
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
+
+
+def outer_sum(a, b) -> np.ndarray:
+    """``Σ_n a_n b_nᵀ (B, 3, 3)`` for ``a (B or 1, n, 3)`` and ``b (B, n, 3)``: the products summed over
+    the lines in order (the value and the bits of ``einsum("bni,bnj->bij", a, b)``, one broadcast
+    product per line instead of einsum's generic loop)."""
+    n = b.shape[1]
+    if n == 0:
+        return np.zeros((b.shape[0], 3, 3))
+    out = a[:, 0, :, None] * b[:, 0, None, :]
+    for k in range(1, n):
+        out += a[:, k, :, None] * b[:, k, None, :]
+    return out
+
+
 #: weight of the virtual direction of :func:`global_tasks` relative to a line's
 PAIR_WEIGHT = 1e-3
 
@@ -97,13 +116,15 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     ``x = H⁺ e_w`` (so that ``V = −λ x``) and ``A = HᵀH = Σ c (I − v vᵀ)``.
     """
     cv = c[..., None]
-    v = np.where(cv > 0, np.nan_to_num(v), 0.0)
-    w = np.where(cv > 0, np.nan_to_num(w), 0.0)
+    used = cv > 0
+    v = np.where(used, _finite(v), 0.0)
+    w = np.where(used, _finite(w), 0.0)
     v_des = np.asarray(v_des, float)
     cvv = cv * v
-    # C = Σ c v* vᵀ, M = Σ c v vᵀ (sums over lines: einsum keeps each run's bits independent of the batch)
-    C = np.einsum("ni,bnj->bij", v_des, cvv)
-    M = np.einsum("bni,bnj->bij", cvv, v)
+    # C = Σ c v* vᵀ, M = Σ c v vᵀ: sums over the lines in order, as an einsum does (the same bits; a
+    # run's sums do not depend on the batch)
+    C = outer_sum(v_des[None], cvv)
+    M = outer_sum(cvv, v)
     Cr, Mr = C, M
     if pair is not None:
         i, j = pair
@@ -122,7 +143,7 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
     singular = ~(spread > MIN_DIRECTION_SPREAD) | (np.sum(c > 0, axis=-1) < 2)
     R = np.where(singular[:, None, None], np.eye(3), R)
-    theta_u = so3.log(R)
+    theta_u = so3.log(R, checked=False)  # rotations of finite sums (identity where singular)
     e_w = np.where(cv > 0, w - rotated_back(R, w_des), 0.0)
     A = np.sum(c, axis=-1)[:, None, None] * np.eye(3) - M
     b = np.sum(cv * cross(v, e_w), axis=1)  # Σ c v × e_w = −Hᵀ e_w

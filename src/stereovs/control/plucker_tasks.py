@@ -69,57 +69,116 @@ def _pinv_apply(Vt, Sinv, U, e):
     return out
 
 
+def _normal_triangle(v, n_valid):
+    """Upper triangle ``(m00, m01, m02, m11, m12, m22)`` of :func:`_normal_matrix` (the same bits)."""
+    B, n = v.shape[:2]
+    c = [v[:, :, i] for i in range(3)]
+    out = []
+    for i in range(3):
+        for j in range(i, 3):
+            s = c[i][:, 0] * c[j][:, 0] if n else np.zeros(B)
+            for k in range(1, n):
+                s = s + c[i][:, k] * c[j][:, k]
+            out.append(n_valid - s if i == j else 0.0 - s)  # (n·0) − s: +0.0 where s = 0, as before
+    return tuple(out)
+
+
+def _sym_matrices(m, idx) -> np.ndarray:
+    """The symmetric matrices ``(idx.size, 3, 3)`` of upper triangle ``m`` at the runs ``idx``."""
+    m00, m01, m02, m11, m12, m22 = (x[idx] for x in m)
+    return np.stack([m00, m01, m02, m01, m11, m12, m02, m12, m22], axis=-1).reshape(-1, 3, 3)
+
+
 def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND):
     """Ω (eq. 3.6) from current and desired directions; returns ``(Ω (B,3), e_Ω (B,3n), singular (B,))``."""
     v = _mask(v, valid)
-    vd = _mask(np.broadcast_to(v_des, v.shape), valid)
+    vd = np.asarray(v_des, float)
+    if not np.isfinite(vd).all():
+        vd = np.nan_to_num(vd)
+    vd = np.where(valid[..., None], vd, 0.0)  # the desired directions of the valid lines (B, n, 3)
     e = (v - vd).reshape(v.shape[0], -1)
     # H_Ωᵀ H_Ω = Σ [v]×ᵀ[v]× = Σ (I − v vᵀ) (unit v);  H_Ωᵀ e_Ω = Σ [v]×ᵀ (v − v*) = Σ v × v*
-    M = _normal_matrix(v, valid.sum(-1))
+    m = _normal_triangle(v, valid.sum(-1))  # symmetric: its lower triangle is the same
     g = np.sum(vec.cross(v, vd), axis=1)
+    # one L D Lᵀ factorisation for the rank decision's certified bound and for the solve
+    f = lsq_small.ldl3(m)
+    ratio = lsq_small.ratio_lower3(m, f)
     # numpy's eigvalsh rule λ_min ≤ rcond·λ_max, decided without the batched eigvalsh (same decisions)
-    singular = rank_decisions.eigvalsh_singular(M, rcond)
-    W = np.zeros((v.shape[0], 3))
-    i = np.flatnonzero(~singular)
-    if i.size:  # λ_min > rcond·λ_max: M is positive definite, solved by L D Lᵀ (one refinement step)
-        Mi, gi = M[i], g[i]
-        x = lsq_small.solve_spd3((Mi[:, 0, 0], Mi[:, 0, 1], Mi[:, 0, 2], Mi[:, 1, 1], Mi[:, 1, 2], Mi[:, 2, 2]),
-                                 (gi[:, 0], gi[:, 1], gi[:, 2]))
-        for k in range(3):
-            W[i, k] = -gain * x[k]
+    singular = rank_decisions.eigvalsh_singular_sym3(m, rcond, lambda idx: _sym_matrices(m, idx), ratio)
+    # λ_min > rcond·λ_max: M is positive definite, solved by L D Lᵀ (one refinement step); every run
+    # is solved (each by its own operations), the singular ones then get 0
+    x = lsq_small.solve_spd3(m, (g[:, 0], g[:, 1], g[:, 2]), f=f)
+    W = np.empty((v.shape[0], 3))
+    for k in range(3):
+        W[:, k] = -gain * x[k]
+    W[singular] = 0.0
     return W, e, singular
+
+
+def _translation_rows(v, w, valid, form: str):
+    """``Hᵀ (B, 3, n)`` (contiguous: the columns of ``H_V`` as rows) and ``s (B, n)`` of
+    :func:`translation_matrix` (the same bits)."""
+    v = _mask(v, valid)
+    w = _mask(w, valid)
+    d = vec.norm(w)  # the bits of np.linalg.norm(w, axis=-1)
+    B, n = d.shape
+    Ht = np.empty((B, 3, n))
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
+    np.subtract(v1 * w2, v2 * w1, out=Ht[:, 0])  # v × w by components (vec.cross)
+    np.subtract(v2 * w0, v0 * w2, out=Ht[:, 1])
+    np.subtract(v0 * w1, v1 * w0, out=Ht[:, 2])
+    np.negative(Ht, out=Ht)  # −(v × w): kinematics.half_squared_distance_rate_row
+    if form == "squared":
+        s = 0.5 * d * d
+    elif form == "distance":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            Ht = np.where((d > 0)[:, None, :], Ht / d[:, None, :], 0.0)
+        s = d
+    else:
+        raise ValueError(f"unknown translation task form {form!r}: 'squared' or 'distance'")
+    return np.where(valid[:, None, :], Ht, 0.0), s
 
 
 def translation_matrix(v, w, valid, form: str = "squared"):
     """Rows of ``H_V (B, n, 3)`` and the current state ``s (B, n)`` (½d² or d)."""
-    v = _mask(v, valid)
-    w = _mask(w, valid)
-    d = vec.norm(w)  # the bits of np.linalg.norm(w, axis=-1)
-    if form == "squared":
-        H = -vec.cross(v, w)  # kinematics.half_squared_distance_rate_row, by components (same bits)
-        s = 0.5 * d * d
-    elif form == "distance":
-        with np.errstate(invalid="ignore", divide="ignore"):
-            H = np.where((d > 0)[..., None], -vec.cross(v, w) / d[..., None], 0.0)
-        s = d
-    else:
-        raise ValueError(f"unknown translation task form {form!r}: 'squared' or 'distance'")
-    return np.where(valid[..., None], H, 0.0), s
+    Ht, s = _translation_rows(np.asarray(v, float), np.asarray(w, float), valid, form)
+    return np.swapaxes(Ht, 1, 2), s
 
 
 def translation_from_distances(v, w, d_des, valid, gain: float, form: str = "squared", rcond: float = RCOND):
     """V (eq. 3.8) from current lines and desired distances ``d_des (n,)``;
     returns ``(V (B,3), e_V (B,n), singular (B,))``."""
-    H, s = translation_matrix(v, w, valid, form)
+    Ht, s = _translation_rows(v, w, valid, form)
+    H = np.swapaxes(Ht, 1, 2)
     d_des = np.broadcast_to(np.asarray(d_des, float), s.shape)
     s_des = 0.5 * d_des**2 if form == "squared" else d_des
     e = np.where(valid, s - s_des, 0.0)
-    singular = translation_singular(H, rcond)
-    V = np.zeros(H.shape[:1] + (3,))
-    i = np.flatnonzero(~singular)
-    if i.size:  # not singular: every singular value is inverted, H⁺ e the least-squares solution
-        Hi, ei = H[i], e[i]
-        V[i] = -gain * lsq_small.lstsq3(Hi, ei, lambda j: _svd_solve(Hi[j], ei[j], rcond))[0]  # V = −λ H⁺ e
+    B, n = e.shape
+    if n < 3 or not (0.0 < rcond < 1.0):  # translation_singular's own rules (always / the SVD)
+        singular = translation_singular(H, rcond)
+        V = np.zeros((B, 3))
+        i = np.flatnonzero(~singular)
+        if i.size:  # not singular: every singular value is inverted, H⁺ e the least-squares solution
+            Hi, ei = H[i], e[i]
+            V[i] = -gain * lsq_small.lstsq3(Hi, ei, lambda j: _svd_solve(Hi[j], ei[j], rcond))[0]  # V = −λ H⁺ e
+        return V, e, singular
+    # HᵀH once, for the rank decision (its certified bound) and for lstsq3's normal equations: every
+    # run is solved (each by its own operations: the bits of lstsq3 on the runs not singular)
+    cols = (Ht[:, 0], Ht[:, 1], Ht[:, 2])
+    g = lsq_small.gram3_columns(cols)
+    f = lsq_small.ldl3(g)
+    ratio = lsq_small.ratio_lower3(g, f)
+    singular = translation_singular(H, rcond, g, ratio)
+    xs = lsq_small.normal_solve3(cols, e, f)
+    x = np.empty((B, 3))
+    x[:, 0], x[:, 1], x[:, 2] = xs
+    slow = ~singular & ~lsq_small.certified(ratio, xs, n)
+    if slow.any():  # not certified well conditioned: the SVD (lstsq3's fallback)
+        j = np.flatnonzero(slow)
+        x[j] = _svd_solve(H[j], e[j], rcond)
+    V = -gain * x  # V = −λ H⁺ e
+    V[singular] = 0.0
     return V, e, singular
 
 
@@ -132,10 +191,12 @@ def _svd_solve(H, e, rcond: float):
     return _pinv_apply(Vt, Sinv, U, e)
 
 
-def translation_singular(H, rcond: float = RCOND) -> np.ndarray:
+def translation_singular(H, rcond: float = RCOND, g=None, ratio=None) -> np.ndarray:
     """The SVD rule ``σ_min ≤ rcond · max(σ_max, 1e-300)`` of ``H (B, n, 3)`` (always for n < 3),
     decided by :func:`stereovs.control.rank_decisions.gram_ratio_at_most` (the SVD on the runs
-    near the threshold only: the same decisions)."""
+    near the threshold only: the same decisions). ``g``: the upper triangle of ``HᵀH`` when already
+    computed (however rounded: only the decision depends on it), ``ratio`` its
+    :func:`stereovs.control.lsq_small.ratio_lower3`."""
     H = np.asarray(H, float)
 
     def exact_at(idx):
@@ -146,7 +207,9 @@ def translation_singular(H, rcond: float = RCOND) -> np.ndarray:
         return np.ones(H.shape[0], bool)
     if not (0.0 < rcond < 1.0):
         return exact_at(np.arange(H.shape[0]))
-    with np.errstate(invalid="ignore", over="ignore"):
-        g = rank_decisions.gram3(H)
+    if g is None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            g = rank_decisions.gram3(H)
+        ratio = None
     zero = ~np.any(H != 0, axis=(1, 2))
-    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at)
+    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)

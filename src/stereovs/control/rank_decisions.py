@@ -124,7 +124,7 @@ def rank_ratio_at_most(A, tol: float, exact) -> np.ndarray:
     return gram_ratio_at_most(g, zero, tol, lambda idx: exact(A[idx]) <= tol)
 
 
-def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True) -> np.ndarray:
+def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True, ratio=None) -> np.ndarray:
     """The SVD rule ``σ_min/σ_max ≤ tol`` of matrices ``A`` given by the upper triangle ``g`` of
     ``AᵀA`` (however computed: only the decision depends on it) and ``zero (B,)``, where ``A`` is
     exactly zero; ``exact_at(idx)`` gives the exact decisions of the runs ``idx`` near the threshold.
@@ -132,8 +132,9 @@ def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True) ->
     Most runs are far above the threshold: where the certified lower bound
     :func:`stereovs.control.lsq_small.ratio_lower3` of ``σ_min/σ_max`` (one ``L D Lᵀ`` factorisation)
     is at least :data:`SURE_FACTOR` ``· tol`` the answer is False without the eigenvalue test (see
-    :func:`_surely_above`)."""
-    sure = _surely_above(g, tol) if prefilter else None
+    :func:`_surely_above`; ``ratio``: that bound when already computed, e.g. with the factors of a
+    solve)."""
+    sure = _surely_above(g, tol, ratio) if prefilter else None
     if sure is not None:
         if sure.all():
             return np.zeros(sure.shape, bool)
@@ -160,19 +161,23 @@ SURE_FACTOR = 2.0
 SURE_MIN_TOL = 1e-6
 
 
-def _surely_above(g, tol: float):
+def _surely_above(g, tol: float, ratio=None):
     """``(B,)`` where ``σ_min/σ_max ≥ ρ_lo ≥ SURE_FACTOR · tol`` for the Gram matrix of upper triangle
     ``g`` (None when ``tol < SURE_MIN_TOL``). ``ρ_lo`` (:func:`stereovs.control.lsq_small.ratio_lower3`)
     is computed from a backward-stable factorisation, so it bounds the ratio of a matrix within
     ``c ε ‖G‖`` of ``G`` (``c`` ≲ 100 with the rounding of ``G`` itself): the true ratio is at least
     ``√(ρ_lo² − 2c ε)`` ≥ 1.97 tol for ``tol ≥ 10⁻⁶``, and the SVD's computed ratio (accurate to a few
-    ``ε``) is above ``tol`` as well. NaN bounds (non-finite or not positive definite) are not sure."""
+    ``ε``) is above ``tol`` as well. NaN bounds (non-finite or not positive definite) are not sure.
+    ``ratio``: ``ρ_lo`` of ``g`` when already computed."""
     if not (tol >= SURE_MIN_TOL):
         return None
-    from stereovs.control.lsq_small import ratio_lower3
+    if ratio is None:
+        from stereovs.control.lsq_small import ratio_lower3
 
-    with np.errstate(invalid="ignore", over="ignore"):
-        return ratio_lower3(g) >= SURE_FACTOR * tol
+        with np.errstate(invalid="ignore", over="ignore"):
+            ratio = ratio_lower3(g)
+    with np.errstate(invalid="ignore"):
+        return ratio >= SURE_FACTOR * tol
 
 
 def eigvalsh_singular(M, rcond: float) -> np.ndarray:
@@ -183,16 +188,26 @@ def eigvalsh_singular(M, rcond: float) -> np.ndarray:
     with np.errstate(invalid="ignore", over="ignore"):
         # the lower triangle, which eigvalsh reads (UPLO='L')
         low = (M[:, 0, 0], M[:, 1, 0], M[:, 2, 0], M[:, 1, 1], M[:, 2, 1], M[:, 2, 2])
+    return eigvalsh_singular_sym3(low, rcond, lambda idx: M[idx])
+
+
+def eigvalsh_singular_sym3(low, rcond: float, matrices, ratio=None) -> np.ndarray:
+    """:func:`eigvalsh_singular` of the symmetric matrices given by their lower triangle
+    ``low = (m00, m10, m20, m11, m21, m22)`` (arrays ``(B,)``); ``matrices(idx)`` returns those
+    matrices ``(idx.size, 3, 3)`` for the decisions left to ``eigvalsh``, and ``ratio`` is
+    :func:`stereovs.control.lsq_small.ratio_lower3` of ``low`` when already computed (e.g. with the
+    factors of a solve). The same decisions."""
     # λ_min/λ_max of M is (σ_min/σ_max)² of any factor of M = FᵀF: surely above rcond where
     # the bound of _surely_above for √rcond holds (positive definite M only)
-    sure = _surely_above(low, np.sqrt(rcond)) if rcond > 0 else None
+    B = low[0].shape[0]
+    sure = _surely_above(low, np.sqrt(rcond), ratio) if rcond > 0 else None
     if sure is not None and sure.any():
-        out = np.zeros(M.shape[0], bool)
+        out = np.zeros(B, bool)
         rest = np.flatnonzero(~sure)
         if rest.size:
-            out[rest] = eigvalsh_singular_exact(M[rest], rcond)
+            out[rest] = eigvalsh_singular_exact(matrices(rest), rcond)
         return out
-    return eigvalsh_singular_exact(M, rcond)
+    return eigvalsh_singular_exact(matrices(np.arange(B)), rcond)
 
 
 def eigvalsh_singular_exact(M, rcond: float) -> np.ndarray:
