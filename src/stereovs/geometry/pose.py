@@ -42,6 +42,9 @@ NEAR_PARALLEL_SPREAD = 1e-2
 #: Smallest conditioning (σ_min/σ_max of the Gauss-Newton Jacobian) accepted by
 #: :func:`from_lines` for nearly parallel lines.
 MIN_POSE_CONDITIONING = 1e-9
+#: :func:`umeyama_rotation` accepts Newton's frame when the gradient ``|vee(A − Aᵀ)|`` of the
+#: normalised problem is below this (and the Hessian is positive definite).
+GRADIENT_TOLERANCE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,49 @@ def _hessian_positive(A) -> np.ndarray:
     return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
 
 
+def _cofactor3(X) -> np.ndarray:
+    """Cofactor matrices ``cof X = det(X) X⁻ᵀ`` of ``(..., 3, 3)`` matrices: row ``i`` is the cross
+    product of rows ``i+1`` and ``i+2`` (defined for singular ``X`` too)."""
+    out = np.empty(np.shape(X))
+    r0, r1, r2 = X[..., 0, :], X[..., 1, :], X[..., 2, :]
+    out[..., 0, :] = _cross(r1, r2)
+    out[..., 1, :] = _cross(r2, r0)
+    out[..., 2, :] = _cross(r0, r1)
+    return out
+
+
+def _planar_start(Cn, M, scale):
+    """Start frames ``(m, 3, 3)`` of :func:`umeyama_rotation` for a singular ``M`` (two lines, or all
+    directions in one plane), and whether each is usable (``(m,)``).
+
+    ``cof(X) = det(X) X⁻ᵀ`` is multiplicative and ``cof R = R`` for a rotation, so for consistent
+    lines, ``C = R M``, also ``cof C = R cof M``; with ``Cn = C/s`` and ``Mn = M/s`` (``s`` the
+    scale of C), ``Cn + cof Cn = R (Mn + cof Mn)``. For ``M`` of rank 2 with unit plane normal
+    ``n`` and eigenvalues ``λ₁, λ₂, 0``, ``cof M = λ₁λ₂ n nᵀ``: the added term is the plane's
+    normal matched on both sides, with the sign that keeps ``det > 0`` (``cof C`` has the factor
+    ``det U det V`` of the SVD ``C = U Σ Vᵀ``), and ``M' = Mn + cof Mn`` is invertible. So
+    ``(Cn + cof Cn) adj(M')`` is ``det(M') R`` for consistent lines, the start ``C M⁻¹`` of a
+    regular ``M``. Usable where ``det M'`` passes the same relative test as ``det M`` (rank 2;
+    parallel directions, rank 1, are not).
+
+    Third output: the gradient tolerance of each matrix. At the maximum the Hessian's smallest
+    eigenvalue is ``σ₂`` of ``Cn`` (``σ₃ = 0``), which for nearly parallel lines is small, and
+    the distance to the maximum is about ``|g|/σ₂``: the tolerance is
+    ``GRADIENT_TOLERANCE · min(1, σ₂)`` with the lower bound ``σ₂ ≥ |cof Cn| / √3``
+    (``|cof Cn| = σ₁σ₂``, ``σ₁ ≤ |Cn| = √3``), so the rotation is as close to the SVD's as with
+    a regular ``M``.
+    """
+    Mn = M / np.where(scale > 0, scale, 1.0)[..., None, None]
+    cofMn, _ = sym_adjugate3(Mn)
+    Mp = Mn + cofMn
+    adjMp, detMp = sym_adjugate3(Mp)
+    usable = detMp > 1e-9 * np.maximum(np.sum(Mp * Mp, axis=(-1, -2)), 1e-300) ** 1.5
+    cofCn = _cofactor3(Cn)
+    X0 = (Cn + cofCn) @ adjMp
+    sigma2 = np.sqrt(np.sum(cofCn * cofCn, axis=(-1, -2)) / 3.0)
+    return X0, usable, GRADIENT_TOLERANCE * np.minimum(sigma2, 1.0)
+
+
 def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     """The rotation ``R`` maximising ``tr(Rᵀ C)`` for ``(..., 3, 3)`` matrices (Umeyama 1991).
 
@@ -117,52 +163,58 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     holds to 1e-12 with ``A`` positive definite in the sense ``H ≻ 0`` and ``tr A > 0``; the rest
     (nearly singular C, reflections, no convergence) go through the SVD with
     ``S = diag(1, 1, det U det V)``. When ``M`` is given but (nearly) singular — two lines, or
-    all directions in one plane — ``C M⁻¹`` does not exist and the matrix goes straight to the
-    SVD (Newton from C alone converges slowly there: 8 iterations on the pose lines of the
-    thesis's articulated object). Each matrix stops on its own: results do not depend on the
-    batch.
+    all directions in one plane — ``C M⁻¹`` does not exist; Newton's method then starts from
+    the same frame with the plane's normal added on both sides (:func:`_planar_start`, again
+    the exact rotation for consistent lines; Newton from C alone converges slowly there: 8
+    iterations on the pose lines of the thesis's articulated object), and only directions of
+    rank 1 (parallel lines) go straight to the SVD. Each matrix stops on its own: results do
+    not depend on the batch.
     """
     C = as_array("C", C, (3, 3), finite=False)
     if M is not None:
         M = as_array("M", M, (3, 3), finite=False)
+    shape = C.shape
+    C = C.reshape(-1, 3, 3)  # one batch axis (the leading ones flattened)
     scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
     Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
     X0 = Cn
     newton = np.ones(C.shape[:-2], bool)  # the matrices given to Newton's method
+    gtol = GRADIENT_TOLERANCE  # |g| accepted at the maximum, per matrix for the planar starts
     if M is not None:
-        cofM, detM = sym_adjugate3(np.asarray(M, float))
+        M = np.broadcast_to(M, shape).reshape(-1, 3, 3)
+        cofM, detM = sym_adjugate3(M)
         good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
-        # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
-        X0 = Cn @ cofM
-        if not np.all(good):
-            X0 = np.where(good[..., None, None], X0, Cn)
         newton = good
+        if np.all(good):
+            # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
+            X0 = Cn @ cofM
+        elif not np.any(good):  # every M singular (e.g. two pose lines): no indexing
+            X0, newton, gtol = _planar_start(Cn, M, scale)
+        else:
+            X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
+            newton = good.copy()
+            planar = ~good
+            gtol = np.full(good.shape, GRADIENT_TOLERANCE)
+            X0[planar], newton[planar], gtol[planar] = _planar_start(Cn[planar], M[planar], scale[planar])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         X, finite = _orthonormalize(X0)
         if not np.all(finite):
             X[~finite] = np.eye(3)
-
-        def gradient(X):
-            A = np.swapaxes(X, -1, -2) @ Cn
-            g = np.stack([A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]], axis=-1)
-            return A, g
-
-        A, g = gradient(X)
+        A, g = _gradient(X, Cn)
         gnorm = _norm(g)
         for _ in range(iterations):
-            todo = ~(gnorm < 1e-12) & newton
+            todo = ~(gnorm < gtol) & newton
             if not np.any(todo):
                 break
-            H = (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (A + np.swapaxes(A, -1, -2))
-            delta = solve_sym3(H, g)
-            Xn = X @ so3.exp(delta)
-            X = np.where(todo[..., None, None], Xn, X)
-            A2, g2 = gradient(X)
-            A = np.where(todo[..., None, None], A2, A)
-            g = np.where(todo[..., None], g2, g)
-            gnorm = np.where(todo, _norm(g), gnorm)
+            # only the matrices not yet converged (each matrix's numbers do not depend on the others)
+            idx = np.flatnonzero(todo)
+            Ai = A[idx]
+            H = (Ai[..., 0, 0] + Ai[..., 1, 1] + Ai[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (Ai + np.swapaxes(Ai, -1, -2))
+            Xi = X[idx] @ so3.exp(solve_sym3(H, g[idx]))
+            Ai, gi = _gradient(Xi, Cn[idx])
+            X[idx], A[idx], g[idx], gnorm[idx] = Xi, Ai, gi, _norm(gi)
         # a maximum: stationary, H positive definite
-        ok = newton & (gnorm < 1e-12) & _hessian_positive(A)
+        ok = newton & (gnorm < gtol) & _hessian_positive(A)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
@@ -170,9 +222,19 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
         d = np.where(d == 0, 1.0, d)
         D = np.ones(U.shape[:-2] + (3,))
         D[..., 2] = d
-        X = X.copy()
         X[bad] = (U * D[..., None, :]) @ Vt
-    return X
+    return X.reshape(shape)
+
+
+def _gradient(X, Cn):
+    """``A = Xᵀ Cn`` and the gradient ``g = vee(A − Aᵀ)`` (without the ½) of ``tr(Xᵀ Cn)`` for
+    ``X ← X exp([δ]×)``, for ``(m, 3, 3)`` frames."""
+    A = np.swapaxes(X, -1, -2) @ Cn
+    g = np.empty(A.shape[:-1])
+    np.subtract(A[..., 2, 1], A[..., 1, 2], out=g[..., 0])
+    np.subtract(A[..., 0, 2], A[..., 2, 0], out=g[..., 1])
+    np.subtract(A[..., 1, 0], A[..., 0, 1], out=g[..., 2])
+    return A, g
 
 
 class _SharedReference:

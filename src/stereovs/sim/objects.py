@@ -10,6 +10,7 @@ angle between the two lines about the axis is the joint angle plus a constant.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,25 +72,56 @@ class ObjectModel:
 
     def link_transforms(self, q) -> np.ndarray:
         """``T_obj_link (B, k+1, 4, 4)`` for joint angles ``q (B, k)`` (radians)."""
+        R, t = self.link_poses(q)
+        T = np.zeros(R.shape[:-2] + (4, 4))
+        T[..., :3, :3] = R
+        T[..., :3, 3] = t
+        T[..., 3, 3] = 1.0
+        return T
+
+    def link_poses(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """``R_obj_link (B, k+1, 3, 3)`` and ``t_obj_link (B, k+1, 3)`` (m) for joint angles
+        ``q (B, k)`` (radians): joint ``i`` moves link ``i+1`` as ``X ↦ R_i (X − p_i) + p_i`` with
+        ``R_i = exp(q_i axis_i)``, composed along the chain (link 0 is the identity)."""
         q = np.atleast_2d(np.asarray(q, float))
-        B = q.shape[0]
-        T = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
-        out = [T]
+        B, k = q.shape[0], self.n_joints
+        R = np.empty((B, k + 1, 3, 3))
+        t = np.empty((B, k + 1, 3))
+        R[:, 0] = np.eye(3)
+        t[:, 0] = 0.0
         for i, j in enumerate(self.joints):
-            # rotation about the axis through point: X ↦ R (X − p) + p
-            R = so3.exp(q[:, i, None] * j.axis)
-            t = j.point - np.einsum("bij,j->bi", R, j.point)
-            T = T @ se3.make(R, t)
-            out.append(T)
-        return np.stack(out, axis=1)
+            Ri = so3.exp(q[:, i, None] * j.axis)
+            ti = j.point - _times(Ri, j.point)
+            if i == 0:  # the identity times the joint's transform
+                R[:, 1], t[:, 1] = Ri, ti
+            else:
+                R[:, i + 1] = R[:, i] @ Ri
+                t[:, i + 1] = _times(R[:, i], ti) + t[:, i]
+        return R, t
 
     def segments_at(self, q=None) -> np.ndarray:
         """Segments ``(B, n, 2, 3)`` in the object frame at joint angles ``q (B, k)``."""
         if self.n_joints == 0:
             return self.segments[None]
-        T = self.link_transforms(q)[:, self.link_of_line]  # (B, n, 4, 4)
-        R, t = T[..., :3, :3], T[..., :3, 3]
-        return np.einsum("bnij,nej->bnei", R, self.segments) + t[:, :, None, :]
+        R, t = self.link_poses(q)
+        B, n = R.shape[0], self.n_lines
+        out = np.empty((B, n, 2, 3))
+        for link, idx in enumerate(self._lines_of_link):
+            if idx.size == 0:
+                continue
+            seg = self.segments[idx]
+            if link == 0:  # fixed in the object frame
+                out[:, idx] = seg
+                continue
+            Rl, tl = R[:, link, None, None], t[:, link, None, None]  # (B, 1, 1, 3, 3), (B, 1, 1, 3)
+            out[:, idx] = (Rl[..., 0] * seg[..., 0, None] + Rl[..., 1] * seg[..., 1, None]
+                           + Rl[..., 2] * seg[..., 2, None]) + tl
+        return out
+
+    @functools.cached_property
+    def _lines_of_link(self) -> tuple[np.ndarray, ...]:
+        """The line indices of each link ``0 … k``."""
+        return tuple(np.flatnonzero(self.link_of_line == j) for j in range(self.n_joints + 1))
 
     def lines_at(self, q=None) -> tuple[np.ndarray, np.ndarray]:
         """Plücker lines ``(B, n, 3)`` (object frame), oriented from the first to the second end point."""
@@ -124,6 +156,12 @@ class ObjectModel:
                         f"articulated.joints[{i}]: the axis through {j.point.tolist()} misses line {idx[0]} "
                         f"by {gap:.3g} m; it must meet the lines it joins"
                     )
+
+
+def _times(R, x) -> np.ndarray:
+    """``R x`` for rotations ``R (B, 3, 3)`` and vectors ``x (3,)`` or ``(B, 3)``, by components."""
+    x = np.asarray(x, float)
+    return R[..., 0] * x[..., 0, None] + R[..., 1] * x[..., 1, None] + R[..., 2] * x[..., 2, None]
 
 
 def rigid(segments) -> ObjectModel:
