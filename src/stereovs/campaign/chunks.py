@@ -1,7 +1,10 @@
 """Chunks of a campaign: the per-run columns, the work of one chunk, and the chunk files.
 
-A *chunk* is a contiguous range of run indices of one law, simulated as one batch in
-lockstep (:func:`stereovs.sim.engine.simulate`, ``record=False``). Chunk boundaries are
+A *chunk* is a contiguous range of run indices of one law, simulated by one call of
+:func:`stereovs.sim.engine.simulate` (``record=False``) with at most ``batch_runs`` runs
+computed at once: a chunk of more runs streams them through the batch, each finished run
+handing its slot to the next (continuous batching, where the measurer and the plant allow it;
+else the whole chunk in lockstep). Chunk boundaries are
 multiples of ``chunk_runs``. Each finished chunk is written atomically to
 ``OUT/chunks/<law>/runs-<start>-<stop>.npz`` (a uniquely named temporary file in the same
 folder, then ``os.replace``) together with the run fingerprint; :func:`stored_chunks` reads
@@ -55,7 +58,8 @@ class Chunk:
 
 # --- the work of one chunk (top level: picklable for spawn and Dask) ------------------------
 def run_chunk(spec: CampaignSpec, law: str, start: int, stop: int) -> dict[str, np.ndarray]:
-    """Sample the starts of runs ``start … stop − 1`` of ``law`` and simulate them as one batch."""
+    """Sample the starts of runs ``start … stop − 1`` of ``law`` and simulate them, at most
+    ``spec.batch_runs`` at once."""
     from stereovs.geometry import so3
     from stereovs.sim import engine
 
@@ -85,7 +89,7 @@ def run_chunk(spec: CampaignSpec, law: str, start: int, stop: int) -> dict[str, 
         "initial_rotation_error_deg", "initial_translation_error_m", "final_rotation_error_deg",
         "final_translation_error_m", "final_task_norm", "path_length_m")}
     if ok.any():
-        res = engine.simulate(sc, T[ok], run_ids=ids[ok], record=False)
+        res = engine.simulate(sc, T[ok], run_ids=ids[ok], record=False, batch=spec.batch_runs)
         status[ok] = np.asarray(res.status).astype(str)
         reached[ok] = res.reached_goal
         iters[ok] = res.iterations

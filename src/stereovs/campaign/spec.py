@@ -10,7 +10,8 @@ the scenario, optionally overridden). The keys (``docs/campaigns.md``)::
     laws = ["pbvs-*"]                 # law names or shell patterns over the registered laws
     runs = 1000                       # runs per law
     seed = 0                          # run i of every law starts from the same pose, sees the same noise
-    chunk_runs = 1000                 # runs per chunk (one vectorised batch; does not change results)
+    chunk_runs = 1000                 # runs per chunk (the unit of work, files and resumption; does not change results)
+    batch_runs = 1000                 # runs computed at once: a larger chunk streams through the batch (does not change results)
     adapt_lines = true                # a law taking at most m lines uses the object's first m lines
     bins = 6                          # bins of the success-vs-start plots
     [start]                           # start poses: the rig displaced from its desired pose
@@ -49,8 +50,8 @@ from stereovs.tables import TableReader, read_toml
 from stereovs.errors import ConfigError
 
 TOP_KEYS = {
-    "name", "title", "description", "scenario", "laws", "runs", "seed", "chunk_runs", "adapt_lines", "bins",
-    "start", "noise", "calibration_error", "overrides", "per_law",
+    "name", "title", "description", "scenario", "laws", "runs", "seed", "chunk_runs", "batch_runs", "adapt_lines",
+    "bins", "start", "noise", "calibration_error", "overrides", "per_law",
 }
 START_KEYS = {
     "rotation_deg", "angle_distribution", "axis", "rotation_center", "translation_m", "translation_distribution",
@@ -113,6 +114,7 @@ class CampaignSpec:
     seed: int
     chunk_runs: int = 1000
     bins: int = 6
+    batch_runs: int = 1000
     start: StartSpec = StartSpec()
     title: str = ""
     description: str = ""
@@ -132,7 +134,7 @@ class CampaignSpec:
 
     def fingerprint(self) -> str:
         """Hash of everything that determines the result of run ``i`` (not ``runs``,
-        ``chunk_runs``, ``bins`` or texts): stored chunks are reused only when it matches."""
+        ``chunk_runs``, ``batch_runs``, ``bins`` or texts): stored chunks are reused only when it matches."""
         payload = {
             "format": FORMAT_VERSION,
             "seed": self.seed,
@@ -152,6 +154,7 @@ class CampaignSpec:
             "runs_per_law": self.runs,
             "seed": self.seed,
             "chunk_runs": self.chunk_runs,
+            "batch_runs": self.batch_runs,
             "bins": self.bins,
             "start": asdict(self.start),
             "skipped_laws": {law: why for law, why in self.skipped},
@@ -398,6 +401,7 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "campaign", fold
     runs = rd.integer(data, "runs", default=100, min=1, max=MAX_RUNS)
     seed = rd.integer(data, "seed", default=0, min=0, max=2 ** 63 - 1)
     chunk_runs = rd.integer(data, "chunk_runs", default=1000, min=1, max=MAX_CHUNK_RUNS)
+    batch_runs = rd.integer(data, "batch_runs", default=1000, min=1, max=MAX_CHUNK_RUNS)
     bins = rd.integer(data, "bins", default=6, min=1, max=MAX_BINS)
     adapt = rd.boolean(data, "adapt_lines", default=True)
     start = _start(rd, data)
@@ -424,18 +428,19 @@ def from_dict(data: dict, source: str = "<memory>", name: str = "campaign", fold
     if not cases:
         rd.fail("laws", "no selected law can run on this object: " + "; ".join(f"{k}: {v}" for k, v in skipped))
     return CampaignSpec(
-        name=name, cases=tuple(cases), runs=runs, seed=seed, chunk_runs=chunk_runs, bins=bins, start=start,
+        name=name, cases=tuple(cases), runs=runs, seed=seed, chunk_runs=chunk_runs, batch_runs=batch_runs, bins=bins,
+        start=start,
         title=str(data.get("title", "")), description=str(data.get("description", "")), skipped=tuple(skipped),
         source=source, raw=json.dumps(data, sort_keys=True, default=str),
     )
 
 
 def with_values(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
-    """A copy with ``runs``, ``chunk_runs`` or ``bins`` changed (validated)."""
+    """A copy with ``runs``, ``chunk_runs``, ``batch_runs`` or ``bins`` changed (validated)."""
     from dataclasses import replace
 
     rd = TableReader(spec.source)
-    top = {"runs": MAX_RUNS, "chunk_runs": MAX_CHUNK_RUNS, "bins": MAX_BINS}
+    top = {"runs": MAX_RUNS, "chunk_runs": MAX_CHUNK_RUNS, "batch_runs": MAX_CHUNK_RUNS, "bins": MAX_BINS}
     for key, val in changes.items():
         if key not in top:
             rd.fail(key, "cannot be changed after loading")

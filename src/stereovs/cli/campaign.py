@@ -36,6 +36,8 @@ def register(sub) -> None:
                    help="Dask scheduler address (with --engine dask); without it a LocalCluster on 127.0.0.1 is started")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU count; 1 = in this process)")
     p.add_argument("--chunk-runs", type=int, default=None, help="runs per chunk (does not change the results)")
+    p.add_argument("--batch-runs", type=int, default=None,
+                   help="runs computed at once; a larger chunk streams through the batch (does not change the results)")
     p.add_argument("--seed", type=int, default=None, help="campaign seed")
     p.add_argument("--scenario", default=None, help="base scenario (built-in name or TOML path): object, rig, gains, stop rule")
     p.add_argument("--rotation-deg", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
@@ -58,7 +60,7 @@ def _flag_overrides(args) -> list[str]:
     ov = []
     if args.laws:
         ov.append(f"laws={json.dumps(args.laws)}")
-    for key, val in (("runs", args.runs), ("seed", args.seed), ("chunk_runs", args.chunk_runs)):
+    for key, val in (("runs", args.runs), ("seed", args.seed), ("chunk_runs", args.chunk_runs), ("batch_runs", args.batch_runs)):
         if val is not None:
             ov.append(f"{key}={val}")
     if args.scenario is not None:
@@ -92,7 +94,8 @@ def run_campaign_cmd(args) -> int:
             print(f"{name:<24} {data.get('title', '')}")
         return 0
     for flag, val, top in (("--workers", args.workers, runner.MAX_WORKERS), ("--runs", args.runs, spec.MAX_RUNS),
-                           ("--chunk-runs", args.chunk_runs, spec.MAX_CHUNK_RUNS)):
+                           ("--chunk-runs", args.chunk_runs, spec.MAX_CHUNK_RUNS),
+                           ("--batch-runs", args.batch_runs, spec.MAX_CHUNK_RUNS)):
         if val is not None and not 1 <= val <= top:
             raise ConfigError(f"{flag}: must be an integer in 1..{top} (got {val})")
     camp = spec.load(args.file, _flag_overrides(args))

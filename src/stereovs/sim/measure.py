@@ -190,7 +190,7 @@ def measure(
     target: Target | None,
     noise,
     keys,
-    iteration: int,
+    iteration,
     oriented: bool,
     stop,
     fits: bool = True,

@@ -25,17 +25,22 @@ class LineMeasurer(ports.Measurer):
     measures_subsets = True
     ideal = True  # exact lines but for the thesis noise model of [noise]
     omits_lines = True  # measure(..., lines=False) skips the Plücker reconstruction
+    refills = True  # a slot's only memory is its run's random key
 
     def __init__(self, sc, model_rig, target, keys):
         self.sc, self.model_rig, self.target, self.keys = sc, model_rig, target, keys
 
-    def measure(self, T_obj_rig, seg_obj, iteration: int, runs=slice(None), fits: bool = True, lines: bool = True):
-        """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice);
-        ``fits=False`` when the law does not read the line fits, ``lines=False`` when nothing reads
-        the Plücker lines ``v, w`` (left NaN)."""
+    def measure(self, T_obj_rig, seg_obj, iteration, runs=slice(None), fits: bool = True, lines: bool = True):
+        """Measure the runs ``runs`` of the batch (their poses ``T_obj_rig``; indices or a slice)
+        at ``iteration`` (one for all, or one per run); ``fits=False`` when the law does not read
+        the line fits, ``lines=False`` when nothing reads the Plücker lines ``v, w`` (left NaN)."""
         sc = self.sc
         return measure(T_obj_rig, seg_obj, sc.rig, self.model_rig, self.target, sc.noise, self.keys[runs], iteration,
                        sc.oriented_lines, sc.stop, fits=fits, lines=lines)
+
+    def restart(self, slots, keys) -> None:
+        """Slots ``slots`` of the batch hold new runs with the random keys ``keys``."""
+        self.keys[slots] = keys
 
 
 def measurer_class(mode: str, source: str = "<scenario>"):

@@ -111,12 +111,13 @@ def run_keys(seed: int, run_ids) -> np.ndarray:
     return spawned_keys(int(seed), run_ids)
 
 
-def uniform(keys: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
-    """Uniform numbers in [0, 1) of shape ``(B,) + shape`` for stream number ``stream``."""
+def uniform(keys: np.ndarray, stream, shape: tuple[int, ...]) -> np.ndarray:
+    """Uniform numbers in [0, 1) of shape ``(B,) + shape`` for stream number ``stream`` (an
+    integer ≥ 0, or one per run ``(B,)``: runs of a streamed batch are at their own iterations)."""
     keys = np.asarray(keys, dtype=np.uint64)
     n = int(np.prod(shape)) if shape else 1
     with np.errstate(over="ignore"):
-        base = _splitmix(keys ^ (np.uint64(stream) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+        base = _splitmix(keys ^ (np.asarray(stream, dtype=np.uint64) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
         idx = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
         z = _splitmix(base[:, None] + idx[None, :])
     u = (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)

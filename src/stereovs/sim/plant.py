@@ -25,6 +25,7 @@ class PerfectIntegrator(ports.Plant):
 
     name = "none"
     moves_subsets = True
+    refills = True  # nothing but the poses per slot
 
     def __init__(self, T_obj_rig):
         self.T = np.asarray(T_obj_rig, float).copy()
@@ -38,6 +39,10 @@ class PerfectIntegrator(ports.Plant):
         T = se3.times_exp(self.T[runs], twist * dt, checked=False)  # the engine hands finite screws
         self.T[runs] = T
         return PlantStep(T, None)
+
+    def restart(self, slots, T_obj_rig) -> None:
+        """Slots ``slots`` of the batch start new runs at the rig poses ``T_obj_rig``."""
+        self.T[slots] = T_obj_rig
 
 
 def plant_class(model: str, source: str = "<scenario>"):

@@ -8,7 +8,9 @@ and never probes an object for a method or a parameter. An adapter states what i
   :attr:`Measurer.measures_subsets`, :attr:`Plant.moves_subsets` (both needed for the engine
   to compute only the runs still active when no history is recorded), :attr:`Measurer.ideal`
   (exact lines but for the scenario's noise model: the stop rule's numerical floor),
-  :attr:`Plant.screens_commands` (the plant stops non-finite commands itself);
+  :attr:`Plant.screens_commands` (the plant stops non-finite commands itself),
+  :attr:`Measurer.refills` and :attr:`Plant.refills` (a slot of the batch can be handed to a
+  new run: ``restart``, one iteration number per run; continuous batching of a chunk);
 * **optional behaviour** is a method of the port with a neutral default, which the engine
   always calls: :meth:`Plant.observe` (does nothing), :meth:`Plant.step_object_joints`
   (exact integration), :meth:`Plant.write_outputs` (adds nothing), ``validate_table``
@@ -100,6 +102,12 @@ class Measurer(Protocol):
     #: NaN; the conditioning and validity still computed). The engine passes ``lines`` only to a
     #: measurer that declares it, when neither the law nor the ``[visibility]`` layer reads them
     omits_lines: ClassVar[bool] = False
+    #: the measurer has ``restart(slots, keys)`` — slots ``slots`` (indices) of the batch now hold
+    #: new runs with random keys ``keys``: forget what was kept of the runs before — and
+    #: :meth:`measure` takes one iteration number per run: a streamed batch
+    #: (``engine.simulate(..., batch=…)``) may then hand a finished run's slot to the next run.
+    #: Requires :attr:`measures_subsets`
+    refills: ClassVar[bool] = False
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
@@ -115,7 +123,8 @@ class Measurer(Protocol):
         :class:`~stereovs.sim.measure.Visibility` (``tracking_lost`` may flag runs whose tracker
         lost a line). The engine passes ``runs`` other than ``slice(None)`` only to a measurer
         that :attr:`measures_subsets`; ``fits=False`` says the law reads no line fits (a measurer
-        may then skip them)."""
+        may then skip them). ``iteration`` is an integer, or an integer array ``(B',)`` (each
+        run's own iteration) for a measurer that :attr:`refills`."""
 
 
 class Plant(Protocol):
@@ -136,6 +145,11 @@ class Plant(Protocol):
     #: own (a robot's safety layer: ``non_finite_command``); otherwise the engine ends them as
     #: ``diverged`` and hands the plant a zero screw
     screens_commands: ClassVar[bool] = False
+    #: the plant has ``restart(slots, T_obj_rig)`` — slots ``slots`` (indices) of the batch now
+    #: hold new runs starting at the rig poses ``T_obj_rig (len(slots), 4, 4)`` — and
+    #: :meth:`observe` takes one time per run: a streamed batch may then hand a finished run's
+    #: slot to the next run. Requires :attr:`moves_subsets`
+    refills: ClassVar[bool] = False
 
     @classmethod
     def validate_table(cls, table: dict, sc) -> None:
@@ -164,8 +178,9 @@ class Plant(Protocol):
         Default None: no arm (the layer then has no joint rows)."""
         return None
 
-    def observe(self, obs, vis, time_s: float) -> None:
-        """Called after every measurement (the Observation, the true Visibility, its time in s):
+    def observe(self, obs, vis, time_s) -> None:
+        """Called after every measurement (the Observation, the true Visibility, its time in s,
+        one per run ``(B',)`` for a plant that :attr:`refills`):
         e.g. a safety layer's watchdog and feature checks. Default: nothing."""
 
     def step_object_joints(self, q, rates, dt: float) -> np.ndarray:
@@ -182,10 +197,11 @@ class Plant(Protocol):
 #: what a registered measurer class must have (the port's members)
 MEASURER_MEMBERS = ("name", "measures_subsets", "ideal", "validate_table", "measure")
 #: what a registered plant class must have
-PLANT_MEMBERS = ("name", "moves_subsets", "screens_commands", "validate_table", "from_table", "initial_record", "step", "observe",
-                 "step_object_joints", "write_outputs", "joint_rate_model")
+PLANT_MEMBERS = ("name", "moves_subsets", "screens_commands", "validate_table", "from_table", "initial_record", "step", "observe", "step_object_joints", "write_outputs", "joint_rate_model")
 _PORTS = {MEASURER_GROUP: ("measurer", MEASURER_MEMBERS), PLANT_GROUP: ("plant", PLANT_MEMBERS)}
 _FLAGS = ("measures_subsets", "ideal", "moves_subsets", "screens_commands")
+#: abilities added to the ports later: an adapter that does not state one lacks it (False)
+OPTIONAL_FLAGS = ("refills",)
 
 
 @functools.cache
@@ -202,7 +218,18 @@ def missing_members(cls, group: str) -> list[str]:
     members = _PORTS[group][1]
     out = [m for m in members if not hasattr(cls, m)]
     out += [m for m in _FLAGS if m in members and hasattr(cls, m) and not isinstance(getattr(cls, m), bool)]
+    out += [m for m in OPTIONAL_FLAGS if hasattr(cls, m) and not isinstance(getattr(cls, m), bool)]
+    if ability(cls, "refills") and not callable(getattr(cls, "restart", None)):
+        out.append("restart (refills = True)")
     return out
+
+
+def ability(cls, flag: str) -> bool:
+    """The optional ability ``flag`` (:data:`OPTIONAL_FLAGS`) of an adapter class: False
+    unless the class states it."""
+    if flag not in OPTIONAL_FLAGS:
+        raise ValueError(f"unknown optional ability {flag!r}; optional: {', '.join(OPTIONAL_FLAGS)}")
+    return getattr(cls, flag, False) is True
 
 
 @functools.cache
