@@ -114,15 +114,30 @@ class SVSDecoupled(ControlLaw):
             # where that truncation applies (decided as the SVD does), the full-rank solve elsewhere
             rcond = max(tol, cut)
             Hi, ei = H[i], e[i]
+            # HᵀH once, for the truncation rule (its certified bound) and for the normal equations of
+            # svs_state.least_squares_full_rank (lstsq_small.lstsq3), solved for every run (each by its
+            # own operations: the bits of that solve on the runs that do not truncate)
+            cols = lsq_small.columns3(Hi)
+            gH = lsq_small.gram3_columns(cols)
+            f = lsq_small.ldl3(gH)
+            ratio = lsq_small.ratio_lower3(gH, f)
             trunc = np.zeros(i.size, bool)
             t = truncating[i]  # elsewhere the rank test above already made σ_min > tol·σ_max = rcond·σ_max
-            if t.any():
-                trunc[t] = svs.truncates(Hi[t], rcond)
+            if t.all():
+                trunc = svs.truncates(Hi, rcond, gH, ratio)
+            elif t.any():
+                trunc[t] = svs.truncates(Hi[t], rcond, tuple(x[t] for x in gH), ratio[t])
+            xs = lsq_small.normal_solve3(cols, ei, f)
             Vi = np.empty((i.size, 3))
-            if trunc.any():
-                Vi[trunc] = svs.least_squares_all(Hi[trunc], ei[trunc], rcond=rcond)
-            if not trunc.all():
-                Vi[~trunc] = svs.least_squares_full_rank(Hi[~trunc], ei[~trunc])
+            Vi[:, 0], Vi[:, 1], Vi[:, 2] = xs
+            svd = trunc | ~lsq_small.certified(ratio, xs, Hi.shape[1])
+            if svd.any():  # truncated (rcond), or full rank but not certified well conditioned (rcond 0)
+                j = np.flatnonzero(trunc)
+                if j.size:
+                    Vi[j] = svs.least_squares_all(Hi[j], ei[j], rcond=rcond)
+                j = np.flatnonzero(svd & ~trunc)
+                if j.size:
+                    Vi[j] = svs.least_squares_all(Hi[j], ei[j])
             V[i] = -self.gains.translation * Vi
         task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
         nO = np.linalg.norm(eO.reshape(B, -1), axis=1)

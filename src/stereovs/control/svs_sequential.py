@@ -87,14 +87,15 @@ def desired_state(law: ControlLaw, geom: svs.SVSGeometry):
 
 
 def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, mask_conditioning: float = 0.0,
-                   return_masked: bool = False):
+                   return_masked: bool = False, ref_rows=None):
     """``(s_Ω, s_V, ok (B, n), v (B, n, 3))`` of the observation's image lines, zero where not ok.
 
     ``s_omega_ref (n, 3)``: when given, each line's state vectors are oriented like it
     (:func:`stereovs.features.svs_state.align_orientation`; None keeps the thesis's orientation
     by the constraints). Lines whose interpretation planes meet at a sine ≤ ``mask_conditioning``
     (near the baseline-singular configuration) are masked (not ok); ``return_masked`` also
-    returns ``masked (B, n)``, the lines valid but masked by that rule.
+    returns ``masked (B, n)``, the lines valid but masked by that rule. ``ref_rows``: the products
+    ``M_r⁻¹ s_Ω_ref`` (n, 3) of :func:`reference_rows` when already computed (a per-target constant).
     """
     so, sv, ok, cond = svs.state_vectors(obs.l_left, obs.l_right, geom, return_conditioning=True)
     ok = ok & np.asarray(obs.valid, bool)
@@ -103,7 +104,7 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
     okc = ok[..., None]
     a = svs.times(np.where(okc, so, 0.0), geom.M_r_inv.T)  # M_r⁻¹ s_Ω (0 where not ok)
     if s_omega_ref is not None:  # align_orientation's rule, v·v_ref < 0, from the same products
-        b = svs.times(np.asarray(s_omega_ref, float), geom.M_r_inv.T)
+        b = reference_rows(s_omega_ref, geom) if ref_rows is None else ref_rows
         k = np.where(vec.dot(a, b) < 0, -1.0, 1.0)[..., None]
         so, sv, a = so * k, sv * k, a * k
     so = np.where(okc, so, 0.0)
@@ -112,6 +113,18 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
     if return_masked:
         return so, sv, ok, v, masked
     return so, sv, ok, v
+
+
+def reference_rows(s_omega_ref, geom: svs.SVSGeometry) -> np.ndarray:
+    """``M_r⁻¹ s_Ω_ref`` (n, 3) as :func:`measured_state` computes it (:func:`stereovs.features.svs_state.times`:
+    the same bits whether computed once or at every iteration)."""
+    return svs.times(np.asarray(s_omega_ref, float), geom.M_r_inv.T)
+
+
+def norms(e) -> np.ndarray:
+    """``‖e_b‖ (B,)`` of ``e (B, ...)``: the operations, so the bits, of ``np.linalg.norm(e.reshape(B, -1), axis=1)``."""
+    x = e.reshape(e.shape[0], -1)
+    return np.sqrt(np.add.reduce(x * x, axis=1))
 
 
 def direction_rank(v, ok) -> np.ndarray:
@@ -184,8 +197,12 @@ def check_robust_options(law: ControlLaw) -> None:
 def robust_state(law: ControlLaw, obs: Observation):
     """:func:`measured_state` with the law's ``orientation`` and ``mask_conditioning`` options;
     returns ``(s_Ω, s_V, ok, v, masked)``."""
-    ref = law.s_omega_des if law.opts["orientation"] == "target" else None
-    return measured_state(obs, law.geom, ref, law.opts["mask_conditioning"], return_masked=True)
+    if law.opts["orientation"] != "target":
+        return measured_state(obs, law.geom, None, law.opts["mask_conditioning"], return_masked=True)
+    rows = getattr(law, "_reference_rows", None)
+    if rows is None:  # M_r⁻¹ s*_Ω: computed once per law (the target's state vectors are fixed)
+        rows = law._reference_rows = reference_rows(law.s_omega_des, law.geom)
+    return measured_state(obs, law.geom, law.s_omega_des, law.opts["mask_conditioning"], return_masked=True, ref_rows=rows)
 
 
 class SVSSequential(ControlLaw):
@@ -226,6 +243,7 @@ class SVSSequential(ControlLaw):
             "rotation_task0": np.full(batch, np.nan),  # ‖e_Ω‖ at the first iteration
             "task0": np.full(batch, np.nan),  # ‖(e_Ω, e_V)‖ at the first iteration
             "recent": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # last 2P values of ‖e_Ω‖
+            "recent_log": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # log max(‖e_Ω‖, 1e-300) of those
             "scale": np.ones(batch),  # σ of the translation-phase stop-rule norm
         }
 
@@ -243,9 +261,14 @@ class SVSSequential(ControlLaw):
         V = -lt * np.zeros((B, 3))
         if not solved.any():
             return W, V
-        r3 = rot[:, None, None]
-        H = svs.stacked_skew_blocks(v, np.where(r3, self._C_rot, self._C_tr))
-        e = np.where(r3, eO, eV).reshape(B, -1)
+        if rot.all():  # every run in one phase: its C for all (the same products)
+            C, e = self._C_rot, eO.reshape(B, -1)
+        elif not rot.any():
+            C, e = self._C_tr, eV.reshape(B, -1)
+        else:
+            r3 = rot[:, None, None]
+            C, e = np.where(r3, self._C_rot, self._C_tr), np.where(r3, eO, eV).reshape(B, -1)
+        H = svs.stacked_skew_blocks(v, C)
 
         def fallback(idx):  # today's matrices and SVD, on the runs solved among idx
             x = np.zeros((idx.size, 3))
@@ -268,22 +291,32 @@ class SVSSequential(ControlLaw):
         eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
         B = eO.shape[0]
         singular = ~np.any(ok, axis=1) | direction_rank_at_most(v, ok, self.opts["rank_tolerance"])
-        nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
-        nV = np.linalg.norm(eV.reshape(B, -1), axis=1)
+        nO = norms(eO)
+        nV = norms(eV)
 
         # --- phase bookkeeping (per run) ---
         tol = self.opts["switch_tolerance"]
         e0 = np.where(np.isfinite(state["rotation_task0"]), state["rotation_task0"], nO)
         P = self.opts["switch_patience"]
         recent = np.concatenate([state["recent"][:, 1:], nO[:, None]], axis=1)
-        full = np.all(np.isfinite(recent), axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            logs = np.log(np.where(full[:, None], np.maximum(recent, 1e-300), 1.0))
-        l_old = np.mean(logs[:, :P], axis=1)
-        l_new = np.mean(logs[:, P:], axis=1)
-        rho = max(1.0 - self.gains.rotation, 1e-12) ** P
-        rises = np.sum(np.diff(np.where(full[:, None], recent, 0.0), axis=1) > 0, axis=1)
-        stalled = full & ((l_new - l_old > np.log(max(STALL_RATIO, np.sqrt(rho)))) | (rises >= max(4 * (2 * P - 1) // 10, 1)))
+            # the logs of the window, each computed once (when its value enters)
+            prev = state.get("recent_log")
+            if prev is None:
+                prev = np.log(np.maximum(state["recent"], 1e-300))
+            recent_log = np.concatenate([prev[:, 1:], np.log(np.maximum(nO, 1e-300))[:, None]], axis=1)
+        full = np.all(np.isfinite(recent), axis=1)
+        # the stall test, on the runs still turning with a full window only (the others cannot switch by it)
+        stalled = np.zeros(B, bool)
+        cand = full & (state["phase"] == 0)
+        if cand.any():
+            i = np.flatnonzero(cand)
+            logs, ri = recent_log[i], recent[i]
+            l_old = np.mean(logs[:, :P], axis=1)
+            l_new = np.mean(logs[:, P:], axis=1)
+            rho = max(1.0 - self.gains.rotation, 1e-12) ** P
+            rises = np.sum(ri[:, 1:] > ri[:, :-1], axis=1)  # finite: a rise b − a > 0 is b > a
+            stalled[i] = (l_new - l_old > np.log(max(STALL_RATIO, np.sqrt(rho)))) | (rises >= max(4 * (2 * P - 1) // 10, 1))
         switch = (nO <= tol * e0) | stalled
         phase = np.where((state["phase"] == 1) | switch, 1, 0)
         rot = phase == 0
@@ -304,7 +337,7 @@ class SVSSequential(ControlLaw):
         sigma = np.where(just, sigma_new, state["scale"])
         tn = np.where(rot, t0 * (1.0 + p), sigma * out.task_norm)
         out = replace(out, task_norm=np.where(out.singular, np.inf, tn))
-        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent, "scale": sigma}
+        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent, "recent_log": recent_log, "scale": sigma}
         return out, new_state
 
 

@@ -313,10 +313,12 @@ def stacked_skew_blocks(v, C) -> np.ndarray:
     return np.swapaxes(Ht.reshape(Ht.shape[0], 3, -1), 1, 2)
 
 
-def truncates(A, rcond: float) -> np.ndarray:
+def truncates(A, rcond: float, g=None, ratio=None) -> np.ndarray:
     """``(B,)``: where :func:`least_squares_all` with ``rcond`` drops a singular value of
     ``A (B, p, 3)`` (``σ_min ≤ rcond · σ_max``, or ``σ_min = 0``) — its rule, decided without the
-    SVD away from the threshold (:func:`stereovs.control.rank_decisions.gram_ratio_at_most`)."""
+    SVD away from the threshold (:func:`stereovs.control.rank_decisions.gram_ratio_at_most`).
+    ``g``: the upper triangle of ``AᵀA`` when already computed (however rounded: only the decision
+    depends on it), ``ratio`` its :func:`stereovs.control.lsq_small.ratio_lower3`."""
     A = np.asarray(A, float)
 
     def exact_at(idx):
@@ -326,10 +328,12 @@ def truncates(A, rcond: float) -> np.ndarray:
 
     if A.ndim != 3 or A.shape[-1] != 3 or A.shape[-2] < 3 or not (0.0 < rcond < 1.0):
         return exact_at(np.arange(A.shape[0]))
-    with np.errstate(invalid="ignore", over="ignore"):
-        g = rank_decisions.gram3(A)
+    if g is None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            g = rank_decisions.gram3(A)
+        ratio = None
     zero = ~np.any(A != 0, axis=(1, 2))
-    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at)
+    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)
 
 
 def _finite(x) -> np.ndarray:
