@@ -23,16 +23,20 @@ none. ``per_law`` says which scenario and how many lines. Then, timing only the 
 ``campaign_run_steps_per_s`` is the end-to-end throughput of the campaign runner
 (:func:`stereovs.campaign.runner.run_campaign`, local engine, one worker process per core,
 pool start-up included, best of two whole campaigns, both reported; ``--quick``: a few runs
-in this process, a smoke test only) on ``campaign_runs`` runs of ``pbvs-euclidean``;
+in this process, a smoke test only) on 16,000 runs of ``pbvs-euclidean`` (the settings of
+the law table below);
 ``naive_run_steps_per_s`` the naive loop of the same law; ``campaign_speedup_vs_naive`` their
 ratio.
 
 ``law_run_steps_per_s`` is the same end-to-end runner for *every* law, on its benchmark
-scenario (the one of ``per_law``): :data:`LAW_WORKERS` = 2 worker processes, chunks of
-:data:`LAW_CHUNK_RUNS` = 1,000 runs (each chunk one batch, B = 1,000), pool start-up
-included, best of :data:`LAW_REPEATS` whole campaigns. Each law runs a multiple of 2,000 runs
-chosen from its batched figure so that one campaign lasts about :data:`LAW_TARGET_S`
-seconds (2,000–12,000 runs). Beside each runner figure, from the same process: the law's
+scenario (the one of ``per_law``): :data:`LAW_WORKERS` = 2 worker processes, batches of
+:data:`LAW_BATCH_RUNS` = 1,000 runs (B = 1,000: at most 1,000 runs computed at once), chunks
+of :data:`LAW_CHUNK_RUNS` = 4,000 runs streamed through that batch (continuous batching: a
+run that finishes hands its slot to the next run of the chunk, so the batch stays full
+instead of shrinking to the slowest runs; ``campaign.batch_runs``), pool start-up included,
+best of :data:`LAW_REPEATS` whole campaigns. Each law runs a multiple of 8,000 runs chosen
+from its batched figure so that one campaign lasts about :data:`LAW_TARGET_S` seconds
+(8,000–48,000 runs). Beside each runner figure, from the same process: the law's
 naive loop and batched figure (``per_law``), ``runner_speedup_vs_naive``,
 ``runner_ratio_to_pbvs_euclidean`` (its runner figure over ``pbvs-euclidean``'s) and
 ``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the one-process batched figure: 1 is a
@@ -45,8 +49,9 @@ the wall-clock figures measure the share of the cores the benchmark got.
 
 ``runner_gap`` splits ``pbvs-euclidean``'s runner at B = 1,000 into its parts: the same
 campaign in this process (``workers = 1``: sampling, chunk files, gathering, no pool),
-2 workers with chunks of 1,000 and of 4,000 runs (other batch sizes, for comparison only: the
-minimums are stated at B = 1,000), against 2 × the batched figure.
+2 workers with chunks of 1,000 runs (one lockstep batch each), of 4,000 runs streamed through
+B = 1,000 (the table's setting) and of 4,000 runs in one lockstep batch (B = 4,000, for
+comparison only: the minimums are stated at B = 1,000), against 2 × the batched figure.
 
 ``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is asserted
 anywhere.
@@ -161,18 +166,20 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
     }
 
 
-#: the per-law runner table: worker processes, runs per chunk (= B), repeats, seconds per campaign
-LAW_WORKERS, LAW_CHUNK_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 1000, 2, 2.0
+#: the per-law runner table: worker processes, runs per chunk, runs computed at once (B),
+#: repeats, seconds per campaign
+LAW_WORKERS, LAW_CHUNK_RUNS, LAW_BATCH_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 4000, 1000, 2, 2.0
 
 
 def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1,
-                   law: str = REFERENCE_LAW) -> dict:
+                   law: str = REFERENCE_LAW, batch_runs: int | None = None) -> dict:
     """End-to-end run-steps per second of the campaign runner on ``law`` (its benchmark
     scenario, :func:`_scenario_for`): the best of ``repeats`` whole campaigns (each in a new
     folder, pool start-up included), like the best-of-``repeats`` figures of the batched and
     naive loops; every repeat is reported."""
     camp = spec.from_dict({"laws": [law], "scenario": _scenario_for(law), "start": START, "runs": runs,
-                           "chunk_runs": chunk_runs, **NOISE_FREE}, source="<bench campaign>", name="bench")
+                           "chunk_runs": chunk_runs, "batch_runs": batch_runs or chunk_runs, **NOISE_FREE},
+                          source="<bench campaign>", name="bench")
     opts = runner.RunOptions(workers=workers, progress=False)
     walls, cpus, steps, res = [], [], 0, None
     for _ in range(repeats):
@@ -185,7 +192,8 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repea
             raise RuntimeError(f"campaign runner: {len(res.failed_chunks)} chunk(s) failed: {res.failed_chunks[0]['error']}")
         steps = res.run_steps_computed  # the same runs every time
     wall = min(walls)
-    return {"runs": runs, "chunk_runs": chunk_runs, "workers": opts.n_workers, "engine": res.engine.get("mode"),
+    return {"runs": runs, "chunk_runs": chunk_runs, "batch_runs": camp.batch_runs, "workers": opts.n_workers,
+            "engine": res.engine.get("mode"),
             "run_steps": steps, "wall_s": wall, "repeats": repeats,
             "run_steps_per_s": steps / wall if wall > 0 else float("nan"),
             "run_steps_per_s_each": [steps / w if w > 0 else float("nan") for w in walls],
@@ -214,7 +222,8 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
                 r = reference
             else:
                 runs = law_runs(d["batched_run_steps_per_s"], d["mean_iterations"])
-                r = measure_runner(runs, LAW_CHUNK_RUNS, workers=LAW_WORKERS, repeats=LAW_REPEATS, law=law)
+                r = measure_runner(runs, LAW_CHUNK_RUNS, workers=LAW_WORKERS, repeats=LAW_REPEATS, law=law,
+                                   batch_runs=LAW_BATCH_RUNS)
         except Exception as exc:
             notes.append(f"{law}: runner not measured ({type(exc).__name__}: {exc})")
             continue
@@ -231,7 +240,8 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
             "runner_run_steps_per_cpu_s": r["run_steps_per_cpu_s"],
             "runner_cpu_efficiency": r["run_steps_per_cpu_s"] / d["batched_run_steps_per_cpu_s"]
             if d.get("batched_run_steps_per_cpu_s") else None,
-            "runs": r["runs"], "chunk_runs": r["chunk_runs"], "workers": r["workers"], "engine": r["engine"],
+            "runs": r["runs"], "chunk_runs": r["chunk_runs"], "batch_runs": r["batch_runs"], "workers": r["workers"],
+            "engine": r["engine"],
             "wall_s": r["wall_s"], "runner_run_steps_per_s_each": r["run_steps_per_s_each"],
             "scenario": d["scenario"], "mean_iterations": d["mean_iterations"],
         }
@@ -247,11 +257,13 @@ def runner_gap(batched: float, quick: bool = False, batched_cpu: float | None = 
     if quick:
         return {}
     out = {"batched_run_steps_per_s": batched, "batched_run_steps_per_cpu_s": batched_cpu}
-    for key, (runs, chunk, workers) in {"in_process_chunk_1000": (4000, 1000, 1),
-                                        "workers_2_chunk_1000": (8000, 1000, 2),
-                                        "workers_2_chunk_4000": (8000, 4000, 2)}.items():
-        r = measure_runner(runs, chunk, workers=workers, repeats=LAW_REPEATS)
-        out[key] = {"run_steps_per_s": r["run_steps_per_s"], "runs": runs, "chunk_runs": chunk, "workers": workers,
+    for key, (runs, chunk, batch, workers) in {"in_process_chunk_1000": (4000, 1000, 1000, 1),
+                                               "workers_2_chunk_1000": (8000, 1000, 1000, 2),
+                                               "workers_2_chunk_4000_streamed_batch_1000": (8000, 4000, 1000, 2),
+                                               "workers_2_chunk_4000_batch_4000": (8000, 4000, 4000, 2)}.items():
+        r = measure_runner(runs, chunk, workers=workers, repeats=LAW_REPEATS, batch_runs=batch)
+        out[key] = {"run_steps_per_s": r["run_steps_per_s"], "runs": runs, "chunk_runs": chunk, "batch_runs": batch,
+                    "workers": workers,
                     "engine": r["engine"], "wall_s": r["wall_s"], "run_steps_per_cpu_s": r["run_steps_per_cpu_s"],
                     "ratio_to_workers_x_batched": r["run_steps_per_s"] / (workers * batched) if batched else None,
                     "cpu_ratio_to_batched": r["run_steps_per_cpu_s"] / batched_cpu if batched_cpu else None}
@@ -275,8 +287,10 @@ def _run(quick: bool, laws: list[str] | None) -> dict:
             per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
-    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(12000, 1000, repeats=2)
-    same = not quick and camp["workers"] == LAW_WORKERS and camp["chunk_runs"] == LAW_CHUNK_RUNS
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(16000, LAW_CHUNK_RUNS, repeats=2,
+                                                                          batch_runs=LAW_BATCH_RUNS)
+    same = (not quick and camp["workers"] == LAW_WORKERS and camp["chunk_runs"] == LAW_CHUNK_RUNS
+            and camp["batch_runs"] == LAW_BATCH_RUNS)
     table, table_notes = law_table(per_law, quick, reference=camp if same else None)
     notes += table_notes
     ref = per_law.get(REFERENCE_LAW, {})
@@ -289,7 +303,8 @@ def _run(quick: bool, laws: list[str] | None) -> dict:
         "batched_speedup_vs_naive": ref.get("speedup_vs_naive"),
         "campaign_runner": camp,
         "law_run_steps_per_s": table,
-        "law_runner_settings": {"workers": LAW_WORKERS, "chunk_runs": LAW_CHUNK_RUNS, "repeats": LAW_REPEATS,
+        "law_runner_settings": {"workers": LAW_WORKERS, "chunk_runs": LAW_CHUNK_RUNS, "batch_runs": LAW_BATCH_RUNS,
+                                "repeats": LAW_REPEATS,
                                 "target_s": LAW_TARGET_S, "quick": quick},
         "runner_gap": runner_gap(ref.get("batched_run_steps_per_s") or float("nan"), quick,
                                  ref.get("batched_run_steps_per_cpu_s")),

@@ -4,9 +4,10 @@
     python benchmarks/campaign_tables.py bench.json
 
 prints two Markdown tables, so that the figures in the docs are the benchmark's own, never
-typed: the campaign runner of every law (``law_run_steps_per_s``: 2 workers, chunks of
-1,000 runs, beside the naive per-run loop and ``pbvs-euclidean`` measured in the same
-process, and issue 16's minimums), and the runner's overhead split (``runner_gap``).
+typed: the campaign runner of every law (``law_run_steps_per_s``: 2 workers, B = 1,000 runs
+at once, chunks of 4,000 streamed through the batch, beside the naive per-run loop and
+``pbvs-euclidean`` measured in the same process, and issue 16's minimums), and the runner's
+overhead split (``runner_gap``).
 """
 
 from __future__ import annotations
@@ -44,9 +45,11 @@ def gap_table(camp: dict) -> str:
     g = camp["runner_gap"]
     rows = ["| pbvs-euclidean | run-steps/s | ÷ (workers × one-process batched) |", "|---|---|---|",
             f"| one process, one batch of 1,000 (`engine.simulate`) | {_k(g['batched_run_steps_per_s'])} | 1 |"]
-    for key, label in (("in_process_chunk_1000", "runner in this process, chunks of 1,000"),
-                       ("workers_2_chunk_1000", "runner, 2 workers, chunks of 1,000"),
-                       ("workers_2_chunk_4000", "runner, 2 workers, chunks of 4,000")):
+    for key, label in (("in_process_chunk_1000", "runner in this process, chunks of 1,000 (one batch each)"),
+                       ("workers_2_chunk_1000", "runner, 2 workers, chunks of 1,000 (one batch each)"),
+                       ("workers_2_chunk_4000_streamed_batch_1000",
+                        "runner, 2 workers, chunks of 4,000 streamed through B = 1,000 (the table's setting)"),
+                       ("workers_2_chunk_4000_batch_4000", "runner, 2 workers, chunks of 4,000 in one batch (B = 4,000)")):
         if key in g:
             rows.append(f"| {label} | {_k(g[key]['run_steps_per_s'])} | {g[key]['ratio_to_workers_x_batched']:.2f} |")
     return "\n".join(rows)

@@ -192,14 +192,15 @@ def _num(v, fmt: str) -> str:
 def _law_table(table: dict) -> str:
     """The per-law runner table (``law_run_steps_per_s``) as text."""
     head = (f"  {'law (runner)':<18} {'runner steps/s':>15} {'naive steps/s':>14} {'×naive':>7} "
-            f"{'×pbvs-eucl.':>11} {'÷(W×batched)':>12} {'CPU ÷batched':>12} {'runs':>6} {'W':>2} {'B':>5}")
+            f"{'×pbvs-eucl.':>11} {'÷(W×batched)':>12} {'CPU ÷batched':>12} {'runs':>6} {'W':>2} {'chunk':>5} {'B':>5}")
     rows = [head]
     for law, d in table.items():
         rows.append(f"  {law:<18} {_num(d.get('runner_run_steps_per_s'), '15,.0f')} "
                     f"{_num(d.get('naive_run_steps_per_s'), '14,.0f')} {_num(d.get('runner_speedup_vs_naive'), '7.1f')} "
                     f"{_num(d.get('runner_ratio_to_pbvs_euclidean'), '11.2f')} {_num(d.get('runner_efficiency'), '12.2f')} "
                     f"{_num(d.get('runner_cpu_efficiency'), '12.2f')} "
-                    f"{d.get('runs', 0):>6} {d.get('workers', 0):>2} {d.get('chunk_runs', 0):>5}")
+                    f"{d.get('runs', 0):>6} {d.get('workers', 0):>2} {d.get('chunk_runs', 0):>5} "
+                    f"{d.get('batch_runs', d.get('chunk_runs', 0)):>5}")
     return "\n".join(rows)
 
 
