@@ -155,9 +155,3 @@ def test_a_matrix_gets_the_same_bits_alone_or_in_any_batch():
     # leading batch dimensions: the same bits
     np.testing.assert_array_equal(pose.umeyama_rotation(C.reshape(3, 20, 3, 3), M.reshape(3, 20, 3, 3)), X.reshape(3, 20, 3, 3))
     np.testing.assert_allclose(X, _svd_rotation(C), atol=1e-9)
-
-
-def test_cofactor_is_det_times_inverse_transpose():
-    A = np.random.default_rng(2).normal(size=(50, 3, 3))
-    np.testing.assert_allclose(pose._cofactor3(A), np.linalg.det(A)[:, None, None] * np.swapaxes(np.linalg.inv(A), -1, -2),
-                               atol=1e-12 * np.abs(A).max() ** 2 * 10)

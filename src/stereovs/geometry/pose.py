@@ -109,18 +109,7 @@ def _hessian_positive(A) -> np.ndarray:
     return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
 
 
-def _cofactor3(X) -> np.ndarray:
-    """Cofactor matrices ``cof X = det(X) X⁻ᵀ`` of ``(..., 3, 3)`` matrices: row ``i`` is the cross
-    product of rows ``i+1`` and ``i+2`` (defined for singular ``X`` too)."""
-    out = np.empty(np.shape(X))
-    r0, r1, r2 = X[..., 0, :], X[..., 1, :], X[..., 2, :]
-    out[..., 0, :] = _cross(r1, r2)
-    out[..., 1, :] = _cross(r2, r0)
-    out[..., 2, :] = _cross(r0, r1)
-    return out
-
-
-def _planar_start(Cn, M, scale):
+def _planar_start(Cn, M, cofM, scale):
     """Start frames ``(m, 3, 3)`` of :func:`umeyama_rotation` for a singular ``M`` (two lines, or all
     directions in one plane), and whether each is usable (``(m,)``).
 
@@ -134,6 +123,10 @@ def _planar_start(Cn, M, scale):
     regular ``M``. Usable where ``det M'`` passes the same relative test as ``det M`` (rank 2;
     parallel directions, rank 1, are not).
 
+    ``cofM = cof M`` (the adjugate of the symmetric M, already computed by the caller);
+    ``cof Mn = cof M / s²``. Only the first two rows of the start are computed: they are all
+    that :func:`_orthonormalize` reads (its third row is their cross product).
+
     Third output: the gradient tolerance of each matrix. At the maximum the Hessian's smallest
     eigenvalue is ``σ₂`` of ``Cn`` (``σ₃ = 0``), which for nearly parallel lines is small, and
     the distance to the maximum is about ``|g|/σ₂``: the tolerance is
@@ -141,14 +134,19 @@ def _planar_start(Cn, M, scale):
     (``|cof Cn| = σ₁σ₂``, ``σ₁ ≤ |Cn| = √3``), so the rotation is as close to the SVD's as with
     a regular ``M``.
     """
-    Mn = M / np.where(scale > 0, scale, 1.0)[..., None, None]
-    cofMn, _ = sym_adjugate3(Mn)
-    Mp = Mn + cofMn
+    s = np.where(scale > 0, scale, 1.0)[..., None, None]
+    Mp = M / s + cofM / (s * s)  # Mn + cof Mn
     adjMp, detMp = sym_adjugate3(Mp)
     usable = detMp > 1e-9 * np.maximum(np.sum(Mp * Mp, axis=(-1, -2)), 1e-300) ** 1.5
-    cofCn = _cofactor3(Cn)
-    X0 = (Cn + cofCn) @ adjMp
-    sigma2 = np.sqrt(np.sum(cofCn * cofCn, axis=(-1, -2)) / 3.0)
+    r0, r1, r2 = Cn[..., 0, :], Cn[..., 1, :], Cn[..., 2, :]
+    k0, k1, k2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)  # the rows of cof Cn
+    top = np.empty(Cn.shape[:-2] + (2, 3))
+    np.add(r0, k0, out=top[..., 0, :])
+    np.add(r1, k1, out=top[..., 1, :])
+    X0 = np.empty(Cn.shape)
+    X0[..., 2, :] = 0.0  # not read
+    X0[..., :2, :] = top @ adjMp
+    sigma2 = np.sqrt((_dot(k0, k0) + _dot(k1, k1) + _dot(k2, k2)) / 3.0)
     return X0, usable, GRADIENT_TOLERANCE * np.minimum(sigma2, 1.0)
 
 
@@ -189,13 +187,13 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
             X0 = Cn @ cofM
         elif not np.any(good):  # every M singular (e.g. two pose lines): no indexing
-            X0, newton, gtol = _planar_start(Cn, M, scale)
+            X0, newton, gtol = _planar_start(Cn, M, cofM, scale)
         else:
             X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
             newton = good.copy()
             planar = ~good
             gtol = np.full(good.shape, GRADIENT_TOLERANCE)
-            X0[planar], newton[planar], gtol[planar] = _planar_start(Cn[planar], M[planar], scale[planar])
+            X0[planar], newton[planar], gtol[planar] = _planar_start(Cn[planar], M[planar], cofM[planar], scale[planar])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         X, finite = _orthonormalize(X0)
         if not np.all(finite):
