@@ -42,6 +42,7 @@ from stereovs.control.svs_sequential import (
     check_robust_options,
     desired_state,
     direction_rank_at_most,
+    norms,
     robust_state,
     stack,
 )
@@ -85,9 +86,14 @@ class SVSDecoupled(ControlLaw):
         g = self.geom
         so, sv, ok, v, masked_lines = robust_state(self, obs)
         B = so.shape[0]
-        eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
-        e = np.where(ok, svs.half_squared_distance(sv, g) - self.s_des, 0.0)
-        H = np.where(ok[..., None], svs.distance_interaction(so, sv, g, v=v), 0.0)
+        all_ok = bool(ok.all())  # then the masks keep every value: skipped
+        eO = so - self.s_omega_des
+        e = svs.half_squared_distance(sv, g) - self.s_des
+        H = svs.distance_interaction(so, sv, g, v=v)
+        if not all_ok:
+            eO = np.where(ok[..., None], eO, 0.0)
+            e = np.where(ok, e, 0.0)
+            H = np.where(ok[..., None], H, 0.0)
         tol = self.opts["rank_tolerance"]
         # a line masked near the singular configuration leaves H rank-deficient for a while: the
         # translation then moves only in the directions the other lines observe (minimum norm)
@@ -139,9 +145,11 @@ class SVSDecoupled(ControlLaw):
                 if j.size:
                     Vi[j] = svs.least_squares_all(Hi[j], ei[j])
             V[i] = -self.gains.translation * Vi
-        task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
-        nO = np.linalg.norm(eO.reshape(B, -1), axis=1)
-        out = self.rigid_output(V, W, task, nO, np.linalg.norm(e, axis=1), singular, self.target.n_joints)
+        if all_ok:
+            task = np.concatenate([eO.reshape(B, -1), e], axis=1)
+        else:
+            task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok, e, np.nan)], axis=1)
+        out = self.rigid_output(V, W, task, norms(eO), norms(e), singular, self.target.n_joints)
         return out, state
 
 

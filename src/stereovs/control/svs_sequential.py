@@ -102,13 +102,17 @@ def measured_state(obs: Observation, geom: svs.SVSGeometry, s_omega_ref=None, ma
     masked = ok & ~(cond > mask_conditioning)
     ok = ok & ~masked
     okc = ok[..., None]
-    a = svs.times(np.where(okc, so, 0.0), geom.M_r_inv.T)  # M_r⁻¹ s_Ω (0 where not ok)
+    all_ok = bool(ok.all())  # then the masks below keep every value: skipped
+    a = svs.times(so if all_ok else np.where(okc, so, 0.0), geom.M_r_inv.T)  # M_r⁻¹ s_Ω (0 where not ok)
     if s_omega_ref is not None:  # align_orientation's rule, v·v_ref < 0, from the same products
         b = reference_rows(s_omega_ref, geom) if ref_rows is None else ref_rows
-        k = np.where(vec.dot(a, b) < 0, -1.0, 1.0)[..., None]
-        so, sv, a = so * k, sv * k, a * k
-    so = np.where(okc, so, 0.0)
-    sv = np.where(okc, sv, 0.0)
+        flip = vec.dot(a, b) < 0
+        if flip.any():  # (× 1.0 keeps every bit: only needed where a line flips)
+            k = np.where(flip, -1.0, 1.0)[..., None]
+            so, sv, a = so * k, sv * k, a * k
+    if not all_ok:
+        so = np.where(okc, so, 0.0)
+        sv = np.where(okc, sv, 0.0)
     v = geom.m * a  # v = m M_r⁻¹ s_Ω (eq. 4.9)
     if return_masked:
         return so, sv, ok, v, masked
@@ -146,7 +150,7 @@ def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
     if not (0.0 < tol < 1.0) or v.shape[-2] == 0:
         return direction_rank(v, ok) <= tol
     ok = np.asarray(ok, bool)
-    vm = np.where(ok[..., None], v, 0.0)
+    vm = v if ok.all() else np.where(ok[..., None], v, 0.0)
     t = np.ascontiguousarray(np.moveaxis(vm, -1, 1))  # (B, 3, n): the x, y, z of the lines as contiguous rows
     x, y, z = t[:, 0], t[:, 1], t[:, 2]
     xx, yy, zz = _dot(x, x), _dot(y, y), _dot(z, z)
@@ -287,8 +291,9 @@ class SVSSequential(ControlLaw):
 
     def step(self, obs: Observation, state):
         so, sv, ok, v, _ = robust_state(self, obs)
-        eO = np.where(ok[..., None], so - self.s_omega_des, 0.0)
-        eV = np.where(ok[..., None], sv - self.s_v_des, 0.0)
+        all_ok = bool(ok.all())  # then the masks keep every value: skipped
+        eO = so - self.s_omega_des if all_ok else np.where(ok[..., None], so - self.s_omega_des, 0.0)
+        eV = sv - self.s_v_des if all_ok else np.where(ok[..., None], sv - self.s_v_des, 0.0)
         B = eO.shape[0]
         singular = ~np.any(ok, axis=1) | direction_rank_at_most(v, ok, self.opts["rank_tolerance"])
         nO = norms(eO)
@@ -323,7 +328,10 @@ class SVSSequential(ControlLaw):
 
         # --- commands ---
         W, V = self.commands(so, v, ok, eO, eV, rot, ~singular)
-        task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
+        if all_ok:
+            task = np.concatenate([eO.reshape(B, -1), eV.reshape(B, -1)], axis=1)
+        else:
+            task = np.concatenate([np.where(ok[..., None], eO, np.nan).reshape(B, -1), np.where(ok[..., None], eV, np.nan).reshape(B, -1)], axis=1)
         out = self.rigid_output(V, W, task, nO, nV, singular, self.target.n_joints)
         with np.errstate(invalid="ignore", divide="ignore"):
             p = np.log(nO / (tol * e0)) / np.log(1.0 / tol)

@@ -127,18 +127,26 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         ok_r = np.abs(kr) > min_conditioning * vec.norm(lr) * np.linalg.norm(geom.Kt_r)
         ok_l = np.abs(kl) > min_conditioning * vec.norm(ll) * np.linalg.norm(geom.Kt_l)
-        lr = lr / np.where(ok_r, -kr, np.nan)[..., None]  # l_rᵀ K_r t_r = −1
-        ll = ll / np.where(ok_l, kl, np.nan)[..., None]  # l_lᵀ K_l t_l = +1
+        # (where every scale constraint can be met, the masks keep every value: skipped)
+        lr = lr / (-kr if ok_r.all() else np.where(ok_r, -kr, np.nan))[..., None]  # l_rᵀ K_r t_r = −1
+        ll = ll / (kl if ok_l.all() else np.where(ok_l, kl, np.nan))[..., None]  # l_lᵀ K_l t_l = +1
         hl = times(ll, geom.H_inf)  # H∞ᵀ l_l (row form)
         S1 = vec.cross(hl, lr)
         S2 = lr + hl
         q = vec.norm(times(S1, geom.M_r_inv.T)) * abs(geom.m)  # ‖m M_r⁻¹ S1‖
-        # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r
-        cond = q / (vec.norm(times(lr, geom.M_r)) * vec.norm(times(hl, geom.M_r)))
+        # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r (both products in
+        # one call: times gives a row the same bits whatever the rows around it)
+        nr, nl = times(np.stack([lr, hl]), geom.M_r)
+        cond = q / (vec.norm(nr) * vec.norm(nl))
         valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
-        qs = np.where(valid, q, np.nan)[..., None]
+        if valid.all():
+            qs = q[..., None]
+            cond_out = cond
+        else:
+            qs = np.where(valid, q, np.nan)[..., None]
+            cond_out = np.where(np.isfinite(cond), cond, 0.0)
         if return_conditioning:
-            return S1 / qs, S2 / qs, valid, np.where(np.isfinite(cond), cond, 0.0)
+            return S1 / qs, S2 / qs, valid, cond_out
         return S1 / qs, S2 / qs, valid
 
 
