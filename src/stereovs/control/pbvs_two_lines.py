@@ -45,6 +45,35 @@ def _finite(x) -> np.ndarray:
     return x if np.isfinite(x).all() else np.nan_to_num(x)
 
 
+def closest_feet(v1, w1, v2, w2):
+    """``(m1, m2, parallel)`` of :func:`stereovs.geometry.plucker.closest_points` (eq. 3.9–3.11) for
+    finite float lines of one shape ``(..., 3)``, without the distance: the same operations by
+    components (:mod:`stereovs.geometry.vec`, the bits of ``np.cross`` and ``np.sum(a * b, -1)``),
+    so the same values; other inputs go to ``closest_points`` itself (its checks)."""
+    if not (v1.shape == w1.shape == v2.shape == w2.shape and v1.shape[-1:] == (3,)):
+        m1, m2, _, parallel = closest_points(v1, w1, v2, w2)
+        return m1, m2, parallel
+    u1 = vec.cross(v1, w1)
+    u2 = vec.cross(v2, w2)
+    g = vec.dot(v1, v2)
+    den = 1.0 - g * g
+    parallel = den <= 1e-12
+    # Minimise |u1 + a v1 − u2 − b v2|²:  a − g b = v1·(u2 − u1),  g a − b = v2·(u2 − u1).
+    e = u2 - u1
+    p = vec.dot(v1, e)
+    q = vec.dot(v2, e)
+    if parallel.any():
+        safe = np.where(parallel, 1.0, den)
+        a = np.where(parallel, 0.0, (p - g * q) / safe)
+        b = np.where(parallel, -q, (g * p - q) / safe)
+    else:
+        a = (p - g * q) / den
+        b = (g * p - q) / den
+    m1 = u1 + a[..., None] * v1
+    m2 = u2 + b[..., None] * v2
+    return m1, m2, parallel
+
+
 def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):
     """The virtual third line of two lines, batch-first ``(..., 3)``.
 
@@ -52,14 +81,18 @@ def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):
     (``|v1 × v2| ≤ parallel_tolerance``) or not finite; there ``v3, w3`` are zeros.
     """
     v1, w1, v2, w2 = (_finite(x) for x in (v1, w1, v2, w2))
-    m1, m2, _, parallel = closest_points(v1, w1, v2, w2)
+    m1, m2, parallel = closest_feet(v1, w1, v2, w2)
     # vec.cross / vec.norm / vec.dot: the bits of np.cross / np.linalg.norm / np.sum(a * b, -1)
     c = vec.cross(v1, v2)
     s = vec.norm(c)
     bad = parallel | (s <= parallel_tolerance)
     sign = np.where(vec.dot(m1 - m2, c) < 0, -1.0, 1.0)
-    v3 = np.where(bad[..., None], 0.0, c * (sign / np.where(bad, 1.0, s))[..., None])
-    w3 = np.where(bad[..., None], 0.0, vec.cross(m1, v3))
+    if np.any(bad):
+        v3 = np.where(bad[..., None], 0.0, c * (sign / np.where(bad, 1.0, s))[..., None])
+        w3 = np.where(bad[..., None], 0.0, vec.cross(m1, v3))
+    else:  # the masks keep every value
+        v3 = c * (sign / s)[..., None]
+        w3 = vec.cross(m1, v3)
     return v3, w3, m1, m2, bad
 
 
@@ -90,11 +123,11 @@ class PBVSTwoLines(ControlLaw):
 
     def lines3(self, obs: Observation):
         """Current ``(v, w, valid)`` of L1, L2 and the virtual L3, ``(B, 3, 3)``; L3's sign aligned with the target."""
-        v1, w1, v2, w2 = obs.v[:, 0], obs.w[:, 0], obs.v[:, 1], obs.w[:, 1]
-        v3, w3, _, _, bad = virtual_line(v1, w1, v2, w2, self.opts["parallel_tolerance"])
+        v12, w12 = _finite(obs.v), _finite(obs.w)  # (B, 2, 3)
+        v3, w3, _, _, bad = virtual_line(v12[:, 0], w12[:, 0], v12[:, 1], w12[:, 1], self.opts["parallel_tolerance"])
         s = np.where(vec.dot(v3, self.v_des[2]) < 0, -1.0, 1.0)[:, None]
-        v = np.stack([_finite(v1), _finite(v2), v3 * s], axis=1)
-        w = np.stack([_finite(w1), _finite(w2), w3 * s], axis=1)
+        v = np.concatenate([v12, (v3 * s)[:, None]], axis=1)
+        w = np.concatenate([w12, (w3 * s)[:, None]], axis=1)
         ok = obs.valid.all(axis=1) & ~bad
         valid = np.concatenate([obs.valid, ok[:, None]], axis=1)
         return v, w, valid, ok

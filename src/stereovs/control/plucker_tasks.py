@@ -27,10 +27,19 @@ RCOND = 1e-6
 
 
 def _mask(x, valid):
+    """``x (B, n, 3)`` with non-finite values replaced like ``np.nan_to_num`` and zero rows for the
+    lines not valid (``x`` itself, not a copy, when nothing is replaced: do not write into it)."""
     x = np.asarray(x, float)
     if not np.isfinite(x).all():  # nan_to_num copies even when there is nothing to replace
         x = np.nan_to_num(x)
+    if np.all(valid):
+        return x
     return np.where(valid[..., None], x, 0.0)
+
+
+#: the entries (i, j) of the upper triangle of a symmetric 3×3 matrix, in the order of its tuples
+_TRI_I = np.array([0, 0, 0, 1, 1, 2])
+_TRI_J = np.array([0, 1, 2, 1, 2, 2])
 
 
 def _normal_matrix(v, n_valid):
@@ -70,17 +79,20 @@ def _pinv_apply(Vt, Sinv, U, e):
 
 
 def _normal_triangle(v, n_valid):
-    """Upper triangle ``(m00, m01, m02, m11, m12, m22)`` of :func:`_normal_matrix` (the same bits)."""
+    """Upper triangle ``(m00, m01, m02, m11, m12, m22)`` of :func:`_normal_matrix` (the same bits: the
+    six products of each line at once, summed over the lines in order)."""
     B, n = v.shape[:2]
-    c = [v[:, :, i] for i in range(3)]
-    out = []
-    for i in range(3):
-        for j in range(i, 3):
-            s = c[i][:, 0] * c[j][:, 0] if n else np.zeros(B)
-            for k in range(1, n):
-                s = s + c[i][:, k] * c[j][:, k]
-            out.append(n_valid - s if i == j else 0.0 - s)  # (n·0) − s: +0.0 where s = 0, as before
-    return tuple(out)
+    if n == 0:
+        s = np.zeros((B, 6))
+    else:
+        p = v[:, :, _TRI_I] * v[:, :, _TRI_J]  # (B, n, 6): v_i v_j of each line
+        s = p[:, 0].copy()
+        for k in range(1, n):
+            s += p[:, k]
+    nv = np.asarray(n_valid)[:, None]
+    diag = nv - s[:, [0, 3, 5]]
+    off = 0.0 - s[:, [1, 2, 4]]  # (n·0) − s: +0.0 where s = 0, as before
+    return diag[:, 0], off[:, 0], off[:, 1], diag[:, 1], off[:, 2], diag[:, 2]
 
 
 def _sym_matrices(m, idx) -> np.ndarray:
@@ -95,7 +107,8 @@ def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND)
     vd = np.asarray(v_des, float)
     if not np.isfinite(vd).all():
         vd = np.nan_to_num(vd)
-    vd = np.where(valid[..., None], vd, 0.0)  # the desired directions of the valid lines (B, n, 3)
+    # the desired directions of the valid lines (B, n, 3)
+    vd = np.broadcast_to(vd, v.shape) if np.all(valid) else np.where(valid[..., None], vd, 0.0)
     e = (v - vd).reshape(v.shape[0], -1)
     # H_Ωᵀ H_Ω = Σ [v]×ᵀ[v]× = Σ (I − v vᵀ) (unit v);  H_Ωᵀ e_Ω = Σ [v]×ᵀ (v − v*) = Σ v × v*
     m = _normal_triangle(v, valid.sum(-1))  # symmetric: its lower triangle is the same
@@ -129,6 +142,7 @@ def _translation_rows(v, w, valid, form: str):
     np.subtract(v2 * w0, v0 * w2, out=Ht[:, 1])
     np.subtract(v0 * w1, v1 * w0, out=Ht[:, 2])
     np.negative(Ht, out=Ht)  # −(v × w): kinematics.half_squared_distance_rate_row
+    all_valid = bool(np.all(valid))
     if form == "squared":
         s = 0.5 * d * d
     elif form == "distance":
@@ -137,7 +151,7 @@ def _translation_rows(v, w, valid, form: str):
         s = d
     else:
         raise ValueError(f"unknown translation task form {form!r}: 'squared' or 'distance'")
-    return np.where(valid[:, None, :], Ht, 0.0), s
+    return (Ht if all_valid else np.where(valid[:, None, :], Ht, 0.0)), s
 
 
 def translation_matrix(v, w, valid, form: str = "squared"):
@@ -211,5 +225,9 @@ def translation_singular(H, rcond: float = RCOND, g=None, ratio=None) -> np.ndar
         with np.errstate(invalid="ignore", over="ignore"):
             g = rank_decisions.gram3(H)
         ratio = None
-    zero = ~np.any(H != 0, axis=(1, 2))
+    # H exactly zero: among the runs whose squares sum to 0 (they may underflow), checked on H itself
+    zero = (g[0] + g[3] + g[5]) == 0
+    if zero.any():
+        i = np.flatnonzero(zero)
+        zero[i] = ~np.any(H[i] != 0, axis=(1, 2))
     return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)
