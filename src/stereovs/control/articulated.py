@@ -129,6 +129,8 @@ class Articulated(ControlLaw):
         else:
             idx = np.arange(tg.n_lines)
         self._idx = idx
+        # the pose lines as a slice when they are consecutive (views instead of copies)
+        self._sel = slice(int(idx[0]), int(idx[-1]) + 1) if np.array_equal(idx, np.arange(idx[0], idx[-1] + 1)) else idx
         self._links = links[idx]
         self._p1 = int(np.flatnonzero(idx == first[0])[0])
         self._p2 = int(np.flatnonzero(idx == first[1])[0])
@@ -160,10 +162,10 @@ class Articulated(ControlLaw):
         """The pose lines ``(B, m, 3)`` rotated to the desired joint angles (Rodrigues, §3.6.1):
         for ``i = k−1 … 0`` the lines of links ``> i`` turn by ``φ_i = ψ*_i − ψ_i`` about axis ``i``."""
         valid = obs.valid[:, self._idx]
-        v = np.where(valid[..., None], obs.v[:, self._idx], 0.0)
-        w = np.where(valid[..., None], obs.w[:, self._idx], 0.0)
-        v = np.nan_to_num(v)
-        w = np.nan_to_num(w)
+        v, w = obs.v[:, self._idx], obs.w[:, self._idx]  # copies (fancy indexing)
+        if not (valid.all() and np.isfinite(v).all() and np.isfinite(w).all()):  # else nothing to replace
+            v = np.nan_to_num(np.where(valid[..., None], v, 0.0))
+            w = np.nan_to_num(np.where(valid[..., None], w, 0.0))
         phi = self._psi_des[None] - psi
         center = self.opts["rodrigues_center"]
         for i in reversed(range(self.target.n_joints)):
@@ -180,13 +182,14 @@ class Articulated(ControlLaw):
         e_psi = np.where(sing_j[:, None], 0.0, psi - self._psi_des[None])
         v, w, valid = self.corrected_lines(obs, psi, Z, P)
         if self.opts["pose_law"] == "euclidean":
+            every = valid.all()  # then v, w need no NaN mask (np.where would give the same numbers)
             sub = Observation(
-                v=np.where(valid[..., None], v, np.nan),
-                w=np.where(valid[..., None], w, np.nan),
+                v=v if every else np.where(valid[..., None], v, np.nan),
+                w=w if every else np.where(valid[..., None], w, np.nan),
                 valid=valid,
-                conditioning=obs.conditioning[:, self._idx],
-                l_left=obs.l_left[:, self._idx],
-                l_right=obs.l_right[:, self._idx],
+                conditioning=obs.conditioning[:, self._sel],
+                l_left=obs.l_left[:, self._sel],
+                l_right=obs.l_right[:, self._sel],
             )
             R, t, ok = pose_from_observation(self, sub, v_ref=self._v_des, w_ref=self._w_des)
             eV = np.einsum("...ji,...j->...i", R, t)  # Rᵀ t (m)

@@ -247,10 +247,15 @@ class ControlLaw(ABC):
     def rigid_output(V, W, task, rot_norm, tr_norm, singular, n_joints: int = 0) -> LawOutput:
         """Assemble a LawOutput, zeroing the command where singular or not finite."""
         twist = np.concatenate([V, W], axis=-1)
-        bad = singular | ~np.all(np.isfinite(twist), axis=-1)
-        twist = np.where(bad[..., None], 0.0, twist)
-        task = np.where(np.isfinite(task), task, np.nan)
-        norm = np.sqrt(np.sum(np.where(np.isfinite(task), task, 0.0) ** 2, axis=-1))
+        bad = singular | ~np.isfinite(twist).all(axis=-1)
+        if bad.any():  # else np.where would copy the same values
+            twist = np.where(bad[..., None], 0.0, twist)
+        finite = np.isfinite(task)
+        if finite.all():  # every task finite: nothing to replace (the same numbers)
+            norm = np.sqrt(np.sum(task ** 2, axis=-1))
+        else:
+            task = np.where(finite, task, np.nan)
+            norm = np.sqrt(np.sum(np.where(finite, task, 0.0) ** 2, axis=-1))
         return LawOutput(
             twist=twist,
             task=task,

@@ -361,7 +361,7 @@ def _estimate_unit(ref: _SharedReference, v_ref, w_ref, v_cur, w_cur, residuals:
     b = ref.unit_c - rows_times(Rw.reshape(lead + (3 * ref.n,)), ref.G_b)
     spread = np.minimum(_spread(M), ref.unit_spread_ref)
     valid = spread > MIN_DIRECTION_SPREAD
-    if np.all(valid):
+    if valid.all():
         t = solve_adjugate3(ref.unit_adj, ref.unit_det, b)
     else:
         A_safe = np.where(valid[..., None, None], ref.unit_A, np.eye(3))

@@ -88,7 +88,10 @@ _NEAR_PI = np.pi - 1e-2
 
 def _sin_cos(R):
     """``2 sin θ · u`` (vee of R − Rᵀ) and ``cos θ`` of rotation matrices."""
-    a = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    a = np.empty(R.shape[:-1])
+    np.subtract(R[..., 2, 1], R[..., 1, 2], out=a[..., 0])
+    np.subtract(R[..., 0, 2], R[..., 2, 0], out=a[..., 1])
+    np.subtract(R[..., 1, 0], R[..., 0, 1], out=a[..., 2])
     c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
     return a, c
 

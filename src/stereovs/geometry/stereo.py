@@ -112,8 +112,10 @@ class StereoRig:
             # orientation: moment about the left centre must agree with n_l
             c = self.left.center
             sign = np.sign(dot(nl, w - cross(c, v)))
-            k = np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
-        cond = np.where(np.isfinite(cond), cond, 0.0)
+            every = valid.all()  # then nothing to mask (np.where would give the same numbers)
+            k = sign / s if every else np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
+        if not every:
+            cond = np.where(np.isfinite(cond), cond, 0.0)
         k3 = k[..., None]
         v *= k3
         w *= k3

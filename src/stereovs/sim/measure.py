@@ -142,8 +142,9 @@ def lines_from_h(h) -> np.ndarray:
     l = cross(h[..., 0, :], h[..., 1, :])
     ok = (h[..., 0, 2] > 0) & (h[..., 1, 2] > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.where(ok, 1.0, np.nan) / np.hypot(l[..., 0], l[..., 1])
-    return l * k[..., None]
+        k = (1.0 if ok.all() else np.where(ok, 1.0, np.nan)) / np.hypot(l[..., 0], l[..., 1])
+    l *= k[..., None]
+    return l
 
 
 def _lines_or_nan(px) -> np.ndarray:
@@ -252,9 +253,12 @@ def observation_from_lines(
         ll = ll * _align_image(ll, target.l_left)[..., None]
         lr = lr * _align_image(lr, target.l_right)[..., None]
     k3 = k[..., None]
+    v, w = rec.v, rec.w  # the reconstruction's own arrays: scaled in place
+    v *= k3
+    w *= k3
     return Observation(
-        v=rec.v * k3,
-        w=rec.w * k3,
+        v=v,
+        w=w,
         valid=valid,
         conditioning=rec.conditioning,
         l_left=ll,
