@@ -101,7 +101,15 @@ def widest_pair(v_des) -> tuple[int, int]:
     return pair
 
 
-def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
+def pair_direction(v_des, pair: tuple[int, int]) -> np.ndarray:
+    """``(v*_i × v*_j) / |v*_i × v*_j|`` (3,) of the pair of :func:`global_tasks` (a per-target constant)."""
+    v_des = np.asarray(v_des, float)
+    i, j = pair
+    ad = np.cross(v_des[i], v_des[j])
+    return ad / max(float(np.linalg.norm(ad)), 1e-300)
+
+
+def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None, pair_dir=None):
     """The law's tasks from current lines ``v, w (B, n, 3)``, desired ``v_des, w_des (n, 3)`` and
     weights ``c (B, n)``.
 
@@ -113,14 +121,22 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     the small weight keeps its effect on noisy lines negligible.
 
     Returns ``(R̂ (B,3,3), θu (B,3), e_w (B,n,3), x (B,3), A (B,3,3), singular (B,))`` with
-    ``x = H⁺ e_w`` (so that ``V = −λ x``) and ``A = HᵀH = Σ c (I − v vᵀ)``.
+    ``x = H⁺ e_w`` (so that ``V = −λ x``) and ``A = HᵀH = Σ c (I − v vᵀ)``. ``pair_dir``: the
+    :func:`pair_direction` of ``pair`` when already computed.
+
+    Where every line is used (and every weight is 1) the masks (and the products by the weights)
+    keep every value and are skipped.
     """
     cv = c[..., None]
     used = cv > 0
-    v = np.where(used, _finite(v), 0.0)
-    w = np.where(used, _finite(w), 0.0)
+    all_used = bool(used.all())
+    ones = all_used and bool(np.all(c == 1.0))  # c·x = x
+    v, w = _finite(v), _finite(w)
+    if not all_used:
+        v = np.where(used, v, 0.0)
+        w = np.where(used, w, 0.0)
     v_des = np.asarray(v_des, float)
-    cvv = cv * v
+    cvv = v if ones else cv * v
     # C = Σ c v* vᵀ, M = Σ c v vᵀ: sums over the lines in order, as an einsum does (the same bits; a
     # run's sums do not depend on the batch)
     C = outer_sum(v_des[None], cvv)
@@ -132,8 +148,7 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
         na = norm(a)
         keep = na > 1e-9
         a_hat = a / np.where(keep, na, 1.0)[:, None]
-        ad = np.cross(v_des[i], v_des[j])
-        ad = ad / max(float(np.linalg.norm(ad)), 1e-300)
+        ad = pair_direction(v_des, pair) if pair_dir is None else pair_dir
         cw = np.where(keep, PAIR_WEIGHT * c[:, i] * c[:, j], 0.0)[:, None, None]
         Cr = C + cw * (ad[None, :, None] * a_hat[:, None, :])
         Mr = M + cw * (a_hat[:, :, None] * a_hat[:, None, :])
@@ -142,13 +157,21 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None):
     c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))
     spread = 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
     singular = ~(spread > MIN_DIRECTION_SPREAD) | (np.sum(c > 0, axis=-1) < 2)
-    R = np.where(singular[:, None, None], np.eye(3), R)
+    any_singular = bool(singular.any())
+    if any_singular:
+        R = np.where(singular[:, None, None], np.eye(3), R)
     theta_u = so3.log(R, checked=False)  # rotations of finite sums (identity where singular)
-    e_w = np.where(cv > 0, w - rotated_back(R, w_des), 0.0)
+    e_w = w - rotated_back(R, w_des)
+    if not all_used:
+        e_w = np.where(used, e_w, 0.0)
     A = np.sum(c, axis=-1)[:, None, None] * np.eye(3) - M
-    b = np.sum(cv * cross(v, e_w), axis=1)  # Σ c v × e_w = −Hᵀ e_w
-    A_safe = np.where(singular[:, None, None], np.eye(3), A)
-    x = np.where(singular[:, None], 0.0, -solve_sym3(A_safe, b))
+    cve = cross(v, e_w)
+    b = np.sum(cve if ones else cv * cve, axis=1)  # Σ c v × e_w = −Hᵀ e_w
+    if any_singular:
+        A_safe = np.where(singular[:, None, None], np.eye(3), A)
+        x = np.where(singular[:, None], 0.0, -solve_sym3(A_safe, b))
+    else:
+        x = -solve_sym3(A, b)
     return R, theta_u, e_w, x, A, singular
 
 
@@ -168,10 +191,11 @@ class PBVSPluckerGlobal(ControlLaw):
 
     def setup(self) -> None:
         self.pair = widest_pair(self.target.v)
+        self.pair_dir = pair_direction(self.target.v, self.pair)
 
     def step(self, obs: Observation, state):
         c = line_weights(obs, self.opts["weights"])
-        _, theta_u, _, x, _, singular = global_tasks(obs.v, obs.w, self.target.v, self.target.w, c, self.pair)
+        _, theta_u, _, x, _, singular = global_tasks(obs.v, obs.w, self.target.v, self.target.w, c, self.pair, self.pair_dir)
         V = -self.gains.translation * x
         W = -self.gains.rotation * theta_u
         task = np.concatenate([x, theta_u], axis=-1)
