@@ -141,6 +141,11 @@ def _stacked_skew(v, ok) -> np.ndarray:
     return Sv.reshape(v.shape[0], -1, 3)
 
 
+#: the components (a, b) of the six second moments v_a v_b of :func:`direction_rank_at_most`
+_MOMENT_A = np.array([0, 0, 0, 1, 1, 2])
+_MOMENT_B = np.array([0, 1, 2, 1, 2, 2])
+
+
 def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
     """``direction_rank(v, ok) <= tol`` (B,), the same decisions, without the batched SVD
     (:func:`stereovs.control.rank_decisions.gram_ratio_at_most` with the Gram matrix of the
@@ -151,24 +156,22 @@ def direction_rank_at_most(v, ok, tol: float) -> np.ndarray:
         return direction_rank(v, ok) <= tol
     ok = np.asarray(ok, bool)
     vm = v if ok.all() else np.where(ok[..., None], v, 0.0)
-    t = np.ascontiguousarray(np.moveaxis(vm, -1, 1))  # (B, 3, n): the x, y, z of the lines as contiguous rows
-    x, y, z = t[:, 0], t[:, 1], t[:, 2]
-    xx, yy, zz = _dot(x, x), _dot(y, y), _dot(z, z)
-    g = (yy + zz, -_dot(x, y), -_dot(x, z), xx + zz, -_dot(y, z), xx + yy)
-    zero = (xx + yy + zz) == 0  # candidates (squares may underflow), checked on the lines themselves
+    # the six second moments Σ_i v_a v_b of the lines at once (only the decision depends on their rounding)
+    p = vm[:, :, _MOMENT_A] * vm[:, :, _MOMENT_B]  # (B, n, 6): xx, xy, xz, yy, yz, zz of each line
+    m = p[:, 0].copy()
+    for k in range(1, p.shape[1]):
+        m += p[:, k]
+    xx, xy, xz, yy, yz, zz = (m[:, k] for k in range(6))
+    g = (yy + zz, -xy, -xz, xx + zz, -yz, xx + yy)
+    tot = xx + yy + zz
+    zero = tot == 0  # candidates (squares may underflow), checked on the lines themselves
     if zero.any():
         i = np.flatnonzero(zero)
         zero[i] = ~np.any(vm[i] != 0, axis=(1, 2))
-    finite = np.isfinite(vm)
-    if not finite.all():  # lines not finite: NaN entries, decided by the SVD
-        rows = np.all(finite, axis=(1, 2))
+    if not np.isfinite(tot).all():  # a line not finite (or squares overflowing): NaN entries, decided by the SVD
+        rows = np.all(np.isfinite(vm), axis=(1, 2))
         g = tuple(np.where(rows, e, np.nan) for e in g)
     return rank_decisions.gram_ratio_at_most(g, zero, tol, lambda i: direction_rank(v[i], ok[i]) <= tol)
-
-
-def _dot(a, b) -> np.ndarray:
-    """``Σ_k a_k b_k`` over the last axis of two ``(B, n)`` arrays (one pass, no temporary)."""
-    return np.einsum("bn,bn->b", a, b)
 
 
 def stack(A, ok) -> np.ndarray:
