@@ -132,7 +132,9 @@ def _planar_start(Cn, M, cofM, scale):
     the distance to the maximum is about ``|g|/σ₂``: the tolerance is
     ``GRADIENT_TOLERANCE · min(1, σ₂)`` with the lower bound ``σ₂ ≥ |cof Cn| / √3``
     (``|cof Cn| = σ₁σ₂``, ``σ₁ ≤ |Cn| = √3``), so the rotation is as close to the SVD's as with
-    a regular ``M``.
+    a regular ``M``. A matrix whose gradient is below ``GRADIENT_TOLERANCE`` but not below its
+    own tolerance is also accepted when its Newton step ``|H⁻¹ g|`` (the distance to the maximum)
+    is below ``GRADIENT_TOLERANCE``, without taking the step.
     """
     s = np.where(scale > 0, scale, 1.0)[..., None, None]
     Mp = M / s + cofM / (s * s)  # Mn + cof Mn
@@ -200,19 +202,31 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
             X[~finite] = np.eye(3)
         A, g = _gradient(X, Cn)
         gnorm = _norm(g)
+        done = gnorm < gtol
         for _ in range(iterations):
-            todo = ~(gnorm < gtol) & newton
+            todo = ~done & newton
             if not np.any(todo):
                 break
             # only the matrices not yet converged (each matrix's numbers do not depend on the others)
             idx = np.flatnonzero(todo)
             Ai = A[idx]
             H = (Ai[..., 0, 0] + Ai[..., 1, 1] + Ai[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (Ai + np.swapaxes(Ai, -1, -2))
-            Xi = X[idx] @ so3.exp(solve_sym3(H, g[idx]))
+            delta = solve_sym3(H, g[idx])
+            if not np.isscalar(gtol):
+                # a planar start below the regular tolerance whose Newton step (its distance to the
+                # maximum) is below it too: converged (only a tighter per-matrix gtol kept it here)
+                at_max = (gnorm[idx] < GRADIENT_TOLERANCE) & (_norm(delta) < GRADIENT_TOLERANCE)
+                if at_max.any():
+                    done[idx[at_max]] = True
+                    idx, delta = idx[~at_max], delta[~at_max]
+                    if idx.size == 0:
+                        continue
+            Xi = X[idx] @ so3.exp(delta)
             Ai, gi = _gradient(Xi, Cn[idx])
             X[idx], A[idx], g[idx], gnorm[idx] = Xi, Ai, gi, _norm(gi)
+            done[idx] = gnorm[idx] < (gtol if np.isscalar(gtol) else gtol[idx])
         # a maximum: stationary, H positive definite
-        ok = newton & (gnorm < gtol) & _hessian_positive(A)
+        ok = newton & done & _hessian_positive(A)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
