@@ -254,3 +254,11 @@ def test_virtual_line_of_parallel_and_regular_pairs():
     v3, w3, _, _, bad = virtual_line(v1, w1, v2, w2)
     np.testing.assert_array_equal(bad, np.arange(10) < 3)
     assert np.all(v3[:3] == 0.0) and np.all(w3[:3] == 0.0)
+
+
+@given(SEEDS, st.sampled_from([1, 4, 25]), st.integers(0, 20), st.sampled_from([(3,), (6,), (3, 3)]))
+def test_line_sum_is_the_numpy_sum(seed, B, n, tail):
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((B, n) + tail) * np.exp(rng.uniform(-20, 20, (B, n) + (1,) * len(tail)))
+    x[x < -1.5] = -0.0
+    _same_bits(pt.line_sum(x), np.sum(x, axis=1))

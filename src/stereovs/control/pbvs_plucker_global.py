@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.control.base import ControlLaw, Observation, OptionSpec
+from stereovs.control.plucker_tasks import line_sum
 from stereovs.geometry import so3
 from stereovs.geometry.pose import MIN_DIRECTION_SPREAD, umeyama_rotation
 from stereovs.geometry.vec import cross, norm, solve_sym3
@@ -166,7 +167,7 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None, pai
         e_w = np.where(used, e_w, 0.0)
     A = np.sum(c, axis=-1)[:, None, None] * np.eye(3) - M
     cve = cross(v, e_w)
-    b = np.sum(cve if ones else cv * cve, axis=1)  # Σ c v × e_w = −Hᵀ e_w
+    b = line_sum(cve if ones else cv * cve)  # Σ c v × e_w = −Hᵀ e_w
     if any_singular:
         A_safe = np.where(singular[:, None, None], np.eye(3), A)
         x = np.where(singular[:, None], 0.0, -solve_sym3(A_safe, b))

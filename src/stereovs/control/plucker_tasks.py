@@ -26,6 +26,19 @@ from stereovs.geometry import vec
 RCOND = 1e-6
 
 
+def line_sum(x) -> np.ndarray:
+    """``Σ_i x_i (B, ...)`` over the lines (axis 1) of ``x (B, n, ...)``, added in order: the bits of
+    ``np.sum(x, axis=1)`` for a C-contiguous ``x`` (numpy adds the rows one by one along a middle
+    axis), at a fraction of its cost on short axes."""
+    n = x.shape[1]
+    if n == 0:
+        return np.zeros(x.shape[:1] + x.shape[2:])
+    out = x[:, 0].copy()
+    for k in range(1, n):
+        out += x[:, k]
+    return out
+
+
 def _mask(x, valid):
     """``x (B, n, 3)`` with non-finite values replaced like ``np.nan_to_num`` and zero rows for the
     lines not valid (``x`` itself, not a copy, when nothing is replaced: do not write into it)."""
@@ -108,11 +121,11 @@ def rotation_from_directions(v, v_des, valid, gain: float, rcond: float = RCOND)
     if not np.isfinite(vd).all():
         vd = np.nan_to_num(vd)
     # the desired directions of the valid lines (B, n, 3)
-    vd = np.broadcast_to(vd, v.shape) if np.all(valid) else np.where(valid[..., None], vd, 0.0)
+    vd = np.where(valid[..., None], vd, 0.0)
     e = (v - vd).reshape(v.shape[0], -1)
     # H_Ωᵀ H_Ω = Σ [v]×ᵀ[v]× = Σ (I − v vᵀ) (unit v);  H_Ωᵀ e_Ω = Σ [v]×ᵀ (v − v*) = Σ v × v*
     m = _normal_triangle(v, valid.sum(-1))  # symmetric: its lower triangle is the same
-    g = np.sum(vec.cross(v, vd), axis=1)
+    g = line_sum(vec.cross(v, vd))
     # one L D Lᵀ factorisation for the rank decision's certified bound and for the solve
     f = lsq_small.ldl3(m)
     ratio = lsq_small.ratio_lower3(m, f)
