@@ -208,9 +208,11 @@ def test_outer_sum_is_the_einsum(seed, n):
     rng = np.random.default_rng(seed)
     a = rng.standard_normal((20, n, 3)) * np.exp(rng.uniform(-6, 6, (20, n, 1)))
     b = rng.standard_normal((20, n, 3))
-    np.testing.assert_array_equal(outer_sum(a, b), np.einsum("bni,bnj->bij", a, b))
+    a[:, :, 1] = np.where(rng.random((20, n)) < 0.5, -0.0, a[:, :, 1])  # products −0.0: signed zeros
+    b[:, :, 2] = np.where(rng.random((20, n)) < 0.5, 0.0, b[:, :, 2])
+    _same_bits(outer_sum(a, b), np.einsum("bni,bnj->bij", a, b))
     d = rng.standard_normal((n, 3))
-    np.testing.assert_array_equal(outer_sum(d[None], b), np.einsum("ni,bnj->bij", d, b))
+    _same_bits(outer_sum(d[None], b), np.einsum("ni,bnj->bij", d, b))
 
 
 @given(SEEDS)

@@ -80,6 +80,7 @@ def outer_sum(a, b) -> np.ndarray:
     if n == 0:
         return np.zeros((b.shape[0], 3, 3))
     out = a[:, 0, :, None] * b[:, 0, None, :]
+    out += 0.0  # einsum adds the products to +0.0: +0.0 for a product −0.0
     for k in range(1, n):
         out += a[:, k, :, None] * b[:, k, None, :]
     return out

@@ -29,11 +29,11 @@ RCOND = 1e-6
 def line_sum(x) -> np.ndarray:
     """``Σ_i x_i (B, ...)`` over the lines (axis 1) of ``x (B, n, ...)``, added in order: the bits of
     ``np.sum(x, axis=1)`` for a C-contiguous ``x`` (numpy adds the rows one by one along a middle
-    axis), at a fraction of its cost on short axes."""
+    axis, from +0.0), at a fraction of its cost on short axes."""
     n = x.shape[1]
     if n == 0:
         return np.zeros(x.shape[:1] + x.shape[2:])
-    out = x[:, 0].copy()
+    out = x[:, 0] + 0.0  # 0 + x₀: +0.0 for −0.0, as numpy's sum
     for k in range(1, n):
         out += x[:, k]
     return out
