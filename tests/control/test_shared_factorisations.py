@@ -224,6 +224,9 @@ def test_closest_feet_are_the_closest_points(seed):
     v2[:5] = v1[:5]  # parallel pairs (valid lines: moments perpendicular to the directions)
     v2[5:8] = -v1[5:8]
     w2[:8] = np.cross(v2[:8], rng.standard_normal((8, 3)))
+    # perpendicular axis-aligned lines with signed zeros: every product of v1·v2 is −0.0
+    v1[8], v2[8] = [-1.0, 0.0, -0.0], [0.0, -1.0, 1.0]
+    w1[8], w2[8] = [0.0, -0.0, 0.0], [-0.0, 0.0, 0.0]
     m1, m2, par = closest_feet(v1, w1, v2, w2)
     r1, r2, dist, rpar = closest_points(v1, w1, v2, w2)
     _same_bits(m1, r1)
