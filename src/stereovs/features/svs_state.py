@@ -125,8 +125,10 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
     kr = times(lr, geom.Kt_r)
     kl = times(ll, geom.Kt_l)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        ok_r = np.abs(kr) > min_conditioning * vec.norm(lr) * np.linalg.norm(geom.Kt_r)
-        ok_l = np.abs(kl) > min_conditioning * vec.norm(ll) * np.linalg.norm(geom.Kt_l)
+        # (norms of stacked arrays: the same operations per row, in one pass)
+        n_r, n_l = vec.norm(np.stack([lr, ll])) if lr.shape == ll.shape else (vec.norm(lr), vec.norm(ll))
+        ok_r = np.abs(kr) > min_conditioning * n_r * np.linalg.norm(geom.Kt_r)
+        ok_l = np.abs(kl) > min_conditioning * n_l * np.linalg.norm(geom.Kt_l)
         # (where every scale constraint can be met, the masks keep every value: skipped)
         lr = lr / (-kr if ok_r.all() else np.where(ok_r, -kr, np.nan))[..., None]  # l_rᵀ K_r t_r = −1
         ll = ll / (kl if ok_l.all() else np.where(ok_l, kl, np.nan))[..., None]  # l_lᵀ K_l t_l = +1
@@ -136,8 +138,8 @@ def state_vectors(l_left, l_right, geom: SVSGeometry, min_conditioning: float = 
         q = vec.norm(times(S1, geom.M_r_inv.T)) * abs(geom.m)  # ‖m M_r⁻¹ S1‖
         # sine between the interpretation planes n_l = M_rᵀ H∞ᵀ l_l, n_r = M_rᵀ l_r (both products in
         # one call: times gives a row the same bits whatever the rows around it)
-        nr, nl = times(np.stack([lr, hl]), geom.M_r)
-        cond = q / (vec.norm(nr) * vec.norm(nl))
+        nr, nl = vec.norm(times(np.stack([lr, hl]), geom.M_r))
+        cond = q / (nr * nl)
         valid = ok_r & ok_l & np.isfinite(cond) & (cond > min_conditioning)
         if valid.all():
             qs = q[..., None]
