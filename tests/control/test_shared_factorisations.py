@@ -167,10 +167,10 @@ def test_lstsq3_parts_are_lstsq3(seed, B, p):
     H[rng.random(B) < 0.2, :, 2] = 0.0  # rank-deficient runs: not certified
     e = rng.standard_normal((B, p))
     x, slow = lsq_small.lstsq3(H, e, lambda i: np.full((i.size, 3), 7.0))
-    cols = lsq_small.columns3(H)
-    g = lsq_small.gram3_columns(cols)
+    Ht = lsq_small.columns3(H)
+    g = lsq_small.gram3_columns(Ht)
     f = lsq_small.ldl3(g)
-    xs = lsq_small.normal_solve3(cols, e, f)
+    xs = lsq_small.normal_solve3(Ht, e, f)
     fast = lsq_small.certified(lsq_small.ratio_lower3(g, f), xs, p)
     np.testing.assert_array_equal(slow, ~fast)
     for k in range(3):
@@ -267,3 +267,13 @@ def test_line_sum_is_the_numpy_sum(seed, B, n, tail):
     x = rng.standard_normal((B, n) + tail) * np.exp(rng.uniform(-20, 20, (B, n) + (1,) * len(tail)))
     x[x < -1.5] = -0.0
     _same_bits(pt.line_sum(x), np.sum(x, axis=1))
+
+
+@given(SEEDS, st.sampled_from([1, 3, 40]), st.integers(1, 30))
+def test_three_dots_in_one_pass_are_the_single_dots(seed, B, p):
+    rng = np.random.default_rng(seed)
+    Ht = rng.standard_normal((B, 3, p)) * np.exp(rng.uniform(-20, 20, (B, 3, p)))
+    e = rng.standard_normal((B, p))
+    b = lsq_small._dots3(Ht, e)
+    for k in range(3):
+        _same_bits(b[:, k], lsq_small._dot(Ht[:, k], e))

@@ -103,10 +103,9 @@ def ratio_lower3(g, f=None) -> np.ndarray:
 
 
 def columns3(H):
-    """``(c0, c1, c2)``: the columns of ``H (B, p, 3)`` as contiguous rows ``(B, p)`` (free when ``H``
-    is the transposed view of a contiguous ``(B, 3, p)`` array)."""
-    Ht = np.ascontiguousarray(np.swapaxes(np.asarray(H, float), 1, 2))
-    return Ht[:, 0], Ht[:, 1], Ht[:, 2]
+    """``Hᵀ (B, 3, p)``: the columns of ``H (B, p, 3)`` as contiguous rows (free when ``H`` is the
+    transposed view of a contiguous ``(B, 3, p)`` array)."""
+    return np.ascontiguousarray(np.swapaxes(np.asarray(H, float), 1, 2))
 
 
 def _dot(a, b):
@@ -114,25 +113,33 @@ def _dot(a, b):
     return np.einsum("bp,bp->b", a, b)
 
 
-def gram3_columns(cols):
-    """Upper triangle ``(g00, g01, g02, g11, g12, g22)`` of ``G = HᵀH`` from the columns of
-    :func:`columns3` (the sums of :func:`lstsq3`)."""
-    c0, c1, c2 = cols
+def _dots3(Ht, e):
+    """``Hᵀ e`` as ``(B, 3)``: the three sums of :func:`_dot` in one einsum pass (each column's
+    products summed by the same inner loop, so the same bits as three ``_dot`` calls)."""
+    return np.einsum("bkp,bp->bk", Ht, e)
+
+
+def gram3_columns(Ht):
+    """Upper triangle ``(g00, g01, g02, g11, g12, g22)`` of ``G = HᵀH`` from ``Hᵀ (B, 3, p)``
+    (:func:`columns3`; the sums of :func:`lstsq3`)."""
+    c0, c1, c2 = Ht[:, 0], Ht[:, 1], Ht[:, 2]
     with np.errstate(invalid="ignore", over="ignore"):
         return (_dot(c0, c0), _dot(c0, c1), _dot(c0, c2), _dot(c1, c1), _dot(c1, c2), _dot(c2, c2))
 
 
-def normal_solve3(cols, e, f, refine: int = 1):
+def normal_solve3(Ht, e, f, refine: int = 1):
     """``(x0, x1, x2)``: the normal-equation solution of :func:`lstsq3` with one corrected
-    semi-normal step per ``refine``, from the columns ``cols`` of ``H`` (:func:`columns3`), ``e (B, p)``
+    semi-normal step per ``refine``, from ``Hᵀ (B, 3, p)`` (:func:`columns3`), ``e (B, p)``
     and the :func:`ldl3` factors ``f`` of ``HᵀH`` (:func:`gram3_columns`); no certification (not
     finite where ``G`` is singular)."""
-    c0, c1, c2 = cols
+    c0, c1, c2 = Ht[:, 0], Ht[:, 1], Ht[:, 2]
     with np.errstate(invalid="ignore", over="ignore"):
-        x0, x1, x2 = ldl3_solve(f, (_dot(c0, e), _dot(c1, e), _dot(c2, e)))
+        b = _dots3(Ht, e)
+        x0, x1, x2 = ldl3_solve(f, (b[:, 0], b[:, 1], b[:, 2]))
         for _ in range(refine):  # corrected semi-normal step
             r = e - (c0 * x0[:, None] + c1 * x1[:, None] + c2 * x2[:, None])
-            d0, d1, d2 = ldl3_solve(f, (_dot(c0, r), _dot(c1, r), _dot(c2, r)))
+            b = _dots3(Ht, r)
+            d0, d1, d2 = ldl3_solve(f, (b[:, 0], b[:, 1], b[:, 2]))
             x0, x1, x2 = x0 + d0, x1 + d1, x2 + d2
     return x0, x1, x2
 
@@ -155,10 +162,10 @@ def lstsq3(H, e, fallback, refine: int = 1):
     x = np.empty((B, 3))
     if B == 0:
         return x, np.zeros(0, bool)
-    cols = columns3(H)
-    g = gram3_columns(cols)
+    Ht = columns3(H)
+    g = gram3_columns(Ht)
     f = ldl3(g)
-    xs = normal_solve3(cols, e, f, refine)
+    xs = normal_solve3(Ht, e, f, refine)
     x[:, 0], x[:, 1], x[:, 2] = xs
     slow = ~certified(ratio_lower3(g, f), xs, p)
     if slow.any():

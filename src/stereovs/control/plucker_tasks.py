@@ -192,12 +192,11 @@ def translation_from_distances(v, w, d_des, valid, gain: float, form: str = "squ
         return V, e, singular
     # HᵀH once, for the rank decision (its certified bound) and for lstsq3's normal equations: every
     # run is solved (each by its own operations: the bits of lstsq3 on the runs not singular)
-    cols = (Ht[:, 0], Ht[:, 1], Ht[:, 2])
-    g = lsq_small.gram3_columns(cols)
+    g = lsq_small.gram3_columns(Ht)
     f = lsq_small.ldl3(g)
     ratio = lsq_small.ratio_lower3(g, f)
     singular = translation_singular(H, rcond, g, ratio)
-    xs = lsq_small.normal_solve3(cols, e, f)
+    xs = lsq_small.normal_solve3(Ht, e, f)
     x = np.empty((B, 3))
     x[:, 0], x[:, 1], x[:, 2] = xs
     slow = ~singular & ~lsq_small.certified(ratio, xs, n)

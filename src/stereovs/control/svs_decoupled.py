@@ -123,8 +123,8 @@ class SVSDecoupled(ControlLaw):
             # HᵀH once, for the truncation rule (its certified bound) and for the normal equations of
             # svs_state.least_squares_full_rank (lstsq_small.lstsq3), solved for every run (each by its
             # own operations: the bits of that solve on the runs that do not truncate)
-            cols = lsq_small.columns3(Hi)
-            gH = lsq_small.gram3_columns(cols)
+            Ht = lsq_small.columns3(Hi)
+            gH = lsq_small.gram3_columns(Ht)
             f = lsq_small.ldl3(gH)
             ratio = lsq_small.ratio_lower3(gH, f)
             trunc = np.zeros(i.size, bool)
@@ -133,7 +133,7 @@ class SVSDecoupled(ControlLaw):
                 trunc = svs.truncates(Hi, rcond, gH, ratio)
             elif t.any():
                 trunc[t] = svs.truncates(Hi[t], rcond, tuple(x[t] for x in gH), ratio[t])
-            xs = lsq_small.normal_solve3(cols, ei, f)
+            xs = lsq_small.normal_solve3(Ht, ei, f)
             Vi = np.empty((i.size, 3))
             Vi[:, 0], Vi[:, 1], Vi[:, 2] = xs
             svd = trunc | ~lsq_small.certified(ratio, xs, Hi.shape[1])
