@@ -342,7 +342,11 @@ def truncates(A, rcond: float, g=None, ratio=None) -> np.ndarray:
         with np.errstate(invalid="ignore", over="ignore"):
             g = rank_decisions.gram3(A)
         ratio = None
-    zero = ~np.any(A != 0, axis=(1, 2))
+    # A exactly zero: among the runs whose squares sum to 0 (they may underflow), checked on A itself
+    zero = (g[0] + g[3] + g[5]) == 0
+    if zero.any():
+        i = np.flatnonzero(zero)
+        zero[i] = ~np.any(A[i] != 0, axis=(1, 2))
     return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)
 
 
