@@ -38,5 +38,8 @@ def segments_in_front(draw, n=1):
         nrm = np.cross(a - cl, b - cl)
         if abs(nrm @ np.array([0.2, 0.0, 0.0])) < 0.05 * 0.2 * np.linalg.norm(nrm):
             continue
+        # reject lines through (or within 1 mm of) an optical centre: they project to a point
+        if min(np.linalg.norm(np.cross(np.array([cx, 0.0, 0.0]) - a, d)) for cx in (-0.1, 0.1)) < 1e-3:
+            continue
         out.append([a, b])
     return np.array(out)

@@ -83,20 +83,6 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
     return v_ref, w_ref, v_cur, w_cur
 
 
-def _orthonormalize(X):
-    """Nearest rotation-like frame by Gram–Schmidt on the rows (a start, not the answer), and
-    whether it is finite (rows of zero length or not finite give False)."""
-    out = np.empty(X.shape)
-    r0, r1 = out[..., 0, :], out[..., 1, :]
-    n0 = _norm(X[..., 0, :])
-    np.divide(X[..., 0, :], n0[..., None], out=r0)
-    np.subtract(X[..., 1, :], _dot(X[..., 1, :], r0)[..., None] * r0, out=r1)
-    n1 = _norm(r1)
-    r1 /= n1[..., None]
-    out[..., 2, :] = _cross(r0, r1)
-    return out, np.isfinite(n0 * n1) & (n0 > 0) & (n1 > 0)
-
-
 def _hessian_positive(A) -> np.ndarray:
     """``H = tr(A) I − sym(A) ≻ 0`` by Sylvester's criterion (leading minors > 1e-6), written out."""
     tr = A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2]
@@ -109,47 +95,102 @@ def _hessian_positive(A) -> np.ndarray:
     return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
 
 
-def _planar_start(Cn, M, cofM, scale):
-    """Start frames ``(m, 3, 3)`` of :func:`umeyama_rotation` for a singular ``M`` (two lines, or all
-    directions in one plane), and whether each is usable (``(m,)``).
+def _hessian_positive_parts(a00, a01, a02, a10, a11, a12, a20, a21, a22) -> np.ndarray:
+    """:func:`_hessian_positive` from the nine entries of ``A`` (arrays ``(m,)``): the same
+    operations."""
+    tr = a00 + a11 + a22
+    h00, h11, h22 = tr - a00, tr - a11, tr - a22
+    h01 = -0.5 * (a01 + a10)
+    h02 = -0.5 * (a02 + a20)
+    h12 = -0.5 * (a12 + a21)
+    m2 = h00 * h11 - h01 * h01
+    det = h00 * (h11 * h22 - h12 * h12) - h01 * (h01 * h22 - h12 * h02) + h02 * (h01 * h12 - h11 * h02)
+    return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
+
+
+def _sym_adjugate_parts(m00, m01, m02, m11, m12, m22):
+    """The six cofactors ``(c00, c01, c02, c11, c12, c22)`` and the determinant of symmetric
+    3×3 matrices given by their upper triangle (arrays ``(m,)``; the expressions of
+    :func:`~stereovs.geometry.vec.sym_adjugate3`), the determinant, and whether the matrix is
+    regular: ``det`` above ``1e-9 |M|³`` (``|M|`` the Frobenius norm)."""
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    frob2 = m00 * m00 + m11 * m11 + m22 * m22 + 2.0 * (m01 * m01 + m02 * m02 + m12 * m12)
+    regular = det > 1e-9 * np.maximum(frob2, 1e-300) ** 1.5
+    return (c00, c01, c02, c11, c12, c22), det, regular
+
+
+def _rows_times_sym(r, c):
+    """Rows ``r = (r0, r1, r2)`` of a matrix times the symmetric matrix of cofactors
+    ``c = (c00, c01, c02, c11, c12, c22)``: the row ``(r c)``, by components."""
+    c00, c01, c02, c11, c12, c22 = c
+    return (r[0] * c00 + r[1] * c01 + r[2] * c02,
+            r[0] * c01 + r[1] * c11 + r[2] * c12,
+            r[0] * c02 + r[1] * c12 + r[2] * c22)
+
+
+def _cross_parts(a, b):
+    """Cross product of two vectors given as component triples of arrays."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _regular_start(cn, adj):
+    """The first two rows of ``Cn adj(M)`` (the start ``C M⁻¹`` up to the factor ``det M > 0``)."""
+    return _rows_times_sym(cn[0], adj), _rows_times_sym(cn[1], adj)
+
+
+def _planar_start(cn, m, adj, scale):
+    """The first two rows of the start of :func:`umeyama_rotation` for a singular ``M`` (two
+    lines, or all directions in one plane), whether it is usable, and the gradient tolerance of
+    each matrix; ``cn`` the rows of ``Cn = C/s``, ``m`` and ``adj`` the upper triangles of
+    ``M`` and of its adjugate, ``scale`` the scale ``s`` of C (arrays ``(m,)``).
 
     ``cof(X) = det(X) X⁻ᵀ`` is multiplicative and ``cof R = R`` for a rotation, so for consistent
-    lines, ``C = R M``, also ``cof C = R cof M``; with ``Cn = C/s`` and ``Mn = M/s`` (``s`` the
-    scale of C), ``Cn + cof Cn = R (Mn + cof Mn)``. For ``M`` of rank 2 with unit plane normal
-    ``n`` and eigenvalues ``λ₁, λ₂, 0``, ``cof M = λ₁λ₂ n nᵀ``: the added term is the plane's
-    normal matched on both sides, with the sign that keeps ``det > 0`` (``cof C`` has the factor
+    lines, ``C = R M``, also ``cof C = R cof M``; with ``Cn = C/s`` and ``Mn = M/s``,
+    ``Cn + cof Cn = R (Mn + cof Mn)``. For ``M`` of rank 2 with unit plane normal ``n`` and
+    eigenvalues ``λ₁, λ₂, 0``, ``cof M = λ₁λ₂ n nᵀ``: the added term is the plane's normal matched
+    on both sides, with the sign that keeps ``det > 0`` (``cof C`` has the factor
     ``det U det V`` of the SVD ``C = U Σ Vᵀ``), and ``M' = Mn + cof Mn`` is invertible. So
     ``(Cn + cof Cn) adj(M')`` is ``det(M') R`` for consistent lines, the start ``C M⁻¹`` of a
-    regular ``M``. Usable where ``det M'`` passes the same relative test as ``det M`` (rank 2;
-    parallel directions, rank 1, are not).
+    regular ``M``. Usable where ``M'`` passes the regularity test of ``M`` (rank 2; parallel
+    directions, rank 1, do not). ``cof M = adj M`` (symmetric), ``cof Mn = cof M / s²``; the
+    rows of ``cof Cn`` are ``cn₁ × cn₂``, ``cn₂ × cn₀``, ``cn₀ × cn₁``. Only the first two rows of
+    the start are formed: Gram–Schmidt reads no others.
 
-    ``cofM = cof M`` (the adjugate of the symmetric M, already computed by the caller);
-    ``cof Mn = cof M / s²``. Only the first two rows of the start are computed: they are all
-    that :func:`_orthonormalize` reads (its third row is their cross product).
-
-    Third output: the gradient tolerance of each matrix. At the maximum the Hessian's smallest
-    eigenvalue is ``σ₂`` of ``Cn`` (``σ₃ = 0``), which for nearly parallel lines is small, and
-    the distance to the maximum is about ``|g|/σ₂``: the tolerance is
-    ``GRADIENT_TOLERANCE · min(1, σ₂)`` with the lower bound ``σ₂ ≥ |cof Cn| / √3``
-    (``|cof Cn| = σ₁σ₂``, ``σ₁ ≤ |Cn| = √3``), so the rotation is as close to the SVD's as with
-    a regular ``M``. A matrix whose gradient is below ``GRADIENT_TOLERANCE`` but not below its
-    own tolerance is also accepted when its Newton step ``|H⁻¹ g|`` (the distance to the maximum)
-    is below ``GRADIENT_TOLERANCE``, without taking the step.
+    The tolerance: at the maximum the Hessian's smallest eigenvalue is ``σ₂`` of ``Cn``
+    (``σ₃ = 0``), small for nearly parallel lines, and the distance to the maximum is about
+    ``|g|/σ₂``; so ``GRADIENT_TOLERANCE · min(1, σ₂)`` with the lower bound
+    ``σ₂ ≥ |cof Cn| / √3`` (``|cof Cn| = σ₁σ₂``, ``σ₁ ≤ |Cn| = √3``). A matrix whose gradient is
+    below ``GRADIENT_TOLERANCE`` but not below its own tolerance is also accepted when its Newton
+    step ``|H⁻¹ g|`` (the distance to the maximum) is below ``GRADIENT_TOLERANCE``.
     """
-    s = np.where(scale > 0, scale, 1.0)[..., None, None]
-    Mp = M / s + cofM / (s * s)  # Mn + cof Mn
-    adjMp, detMp = sym_adjugate3(Mp)
-    usable = detMp > 1e-9 * np.maximum(np.sum(Mp * Mp, axis=(-1, -2)), 1e-300) ** 1.5
-    r0, r1, r2 = Cn[..., 0, :], Cn[..., 1, :], Cn[..., 2, :]
-    k0, k1, k2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)  # the rows of cof Cn
-    top = np.empty(Cn.shape[:-2] + (2, 3))
-    np.add(r0, k0, out=top[..., 0, :])
-    np.add(r1, k1, out=top[..., 1, :])
-    X0 = np.empty(Cn.shape)
-    X0[..., 2, :] = 0.0  # not read
-    X0[..., :2, :] = top @ adjMp
-    sigma2 = np.sqrt((_dot(k0, k0) + _dot(k1, k1) + _dot(k2, k2)) / 3.0)
-    return X0, usable, GRADIENT_TOLERANCE * np.minimum(sigma2, 1.0)
+    s = np.where(scale > 0, scale, 1.0)
+    s2 = s * s
+    mp = tuple(mi / s + ci / s2 for mi, ci in zip(m, adj))  # Mn + cof Mn (upper triangle)
+    adj_p, _, usable = _sym_adjugate_parts(*mp)
+    k0, k1, k2 = _cross_parts(cn[1], cn[2]), _cross_parts(cn[2], cn[0]), _cross_parts(cn[0], cn[1])
+    top0 = tuple(x + y for x, y in zip(cn[0], k0))
+    top1 = tuple(x + y for x, y in zip(cn[1], k1))
+    sq = sum(x * x for k in (k0, k1, k2) for x in k)
+    sigma2 = np.sqrt(sq / 3.0)
+    return (_rows_times_sym(top0, adj_p), _rows_times_sym(top1, adj_p)), usable, GRADIENT_TOLERANCE * np.minimum(sigma2, 1.0)
+
+
+def _gram_schmidt(x0, x1):
+    """Rows ``(r0, r1, r2)`` of the frame from the first two rows ``x0, x1`` of a start by
+    Gram–Schmidt (``r2 = r0 × r1``; a start, not the answer), and whether it is finite."""
+    n0 = np.sqrt(x0[0] * x0[0] + x0[1] * x0[1] + x0[2] * x0[2])
+    r0 = tuple(x / n0 for x in x0)
+    d = x1[0] * r0[0] + x1[1] * r0[1] + x1[2] * r0[2]
+    y = tuple(x - d * r for x, r in zip(x1, r0))
+    n1 = np.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+    r1 = tuple(x / n1 for x in y)
+    return (r0, r1, _cross_parts(r0, r1)), np.isfinite(n0 * n1) & (n0 > 0) & (n1 > 0)
 
 
 def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
@@ -175,58 +216,91 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
         M = as_array("M", M, (3, 3), finite=False)
     shape = C.shape
     C = C.reshape(-1, 3, 3)  # one batch axis (the leading ones flattened)
-    scale = np.sqrt(np.sum(C * C, axis=(-1, -2)) / 3.0)
-    Cn = C / np.where(scale > 0, scale, 1.0)[..., None, None]
-    X0 = Cn
-    newton = np.ones(C.shape[:-2], bool)  # the matrices given to Newton's method
+    # start and certificate entry by entry on arrays (m,): no 3×3 products, no temporaries (m, 3, 3)
+    c = [[C[:, i, j] for j in range(3)] for i in range(3)]
+    scale = np.sqrt(sum(c[i][j] * c[i][j] for i in range(3) for j in range(3)) / 3.0)
+    s = np.where(scale > 0, scale, 1.0)
+    cn = [tuple(x / s for x in row) for row in c]  # rows of Cn = C / s
+    newton = np.ones(C.shape[:1], bool)  # the matrices given to Newton's method
     gtol = GRADIENT_TOLERANCE  # |g| accepted at the maximum, per matrix for the planar starts
-    if M is not None:
-        M = np.broadcast_to(M, shape).reshape(-1, 3, 3)
-        cofM, detM = sym_adjugate3(M)
-        good = detM > 1e-9 * np.maximum(np.sum(M * M, axis=(-1, -2)), 1e-300) ** 1.5
-        newton = good
-        if np.all(good):
-            # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
-            X0 = Cn @ cofM
-        elif not np.any(good):  # every M singular (e.g. two pose lines): no indexing
-            X0, newton, gtol = _planar_start(Cn, M, cofM, scale)
-        else:
-            X0 = np.where(good[..., None, None], Cn @ cofM, Cn)
-            newton = good.copy()
-            planar = ~good
-            gtol = np.full(good.shape, GRADIENT_TOLERANCE)
-            X0[planar], newton[planar], gtol[planar] = _planar_start(Cn[planar], M[planar], cofM[planar], scale[planar])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        X, finite = _orthonormalize(X0)
-        if not np.all(finite):
-            X[~finite] = np.eye(3)
-        A, g = _gradient(X, Cn)
-        gnorm = _norm(g)
+        if M is None:
+            x0, x1 = cn[0], cn[1]
+        else:
+            M = np.broadcast_to(M, shape).reshape(-1, 3, 3)
+            m = (M[:, 0, 0], M[:, 0, 1], M[:, 0, 2], M[:, 1, 1], M[:, 1, 2], M[:, 2, 2])
+            adj, _, good = _sym_adjugate_parts(*m)
+            newton = good
+            if good.all():
+                # C M⁻¹ = C adj(M) / det M, and det M > 0: the positive factor does not change the frame
+                x0, x1 = _regular_start(cn, adj)
+            elif not good.any():  # every M singular (e.g. two pose lines)
+                (x0, x1), newton, gtol = _planar_start(cn, m, adj, scale)
+            else:
+                (p0, p1), usable, gp = _planar_start(cn, m, adj, scale)
+                r0, r1 = _regular_start(cn, adj)
+                x0 = tuple(np.where(good, a_, b_) for a_, b_ in zip(r0, p0))
+                x1 = tuple(np.where(good, a_, b_) for a_, b_ in zip(r1, p1))
+                newton = good | usable
+                gtol = np.where(good, GRADIENT_TOLERANCE, gp)
+        r, finite = _gram_schmidt(x0, x1)
+        if not finite.all():
+            eye = np.eye(3)
+            r = tuple(tuple(np.where(finite, r[i][j], eye[i, j]) for j in range(3)) for i in range(3))
+        # A = Xᵀ Cn, g = vee(A − Aᵀ) (without the ½)
+        a = [[r[0][i] * cn[0][j] + r[1][i] * cn[1][j] + r[2][i] * cn[2][j] for j in range(3)] for i in range(3)]
+        g0, g1, g2 = a[2][1] - a[1][2], a[0][2] - a[2][0], a[1][0] - a[0][1]
+        gnorm = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         done = gnorm < gtol
-        for _ in range(iterations):
-            todo = ~done & newton
-            if not np.any(todo):
-                break
-            # only the matrices not yet converged (each matrix's numbers do not depend on the others)
-            idx = np.flatnonzero(todo)
-            Ai = A[idx]
-            H = (Ai[..., 0, 0] + Ai[..., 1, 1] + Ai[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (Ai + np.swapaxes(Ai, -1, -2))
-            delta = solve_sym3(H, g[idx])
-            if not np.isscalar(gtol):
-                # a planar start below the regular tolerance whose Newton step (its distance to the
-                # maximum) is below it too: converged (only a tighter per-matrix gtol kept it here)
-                at_max = (gnorm[idx] < GRADIENT_TOLERANCE) & (_norm(delta) < GRADIENT_TOLERANCE)
-                if at_max.any():
-                    done[idx[at_max]] = True
-                    idx, delta = idx[~at_max], delta[~at_max]
-                    if idx.size == 0:
-                        continue
-            Xi = X[idx] @ so3.exp(delta)
-            Ai, gi = _gradient(Xi, Cn[idx])
-            X[idx], A[idx], g[idx], gnorm[idx] = Xi, Ai, gi, _norm(gi)
-            done[idx] = gnorm[idx] < (gtol if np.isscalar(gtol) else gtol[idx])
-        # a maximum: stationary, H positive definite
-        ok = newton & done & _hessian_positive(A)
+        if not np.isscalar(gtol):
+            # planar starts below the regular tolerance but not their own: converged when the
+            # Newton step δ = H⁻¹ g (the distance to the maximum) is below the regular tolerance
+            pending = ~done & newton & (gnorm < GRADIENT_TOLERANCE)
+            if pending.any():
+                tr = a[0][0] + a[1][1] + a[2][2]
+                h = (tr - a[0][0], -0.5 * (a[0][1] + a[1][0]), -0.5 * (a[0][2] + a[2][0]),
+                     tr - a[1][1], -0.5 * (a[1][2] + a[2][1]), tr - a[2][2])
+                adj_h, det_h, _ = _sym_adjugate_parts(*h)
+                step = _rows_times_sym((g0, g1, g2), adj_h)  # adj(H) g = det(H) δ
+                small = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) < GRADIENT_TOLERANCE * np.abs(det_h)
+                done |= pending & small
+        X = np.empty(C.shape)
+        for i in range(3):
+            for j in range(3):
+                X[:, i, j] = r[i][j]
+        if (done | ~newton).all():
+            # a maximum: stationary, H positive definite
+            ok = newton & done & _hessian_positive_parts(*(a[i][j] for i in range(3) for j in range(3)))
+        else:
+            A = np.empty(C.shape)
+            for i in range(3):
+                for j in range(3):
+                    A[:, i, j] = a[i][j]
+            g = np.stack([g0, g1, g2], axis=-1)
+            Cn = C / s[:, None, None]
+            for _ in range(iterations):
+                todo = ~done & newton
+                if not np.any(todo):
+                    break
+                # only the matrices not yet converged (each matrix's numbers do not depend on the others)
+                idx = np.flatnonzero(todo)
+                Ai = A[idx]
+                H = (Ai[..., 0, 0] + Ai[..., 1, 1] + Ai[..., 2, 2])[..., None, None] * np.eye(3) - 0.5 * (Ai + np.swapaxes(Ai, -1, -2))
+                delta = solve_sym3(H, g[idx])
+                if not np.isscalar(gtol):
+                    # a planar start below the regular tolerance whose Newton step (its distance to
+                    # the maximum) is below it too: converged (only its tighter gtol kept it here)
+                    at_max = (gnorm[idx] < GRADIENT_TOLERANCE) & (_norm(delta) < GRADIENT_TOLERANCE)
+                    if at_max.any():
+                        done[idx[at_max]] = True
+                        idx, delta = idx[~at_max], delta[~at_max]
+                        if idx.size == 0:
+                            continue
+                Xi = X[idx] @ so3.exp(delta)
+                Ai, gi = _gradient(Xi, Cn[idx])
+                X[idx], A[idx], g[idx], gnorm[idx] = Xi, Ai, gi, _norm(gi)
+                done[idx] = gnorm[idx] < (gtol if np.isscalar(gtol) else gtol[idx])
+            ok = newton & done & _hessian_positive(A)
     if not np.all(ok):
         bad = ~ok
         U, _, Vt = np.linalg.svd(C[bad])
@@ -338,7 +412,7 @@ def estimate(v_ref, w_ref, v_cur, w_cur, weights=None, sign_rule: bool = True, r
     # Rotation (Umeyama): maximise tr(Rᵀ C), C = Σ w v_ref v_curᵀ
     wv_cur = wv * v_cur
     C = ref.C(wv_cur) if shared else np.swapaxes(wv * v_ref, -1, -2) @ v_cur
-    M = np.swapaxes(wv_cur, -1, -2) @ v_cur
+    M = _outer_sum(wv_cur, v_cur)
     R = umeyama_rotation(C, M)
     # Translation: (Σ w (I − v vᵀ)) t = Σ w v_ref × (w_ref − R w_cur)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
@@ -369,7 +443,7 @@ def _estimate_unit(ref: _SharedReference, v_ref, w_ref, v_cur, w_cur, residuals:
     on the current lines taken from ``ref``."""
     lead = v_cur.shape[:-2]
     C = ref.C(v_cur)
-    M = np.swapaxes(v_cur, -1, -2) @ v_cur
+    M = _outer_sum(v_cur, v_cur)
     R = umeyama_rotation(C, M)
     Rw = w_cur @ np.swapaxes(R, -1, -2)
     b = ref.unit_c - rows_times(Rw.reshape(lead + (3 * ref.n,)), ref.G_b)
@@ -386,6 +460,28 @@ def _estimate_unit(ref: _SharedReference, v_ref, w_ref, v_cur, w_cur, residuals:
     return PoseEstimate(R, t, valid, spread, res)
 
 
+def _outer_sum(a, v) -> np.ndarray:
+    """``M = Σ_k a_k v_kᵀ`` ``(..., 3, 3)`` for ``a, v (..., n, 3)`` with ``a_k = w_k v_k`` (so M
+    is symmetric): the upper triangle entry by entry over the lines, mirrored (no batched
+    3×3 product; unit weights give the bits of ``a = v``). Above 8 lines, one batched product
+    (mirrored the same way)."""
+    if v.shape[-2] > 8:
+        M = np.swapaxes(a, -1, -2) @ v
+        iu = np.triu_indices(3, 1)
+        M[..., iu[1], iu[0]] = M[..., iu[0], iu[1]]
+        return M
+    M = np.empty(np.broadcast_shapes(a.shape, v.shape)[:-2] + (3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            x = a[..., 0, i] * v[..., 0, j]
+            for k in range(1, v.shape[-2]):
+                x += a[..., k, i] * v[..., k, j]
+            M[..., i, j] = x
+            if j != i:
+                M[..., j, i] = x
+    return M
+
+
 def _residual_rms(v_ref, w_ref, v_cur, w_cur, R, t, Rw, valid) -> np.ndarray:
     """RMS line residual of the pose ``(R, t)``: the current lines moved into the reference
     frame against the reference ones (``Rw = w_cur Rᵀ`` already computed; invalid problems use
@@ -398,9 +494,12 @@ def _residual_rms(v_ref, w_ref, v_cur, w_cur, R, t, Rw, valid) -> np.ndarray:
 
 
 def _spread(M) -> np.ndarray:
-    """``2 √c₂ / tr M`` of ``M = Σ w v vᵀ (..., 3, 3)``: 0 for parallel directions."""
-    tr = M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2]
-    c2 = 0.5 * (tr * tr - np.sum(M * M, axis=(-1, -2)))  # second invariant of M (M symmetric)
+    """``2 √c₂ / tr M`` of symmetric ``M = Σ w v vᵀ (..., 3, 3)``: 0 for parallel directions;
+    ``c₂ = ½ (tr² M − tr M²)``, the second invariant, as the sum of the principal 2×2 minors
+    (from the upper triangle)."""
+    m00, m01, m02, m11, m12, m22 = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2], M[..., 1, 1], M[..., 1, 2], M[..., 2, 2]
+    tr = m00 + m11 + m22
+    c2 = m00 * m11 + m00 * m22 + m11 * m22 - (m01 * m01 + m02 * m02 + m12 * m12)
     return 2.0 * np.sqrt(np.clip(c2, 0.0, None)) / np.maximum(tr, 1e-300)
 
 
