@@ -155,3 +155,29 @@ def test_a_matrix_gets_the_same_bits_alone_or_in_any_batch():
     # leading batch dimensions: the same bits
     np.testing.assert_array_equal(pose.umeyama_rotation(C.reshape(3, 20, 3, 3), M.reshape(3, 20, 3, 3)), X.reshape(3, 20, 3, 3))
     np.testing.assert_allclose(X, _svd_rotation(C), atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 9, 20])
+def test_outer_sum_is_the_symmetric_sum_of_outer_products(n):
+    """``M = Σ w v vᵀ`` entry by entry (≤ 8 lines) or by one product (more), exactly symmetric,
+    against einsum; unit weights give the bits of ``a = v``."""
+    rng = np.random.default_rng(n)
+    v = rng.normal(size=(7, n, 3))
+    w = rng.uniform(0.0, 2.0, size=(7, n, 1))
+    M = pose._outer_sum(w * v, v)
+    np.testing.assert_allclose(M, np.einsum("bk,bki,bkj->bij", w[..., 0], v, v), rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(M, np.swapaxes(M, -1, -2))
+    np.testing.assert_array_equal(pose._outer_sum(1.0 * v, v), pose._outer_sum(v, v))
+
+
+def test_spread_is_the_second_invariant_formula():
+    rng = np.random.default_rng(9)
+    v = rng.normal(size=(50, 3, 3))
+    M = np.einsum("bki,bkj->bij", v, v)
+    tr = np.trace(M, axis1=-2, axis2=-1)
+    c2 = 0.5 * (tr**2 - np.sum(M * M, axis=(-1, -2)))
+    np.testing.assert_allclose(pose._spread(M), 2.0 * np.sqrt(c2) / tr, rtol=1e-12)
+    # two lines at angle φ: the spread is sin φ
+    phi = rng.uniform(0.1, 3.0, 20)
+    two = np.stack([np.tile([1.0, 0.0, 0.0], (20, 1)), np.stack([np.cos(phi), np.sin(phi), 0 * phi], -1)], 1)
+    np.testing.assert_allclose(pose._spread(np.einsum("bki,bkj->bij", two, two)), np.sin(phi), atol=1e-12)

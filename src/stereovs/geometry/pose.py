@@ -201,7 +201,7 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     so ``δ = H⁻¹ g`` (quadratic convergence). It starts from ``C M⁻¹`` made orthonormal when
     ``M = Σ w v_cur v_curᵀ`` is given (exactly the rotation for consistent lines, since then
     ``C = R M``), else from C. A matrix is accepted when the optimality condition ``Aᵀ = A``
-    holds to 1e-12 with ``A`` positive definite in the sense ``H ≻ 0`` and ``tr A > 0``; the rest
+    holds to :data:`GRADIENT_TOLERANCE` with ``A`` positive definite in the sense ``H ≻ 0`` and ``tr A > 0``; the rest
     (nearly singular C, reflections, no convergence) go through the SVD with
     ``S = diag(1, 1, det U det V)``. When ``M`` is given but (nearly) singular — two lines, or
     all directions in one plane — ``C M⁻¹`` does not exist; Newton's method then starts from
@@ -209,7 +209,9 @@ def umeyama_rotation(C, M=None, iterations: int = 6) -> np.ndarray:
     the exact rotation for consistent lines; Newton from C alone converges slowly there: 8
     iterations on the pose lines of the thesis's articulated object), and only directions of
     rank 1 (parallel lines) go straight to the SVD. Each matrix stops on its own: results do
-    not depend on the batch.
+    not depend on the batch. The start, its Gram–Schmidt frame and the certificate are computed
+    entry by entry on arrays ``(m,)`` (a batched 3×3 product costs about as much as 50 such
+    operations); only the matrices Newton's method must still move are handled as ``(k, 3, 3)``.
     """
     C = as_array("C", C, (3, 3), finite=False)
     if M is not None:
