@@ -85,20 +85,43 @@ def test_sequential_runs_have_their_own_bits_in_a_mixed_batch(opts):
         assert np.isfinite(out.task[0]).all()
 
 
-def test_sequential_state_without_the_window_logs():
-    """A state written before the window's logs were kept (no ``recent_log``) gives the same steps."""
-    law = SVSSequential(_target(), RIG, Gains(), {"switch_patience": 2})
-    obs = _batch(6, 2, invalid=False)
-    state = law.initial_state(6)
-    for _ in range(5):
-        out, new = law.step(obs, state)
-        old_style = {k: v for k, v in state.items() if k != "recent_log"}
-        out2, new2 = law.step(obs, old_style)
-        for f in ("twist", "task_norm"):
-            _same(getattr(out, f), getattr(out2, f))
-        for k in new:
-            _same(new[k], new2[k])
-        state = new
+def test_sequential_window_state_is_the_last_values(monkeypatch):
+    """The window kept in the state (logs, rises, consecutive finite values) is what the last 2P
+    values of ‖e_Ω‖ give, recomputed from the history (a non-finite ‖e_Ω‖ on one run included,
+    injected: the masks keep the law's own ‖e_Ω‖ finite)."""
+    from stereovs.control import svs_sequential
+
+    calls = {"n": 0, "inject": False}
+    real = svs_sequential.norms
+
+    def norms(e):  # the first call of a step is ‖e_Ω‖
+        out = real(e)
+        if calls["inject"] and calls["n"] % 2 == 0:
+            out[2] = np.nan
+        calls["n"] += 1
+        return out
+
+    monkeypatch.setattr(svs_sequential, "norms", norms)
+    P = 2
+    law = SVSSequential(_target(), RIG, Gains(), {"switch_patience": P})
+    B = 6
+    state = law.initial_state(B)
+    hist = []
+    for k in range(7):
+        obs = _batch(B, 10 + k, invalid=False)
+        calls["inject"] = k == 3
+        out, state = law.step(obs, state)
+        hist.append(out.rotation_task_norm.copy())
+        h = np.array(hist).T  # (B, k + 1)
+        win = np.concatenate([np.full((B, 2 * P), np.nan), h], axis=1)[:, -2 * P:]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.testing.assert_array_equal(state["recent_log"], np.log(np.maximum(win, 1e-300)))
+            np.testing.assert_array_equal(state["rises"], np.diff(win, axis=1) > 0)
+        fin = np.isfinite(np.concatenate([np.zeros((B, 1)) * np.nan, h], axis=1))
+        trailing = np.array([len(r) - 1 - np.flatnonzero(~r).max() for r in fin])  # consecutive finite values at the end
+        np.testing.assert_array_equal(state["finite"], np.minimum(trailing, 2 * P))
+        np.testing.assert_array_equal(state["last"], h[:, -1])
+    assert np.isnan(hist[3][2]) and state["finite"][2] == 3 and state["finite"][0] == 2 * P
 
 
 def test_sequential_commands_are_the_least_squares_solutions():

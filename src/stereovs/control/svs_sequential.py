@@ -30,6 +30,9 @@ iteration; 0.20 for λ_Ω = 0.15, P = 10), or ``‖e_Ω‖`` rose in at least 40
 because the noise floor of ``‖e_Ω‖`` is heavy-tailed. The 0.9 floor keeps slow stretches of a
 large rotation (the least-squares law is not exactly exponential far from the goal) from being
 taken for the noise floor.
+The window is kept in the law's state as each value's logarithm, whether it rose above the
+value before it and how many consecutive values are finite (each computed once, when the value
+enters: the same means, counts and decisions as recomputing them from the last 2P values).
 There is no way back to the rotation phase: a rotation error left at the switch stays (the
 thesis's remark on Fig. 4.8).
 
@@ -249,8 +252,12 @@ class SVSSequential(ControlLaw):
             "phase": np.zeros(batch, dtype=int),  # 0 rotation, 1 translation
             "rotation_task0": np.full(batch, np.nan),  # ‖e_Ω‖ at the first iteration
             "task0": np.full(batch, np.nan),  # ‖(e_Ω, e_V)‖ at the first iteration
-            "recent": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # last 2P values of ‖e_Ω‖
-            "recent_log": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),  # log max(‖e_Ω‖, 1e-300) of those
+            # the window of the last 2P values of ‖e_Ω‖: log max(‖e_Ω‖, 1e-300) of each, whether each rose
+            # above the one before (2P − 1 pairs), the last value, how many consecutive values are finite
+            "recent_log": np.full((batch, 2 * self.opts["switch_patience"]), np.nan),
+            "rises": np.zeros((batch, 2 * self.opts["switch_patience"] - 1), bool),
+            "last": np.full(batch, np.nan),
+            "finite": np.zeros(batch, dtype=int),
             "scale": np.ones(batch),  # σ of the translation-phase stop-rule norm
         }
 
@@ -306,24 +313,24 @@ class SVSSequential(ControlLaw):
         tol = self.opts["switch_tolerance"]
         e0 = np.where(np.isfinite(state["rotation_task0"]), state["rotation_task0"], nO)
         P = self.opts["switch_patience"]
-        recent = np.concatenate([state["recent"][:, 1:], nO[:, None]], axis=1)
+        # the window (each value's log and rise computed once, when it enters)
         with np.errstate(divide="ignore", invalid="ignore"):
-            # the logs of the window, each computed once (when its value enters)
-            prev = state.get("recent_log")
-            if prev is None:
-                prev = np.log(np.maximum(state["recent"], 1e-300))
-            recent_log = np.concatenate([prev[:, 1:], np.log(np.maximum(nO, 1e-300))[:, None]], axis=1)
-        full = np.all(np.isfinite(recent), axis=1)
+            recent_log = np.concatenate([state["recent_log"][:, 1:], np.log(np.maximum(nO, 1e-300))[:, None]], axis=1)
+        with np.errstate(invalid="ignore"):
+            rose = nO > state["last"]  # finite values: a rise b − a > 0 is b > a (False next to a NaN)
+        rise_win = np.concatenate([state["rises"][:, 1:], rose[:, None]], axis=1)
+        finite = np.where(np.isfinite(nO), np.minimum(state["finite"] + 1, 2 * P), 0)
+        full = finite >= 2 * P  # the last 2P values finite
         # the stall test, on the runs still turning with a full window only (the others cannot switch by it)
         stalled = np.zeros(B, bool)
         cand = full & (state["phase"] == 0)
         if cand.any():
-            i = np.flatnonzero(cand)
-            logs, ri = recent_log[i], recent[i]
+            i = slice(None) if cand.all() else np.flatnonzero(cand)
+            logs = recent_log[i]
             l_old = np.mean(logs[:, :P], axis=1)
             l_new = np.mean(logs[:, P:], axis=1)
             rho = max(1.0 - self.gains.rotation, 1e-12) ** P
-            rises = np.sum(ri[:, 1:] > ri[:, :-1], axis=1)  # finite: a rise b − a > 0 is b > a
+            rises = np.sum(rise_win[i], axis=1)
             stalled[i] = (l_new - l_old > np.log(max(STALL_RATIO, np.sqrt(rho)))) | (rises >= max(4 * (2 * P - 1) // 10, 1))
         switch = (nO <= tol * e0) | stalled
         phase = np.where((state["phase"] == 1) | switch, 1, 0)
@@ -348,7 +355,8 @@ class SVSSequential(ControlLaw):
         sigma = np.where(just, sigma_new, state["scale"])
         tn = np.where(rot, t0 * (1.0 + p), sigma * out.task_norm)
         out = replace(out, task_norm=np.where(out.singular, np.inf, tn))
-        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent": recent, "recent_log": recent_log, "scale": sigma}
+        new_state = {"phase": phase, "rotation_task0": e0, "task0": t0, "recent_log": recent_log, "rises": rise_win,
+                     "last": nO, "finite": finite, "scale": sigma}
         return out, new_state
 
 
