@@ -247,7 +247,10 @@ class ControlLaw(ABC):
     def rigid_output(V, W, task, rot_norm, tr_norm, singular, n_joints: int = 0) -> LawOutput:
         """Assemble a LawOutput, zeroing the command where singular or not finite."""
         twist = np.concatenate([V, W], axis=-1)
-        bad = singular | ~np.isfinite(twist).all(axis=-1)
+        if np.isfinite(twist).all():  # then only the singular runs are bad
+            bad = np.array(singular, dtype=bool)
+        else:
+            bad = singular | ~np.isfinite(twist).all(axis=-1)
         if bad.any():  # else np.where would copy the same values
             twist = np.where(bad[..., None], 0.0, twist)
         finite = np.isfinite(task)
@@ -259,7 +262,7 @@ class ControlLaw(ABC):
         return LawOutput(
             twist=twist,
             task=task,
-            task_norm=np.where(bad, np.inf, norm),
+            task_norm=np.where(bad, np.inf, norm) if bad.any() else norm,
             rotation_task_norm=rot_norm,
             translation_task_norm=tr_norm,
             singular=bad,

@@ -111,8 +111,12 @@ def log(R, checked: bool = True) -> np.ndarray:
     th = np.arctan2(0.5 * s2, c)
     # θ / (2 sin θ), with its Taylor series 1/2 + θ²/12 near zero
     small = th < 1e-4
-    k = np.where(small, 0.5 + th * th / 12.0, th / np.where(small, 1.0, s2))
-    out = a * k[..., None]
+    if th.ndim and not small.any():  # one branch (the same numbers as np.where gives)
+        k = th / s2
+    else:
+        k = np.where(small, 0.5 + th * th / 12.0, th / np.where(small, 1.0, s2))
+    out = a  # a fresh array
+    out *= k[..., None]
     near = th > _NEAR_PI
     if np.any(near):
         from scipy.spatial.transform import Rotation  # imported on demand: 0.3 s of start-up
