@@ -277,3 +277,29 @@ def test_three_dots_in_one_pass_are_the_single_dots(seed, B, p):
     b = lsq_small._dots3(Ht, e)
     for k in range(3):
         _same_bits(b[:, k], lsq_small._dot(Ht[:, k], e))
+
+
+@given(SEEDS, st.sampled_from([1, 50, 400]), st.integers(1, 5))
+def test_skew_blocks_by_components_are_the_broadcast_ones(seed, B, n):
+    """svs_state's two ways of writing C [v]× (by components on large batches, broadcast otherwise)
+    give the same bits, and both are C @ skew(v)."""
+    from stereovs.geometry import so3
+
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((B, n, 3))
+    v[rng.random((B, n, 3)) < 0.1] = -0.0
+    C = rng.standard_normal((3, 3))
+    big = svs._skew_columns(v, C) if B * n >= svs.SKEW_COMPONENTS_FROM else None
+    old = svs.SKEW_COMPONENTS_FROM
+    try:
+        svs.SKEW_COMPONENTS_FROM = 1  # the component form on every batch
+        comp = svs._skew_columns(v, C)
+        svs.SKEW_COMPONENTS_FROM = 10**9  # the broadcast form
+        bcast = svs._skew_columns(v, C)
+    finally:
+        svs.SKEW_COMPONENTS_FROM = old
+    _same_bits(comp, bcast)
+    if big is not None:
+        _same_bits(big, bcast)
+    ref = np.moveaxis(C @ so3.skew(v), -1, -3)  # (B, 3, n, 3): column k of each block
+    np.testing.assert_allclose(bcast, ref, rtol=0, atol=1e-12 * max(np.abs(ref).max(), 1.0))

@@ -305,21 +305,39 @@ def skew_blocks(v, C) -> np.ndarray:
     skew matrices). With ``C = M_r / m`` these are the rotation blocks ``(1/m) K_r K_rᵀ [s_Ω]× M_r``
     (eq. 4.11), with ``C = M_r⁻ᵀ`` the translation blocks ``[s_Ω]× M_r``, for ``v = m M_r⁻¹ s_Ω``
     (:func:`rotation_interaction`, :func:`translation_interaction`: the same matrices, other roundings)."""
-    v = np.asarray(v, float)
-    C = np.asarray(C, float)
+    return np.moveaxis(_skew_columns(np.asarray(v, float), np.asarray(C, float)), -3, -1)
+
+
+#: column k of ``C [v]×`` is ``C[:, j1] v_a1 − C[:, j2] v_a2`` with ``((j1, a1), (j2, a2))`` this entry:
+#: ``C (0, v2, −v1)``, ``C (−v2, 0, v0)``, ``C (v1, −v0, 0)``
+_SKEW_PAIRS = (((1, 2), (2, 1)), ((2, 0), (0, 2)), ((0, 1), (1, 0)))
+#: lines in a batch from which :func:`_skew_columns` multiplies by components (long loops)
+SKEW_COMPONENTS_FROM = 1024
+
+
+def _skew_columns(v, C) -> np.ndarray:
+    """``Hᵀ (..., 3, n, 3)``: column k of every block ``C [v_i]×`` of :func:`skew_blocks`, contiguous.
+    On large batches with one ``C`` the products ``C[:, j] v_a`` are taken on the contiguous components
+    ``v_a (B, n)`` (numpy's loops are then long; broadcasting a ``(3,)`` column against ``(B, n, 1)``
+    runs a 3-long loop per line): the same products and differences, so the same bits."""
+    Ht = np.empty(v.shape[:-2] + (3,) + v.shape[-2:])  # (B, 3, n, 3): column k of every block, contiguous
+    if C.ndim == 2 and v.ndim == 3 and v.shape[0] * v.shape[1] >= SKEW_COMPONENTS_FROM:
+        vt = np.ascontiguousarray(np.moveaxis(v, -1, 0))  # (3, B, n)
+        for k, ((j1, a1), (j2, a2)) in enumerate(_SKEW_PAIRS):
+            np.subtract(C[:, j1, None, None] * vt[a1], C[:, j2, None, None] * vt[a2], out=np.moveaxis(Ht[:, k], -1, 0))
+        return Ht
     Cc = C[:, None] if C.ndim == 3 else C  # (B, 1, 3, 3) or (3, 3): its column k is Cc[..., :, k]
     v0, v1, v2 = v[..., 0:1], v[..., 1:2], v[..., 2:3]
-    Ht = np.empty(v.shape[:-2] + (3,) + v.shape[-2:])  # (B, 3, n, 3): column k of every block, contiguous
     np.subtract(Cc[..., :, 1] * v2, Cc[..., :, 2] * v1, out=Ht[..., 0, :, :])  # C (0, v2, −v1)
     np.subtract(Cc[..., :, 2] * v0, Cc[..., :, 0] * v2, out=Ht[..., 1, :, :])  # C (−v2, 0, v0)
     np.subtract(Cc[..., :, 0] * v1, Cc[..., :, 1] * v0, out=Ht[..., 2, :, :])  # C (v1, −v0, 0)
-    return np.moveaxis(Ht, -3, -1)
+    return Ht
 
 
 def stacked_skew_blocks(v, C) -> np.ndarray:
     """The blocks of :func:`skew_blocks` stacked, ``H (B, 3n, 3)``, as the transposed view of a
     contiguous ``Hᵀ (B, 3, 3n)`` (what :func:`stereovs.control.lsq_small.lstsq3` reads without a copy)."""
-    Ht = np.moveaxis(skew_blocks(v, C), -1, -3)
+    Ht = _skew_columns(np.asarray(v, float), np.asarray(C, float))
     return np.swapaxes(Ht.reshape(Ht.shape[0], 3, -1), 1, 2)
 
 
