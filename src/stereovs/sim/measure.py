@@ -249,13 +249,17 @@ def observation_from_lines(
         k = np.where(valid, 1.0, np.nan)  # sign of each line (sign rule), NaN where not valid
         if align:
             k *= _align(rec.v, target.v)
-    if align:
-        ll = ll * _align_image(ll, target.l_left)[..., None]
-        lr = lr * _align_image(lr, target.l_right)[..., None]
-    k3 = k[..., None]
+    if align:  # (a sign of +1 everywhere leaves the same numbers: no product)
+        sl, sr = _align_image(ll, target.l_left), _align_image(lr, target.l_right)
+        if not (sl > 0).all():
+            ll = ll * sl[..., None]
+        if not (sr > 0).all():
+            lr = lr * sr[..., None]
     v, w = rec.v, rec.w  # the reconstruction's own arrays: scaled in place
-    v *= k3
-    w *= k3
+    if not (k == 1.0).all():
+        k3 = k[..., None]
+        v *= k3
+        w *= k3
     return Observation(
         v=v,
         w=w,
