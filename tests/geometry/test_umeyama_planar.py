@@ -181,3 +181,12 @@ def test_spread_is_the_second_invariant_formula():
     phi = rng.uniform(0.1, 3.0, 20)
     two = np.stack([np.tile([1.0, 0.0, 0.0], (20, 1)), np.stack([np.cos(phi), np.sin(phi), 0 * phi], -1)], 1)
     np.testing.assert_allclose(pose._spread(np.einsum("bki,bkj->bij", two, two)), np.sin(phi), atol=1e-12)
+
+
+def test_hessian_test_by_components_is_the_matrix_test():
+    """The certificate's Hessian test on the nine entries gives the matrix version's answers
+    (which tests/geometry/test_pose.py checks against the eigenvalues)."""
+    A = np.random.default_rng(12).normal(size=(3000, 3, 3))
+    parts = pose._hessian_positive_parts(*(A[:, i, j] for i in range(3) for j in range(3)))
+    np.testing.assert_array_equal(parts, pose._hessian_positive(A))
+    assert 0 < parts.sum() < parts.size
