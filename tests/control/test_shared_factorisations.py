@@ -203,13 +203,14 @@ def test_rank_decision_with_a_given_bound_is_the_same(seed, tol):
     np.testing.assert_array_equal(rd.eigvalsh_singular(M, tol), want_e)
 
 
-@given(SEEDS, st.integers(0, 7))
-def test_outer_sum_is_the_einsum(seed, n):
+@given(SEEDS, st.integers(0, 7), st.sampled_from([1, 20, 150]))
+def test_outer_sum_is_the_einsum(seed, n, B):
+    """Both forms of outer_sum (broadcast below OUTER_EINSUM_FROM runs, per-line einsum above)."""
     rng = np.random.default_rng(seed)
-    a = rng.standard_normal((20, n, 3)) * np.exp(rng.uniform(-6, 6, (20, n, 1)))
-    b = rng.standard_normal((20, n, 3))
-    a[:, :, 1] = np.where(rng.random((20, n)) < 0.5, -0.0, a[:, :, 1])  # products −0.0: signed zeros
-    b[:, :, 2] = np.where(rng.random((20, n)) < 0.5, 0.0, b[:, :, 2])
+    a = rng.standard_normal((B, n, 3)) * np.exp(rng.uniform(-6, 6, (B, n, 1)))
+    b = rng.standard_normal((B, n, 3))
+    a[:, :, 1] = np.where(rng.random((B, n)) < 0.5, -0.0, a[:, :, 1])  # products −0.0: signed zeros
+    b[:, :, 2] = np.where(rng.random((B, n)) < 0.5, 0.0, b[:, :, 2])
     _same_bits(outer_sum(a, b), np.einsum("bni,bnj->bij", a, b))
     d = rng.standard_normal((n, 3))
     _same_bits(outer_sum(d[None], b), np.einsum("ni,bnj->bij", d, b))

@@ -72,17 +72,32 @@ def _finite(x) -> np.ndarray:
     return x if np.isfinite(x).all() else np.nan_to_num(x)
 
 
+#: batch size from which :func:`outer_sum` takes each line's outer products with einsum
+OUTER_EINSUM_FROM = 100
+
+
 def outer_sum(a, b) -> np.ndarray:
     """``Σ_n a_n b_nᵀ (B, 3, 3)`` for ``a (B or 1, n, 3)`` and ``b (B, n, 3)``: the products summed over
-    the lines in order (the value and the bits of ``einsum("bni,bnj->bij", a, b)``, one broadcast
-    product per line instead of einsum's generic loop)."""
-    n = b.shape[1]
+    the lines in order (the value and the bits of ``einsum("bni,bnj->bij", a, b)``, one outer product
+    per line instead of einsum's generic loop: broadcast on small batches, einsum's own on large ones,
+    whose inner loops are longer; a product −0.0 counts as +0.0 in both, as in the sum from +0.0)."""
+    B, n = b.shape[:2]
     if n == 0:
-        return np.zeros((b.shape[0], 3, 3))
-    out = a[:, 0, :, None] * b[:, 0, None, :]
+        return np.zeros((B, 3, 3))
+    if B >= OUTER_EINSUM_FROM:
+        if a.shape[0] == 1 and B != 1:
+            def prod(k):
+                return np.einsum("i,bj->bij", a[0, k], b[:, k])
+        else:
+            def prod(k):
+                return np.einsum("bi,bj->bij", a[:, k], b[:, k])
+    else:
+        def prod(k):
+            return a[:, k, :, None] * b[:, k, None, :]
+    out = prod(0)
     out += 0.0  # einsum adds the products to +0.0: +0.0 for a product −0.0
     for k in range(1, n):
-        out += a[:, k, :, None] * b[:, k, None, :]
+        out += prod(k)
     return out
 
 
