@@ -111,7 +111,9 @@ class StereoRig:
             valid = np.isfinite(cond) & (cond > min_conditioning)
             # orientation: moment about the left centre must agree with n_l
             c = self.left.center
-            sign = np.sign(dot(nl, w - cross(c, v)))
+            # the moment about the rig origin, w − c × v; with the left camera at the origin (the
+            # rig frame's usual choice) that is w itself: the same signs, one cross product less
+            sign = np.sign(dot(nl, w - cross(c, v) if c.any() else w))
             every = valid.all()  # then nothing to mask (np.where would give the same numbers)
             k = sign / s if every else np.where(valid, sign / np.where(valid, s, 1.0), np.nan)
         if not every:
