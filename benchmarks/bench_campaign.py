@@ -22,7 +22,7 @@ none. ``per_law`` says which scenario and how many lines. Then, timing only the 
 
 ``campaign_run_steps_per_s`` is the end-to-end throughput of the campaign runner
 (:func:`stereovs.campaign.runner.run_campaign`, local engine, one worker process per core,
-pool start-up included, best of two whole campaigns, both reported; ``--quick``: a few runs
+pool start-up included, best of three whole campaigns, all reported; ``--quick``: a few runs
 in this process, a smoke test only) on 16,000 runs of ``pbvs-euclidean`` (the settings of
 the law table below);
 ``naive_run_steps_per_s`` the naive loop of the same law; ``campaign_speedup_vs_naive`` their
@@ -40,7 +40,9 @@ from its batched figure so that one campaign lasts about :data:`LAW_TARGET_S` se
 naive loop and batched figure (``per_law``), ``runner_speedup_vs_naive``,
 ``runner_ratio_to_pbvs_euclidean`` (its runner figure over ``pbvs-euclidean``'s) and
 ``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the one-process batched figure: 1 is a
-runner that costs nothing beyond the batches on each core).
+runner that costs nothing beyond the batches on each core), and the same campaign run in
+lockstep chunks of 1,000 runs (one batch each, the runner before continuous batching:
+``lockstep_chunk_1000_run_steps_per_s``) with ``streaming_gain``, the table's figure over it.
 
 The ``*_per_cpu_s`` figures divide by CPU seconds instead (this process, and the pool's
 workers once joined), so ``runner_cpu_efficiency`` — the runner's steps per CPU second over the
@@ -168,7 +170,8 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
 
 #: the per-law runner table: worker processes, runs per chunk, runs computed at once (B),
 #: repeats, seconds per campaign
-LAW_WORKERS, LAW_CHUNK_RUNS, LAW_BATCH_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 4000, 1000, 2, 2.0
+#: (three repeats: the machine's slow phases only ever slow a campaign down, and last seconds)
+LAW_WORKERS, LAW_CHUNK_RUNS, LAW_BATCH_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 4000, 1000, 3, 2.0
 
 
 def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1,
@@ -224,6 +227,9 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
                 runs = law_runs(d["batched_run_steps_per_s"], d["mean_iterations"])
                 r = measure_runner(runs, LAW_CHUNK_RUNS, workers=LAW_WORKERS, repeats=LAW_REPEATS, law=law,
                                    batch_runs=LAW_BATCH_RUNS)
+            # the same campaign in lockstep chunks of one batch each: what streaming adds
+            lock = None if quick else measure_runner(r["runs"], LAW_BATCH_RUNS, workers=LAW_WORKERS,
+                                                     repeats=LAW_REPEATS, law=law, batch_runs=LAW_BATCH_RUNS)
         except Exception as exc:
             notes.append(f"{law}: runner not measured ({type(exc).__name__}: {exc})")
             continue
@@ -244,6 +250,9 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
             "engine": r["engine"],
             "wall_s": r["wall_s"], "runner_run_steps_per_s_each": r["run_steps_per_s_each"],
             "scenario": d["scenario"], "mean_iterations": d["mean_iterations"],
+            "lockstep_chunk_1000_run_steps_per_s": lock["run_steps_per_s"] if lock else None,
+            "lockstep_chunk_1000_run_steps_per_s_each": lock["run_steps_per_s_each"] if lock else None,
+            "streaming_gain": rate / lock["run_steps_per_s"] if lock and lock["run_steps_per_s"] > 0 else None,
         }
     ref = table.get(REFERENCE_LAW, {}).get("runner_run_steps_per_s")
     for row in table.values():
@@ -287,7 +296,7 @@ def _run(quick: bool, laws: list[str] | None) -> dict:
             per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
-    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(16000, LAW_CHUNK_RUNS, repeats=2,
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(16000, LAW_CHUNK_RUNS, repeats=LAW_REPEATS,
                                                                           batch_runs=LAW_BATCH_RUNS)
     same = (not quick and camp["workers"] == LAW_WORKERS and camp["chunk_runs"] == LAW_CHUNK_RUNS
             and camp["batch_runs"] == LAW_BATCH_RUNS)

@@ -28,16 +28,19 @@ def _k(x: float) -> str:
 def law_table(camp: dict) -> str:
     laws = camp["law_run_steps_per_s"]
     per_law = camp.get("per_law", {})
-    rows = ["| law | scenario (lines) | runner, 2 workers | ×naive | ×pbvs-euclidean | one process, batched | naive | minimum met |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = ["| law | scenario (lines) | runner, 2 workers | ×naive | ×pbvs-euclidean | one process, batched | naive "
+            "| lockstep chunks of 1,000 | × by streaming | minimum met |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for law, d in sorted(laws.items()):
         r = d["runner_run_steps_per_s"]
         need = MIN_REFERENCE if law == "pbvs-euclidean" else MIN_LAW
         met = r >= need and d["runner_speedup_vs_naive"] >= MIN_VS_NAIVE
         lines = per_law.get(law, {}).get("lines", "?")
+        lock, gain = d.get("lockstep_chunk_1000_run_steps_per_s"), d.get("streaming_gain")
         rows.append(f"| {law} | {d['scenario']} ({lines}) | {_k(r)} | {d['runner_speedup_vs_naive']:.0f}× | "
                     f"{d['runner_ratio_to_pbvs_euclidean']:.2f} | {_k(d['batched_run_steps_per_s'])} | "
-                    f"{d['naive_run_steps_per_s']:.0f} | {'yes' if met else f'no (≥ {_k(need)})'} |")
+                    f"{d['naive_run_steps_per_s']:.0f} | {_k(lock) if lock else '—'} | "
+                    f"{f'{gain:.2f}' if gain else '—'} | {'yes' if met else f'no (≥ {_k(need)})'} |")
     return "\n".join(rows)
 
 
