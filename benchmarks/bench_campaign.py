@@ -29,20 +29,19 @@ the law table below);
 ratio.
 
 ``law_run_steps_per_s`` is the same end-to-end runner for *every* law, on its benchmark
-scenario (the one of ``per_law``): :data:`LAW_WORKERS` = 2 worker processes, batches of
-:data:`LAW_BATCH_RUNS` = 1,000 runs (B = 1,000: at most 1,000 runs computed at once), chunks
-of :data:`LAW_CHUNK_RUNS` = 4,000 runs streamed through that batch (continuous batching: a
-run that finishes hands its slot to the next run of the chunk, so the batch stays full
-instead of shrinking to the slowest runs; ``campaign.batch_runs``), pool start-up included,
-best of :data:`LAW_REPEATS` whole campaigns. Each law runs a multiple of 8,000 runs chosen
-from its batched figure so that one campaign lasts about :data:`LAW_TARGET_S` seconds
-(8,000–48,000 runs). Beside each runner figure, from the same process: the law's
-naive loop and batched figure (``per_law``), ``runner_speedup_vs_naive``,
-``runner_ratio_to_pbvs_euclidean`` (its runner figure over ``pbvs-euclidean``'s) and
-``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the one-process batched figure: 1 is a
-runner that costs nothing beyond the batches on each core), and the same campaign run in
-lockstep chunks of 1,000 runs (one batch each, the runner before continuous batching:
-``lockstep_chunk_1000_run_steps_per_s``) with ``streaming_gain``, the table's figure over it.
+scenario (the one of ``per_law``), in the campaign defaults: :data:`LAW_WORKERS` = 2 worker
+processes, chunks of :data:`LAW_CHUNK_RUNS` = 1,000 runs, each one lockstep batch of
+B = :data:`LAW_BATCH_RUNS` = 1,000, pool start-up included, best of :data:`LAW_REPEATS` whole
+campaigns. Each law runs a multiple of 8,000 runs chosen from its batched figure so that one
+campaign lasts about :data:`LAW_TARGET_S` seconds (8,000–48,000 runs). Beside each runner
+figure, from the same process: the law's naive loop and batched figure (``per_law``),
+``runner_speedup_vs_naive``, ``runner_ratio_to_pbvs_euclidean`` (its runner figure over
+``pbvs-euclidean``'s) and ``runner_efficiency`` (the runner over ``LAW_WORKERS ×`` the
+one-process batched figure: 1 is a runner that costs nothing beyond the batches on each core),
+and the same campaign with chunks of :data:`LAW_STREAM_CHUNK_RUNS` = 4,000 runs streamed through
+the same B = 1,000 (continuous batching, ``campaign.batch_runs``: a run that finishes hands its
+slot to the next run of the chunk): ``streamed_run_steps_per_s`` and ``streaming_gain``, its
+ratio to the runner figure.
 
 The ``*_per_cpu_s`` figures divide by CPU seconds instead (this process, and the pool's
 workers once joined), so ``runner_cpu_efficiency`` — the runner's steps per CPU second over the
@@ -51,8 +50,8 @@ the wall-clock figures measure the share of the cores the benchmark got.
 
 ``runner_gap`` splits ``pbvs-euclidean``'s runner at B = 1,000 into its parts: the same
 campaign in this process (``workers = 1``: sampling, chunk files, gathering, no pool),
-2 workers with chunks of 1,000 runs (one lockstep batch each), of 4,000 runs streamed through
-B = 1,000 (the table's setting) and of 4,000 runs in one lockstep batch (B = 4,000, for
+2 workers with chunks of 1,000 runs (one lockstep batch each: the table's setting), of 4,000
+runs streamed through B = 1,000 and of 4,000 runs in one lockstep batch (B = 4,000, for
 comparison only: the minimums are stated at B = 1,000), against 2 × the batched figure.
 
 ``python benchmarks/bench_campaign.py [--quick]`` prints the JSON. No figure is asserted
@@ -169,9 +168,10 @@ def measure_law(law: str, batch: int, naive_runs: int, repeats: int = 1) -> dict
 
 
 #: the per-law runner table: worker processes, runs per chunk, runs computed at once (B),
-#: repeats, seconds per campaign
+#: repeats, seconds per campaign, and the chunks of the streamed variant
 #: (three repeats: the machine's slow phases only ever slow a campaign down, and last seconds)
-LAW_WORKERS, LAW_CHUNK_RUNS, LAW_BATCH_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 4000, 1000, 3, 2.0
+LAW_WORKERS, LAW_CHUNK_RUNS, LAW_BATCH_RUNS, LAW_REPEATS, LAW_TARGET_S = 2, 1000, 1000, 3, 2.0
+LAW_STREAM_CHUNK_RUNS = 4000
 
 
 def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repeats: int = 1,
@@ -204,9 +204,9 @@ def measure_runner(runs: int, chunk_runs: int, workers: int | None = None, repea
 
 
 def law_runs(batched_run_steps_per_s: float, mean_iterations: float) -> int:
-    """Runs of a law's runner campaign: a multiple of ``LAW_WORKERS × LAW_CHUNK_RUNS`` lasting
+    """Runs of a law's runner campaign: a multiple of ``LAW_WORKERS × LAW_STREAM_CHUNK_RUNS`` lasting
     about ``LAW_TARGET_S`` at the runner's ideal ``LAW_WORKERS ×`` batched speed, 1–6 chunks a worker."""
-    unit = LAW_WORKERS * LAW_CHUNK_RUNS
+    unit = LAW_WORKERS * LAW_STREAM_CHUNK_RUNS
     if not (np.isfinite(batched_run_steps_per_s) and batched_run_steps_per_s > 0 and mean_iterations > 0):
         return unit
     runs = LAW_TARGET_S * LAW_WORKERS * batched_run_steps_per_s / mean_iterations
@@ -227,8 +227,8 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
                 runs = law_runs(d["batched_run_steps_per_s"], d["mean_iterations"])
                 r = measure_runner(runs, LAW_CHUNK_RUNS, workers=LAW_WORKERS, repeats=LAW_REPEATS, law=law,
                                    batch_runs=LAW_BATCH_RUNS)
-            # the same campaign in lockstep chunks of one batch each: what streaming adds
-            lock = None if quick else measure_runner(r["runs"], LAW_BATCH_RUNS, workers=LAW_WORKERS,
+            # the same campaign with larger chunks streamed through the same batch: what streaming adds
+            strm = None if quick else measure_runner(r["runs"], LAW_STREAM_CHUNK_RUNS, workers=LAW_WORKERS,
                                                      repeats=LAW_REPEATS, law=law, batch_runs=LAW_BATCH_RUNS)
         except Exception as exc:
             notes.append(f"{law}: runner not measured ({type(exc).__name__}: {exc})")
@@ -250,9 +250,10 @@ def law_table(per_law: dict, quick: bool = False, reference: dict | None = None)
             "engine": r["engine"],
             "wall_s": r["wall_s"], "runner_run_steps_per_s_each": r["run_steps_per_s_each"],
             "scenario": d["scenario"], "mean_iterations": d["mean_iterations"],
-            "lockstep_chunk_1000_run_steps_per_s": lock["run_steps_per_s"] if lock else None,
-            "lockstep_chunk_1000_run_steps_per_s_each": lock["run_steps_per_s_each"] if lock else None,
-            "streaming_gain": rate / lock["run_steps_per_s"] if lock and lock["run_steps_per_s"] > 0 else None,
+            "streamed_run_steps_per_s": strm["run_steps_per_s"] if strm else None,
+            "streamed_run_steps_per_s_each": strm["run_steps_per_s_each"] if strm else None,
+            "streamed_chunk_runs": strm["chunk_runs"] if strm else None,
+            "streaming_gain": strm["run_steps_per_s"] / rate if strm and rate > 0 else None,
         }
     ref = table.get(REFERENCE_LAW, {}).get("runner_run_steps_per_s")
     for row in table.values():
@@ -296,8 +297,8 @@ def _run(quick: bool, laws: list[str] | None) -> dict:
             per_law[law] = measure_law(law, batch, naive_runs, repeats=repeats if law != REFERENCE_LAW else (1 if quick else 2))
         except Exception as exc:  # a law being written may not run yet: say so, keep the others
             notes.append(f"{law}: not measured ({type(exc).__name__}: {exc})")
-    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(16000, LAW_CHUNK_RUNS, repeats=LAW_REPEATS,
-                                                                          batch_runs=LAW_BATCH_RUNS)
+    camp = measure_runner(32, 16, workers=1) if quick else measure_runner(16000, LAW_CHUNK_RUNS, workers=LAW_WORKERS,
+                                                                          repeats=LAW_REPEATS, batch_runs=LAW_BATCH_RUNS)
     same = (not quick and camp["workers"] == LAW_WORKERS and camp["chunk_runs"] == LAW_CHUNK_RUNS
             and camp["batch_runs"] == LAW_BATCH_RUNS)
     table, table_notes = law_table(per_law, quick, reference=camp if same else None)
@@ -313,6 +314,7 @@ def _run(quick: bool, laws: list[str] | None) -> dict:
         "campaign_runner": camp,
         "law_run_steps_per_s": table,
         "law_runner_settings": {"workers": LAW_WORKERS, "chunk_runs": LAW_CHUNK_RUNS, "batch_runs": LAW_BATCH_RUNS,
+                                "streamed_chunk_runs": LAW_STREAM_CHUNK_RUNS,
                                 "repeats": LAW_REPEATS,
                                 "target_s": LAW_TARGET_S, "quick": quick},
         "runner_gap": runner_gap(ref.get("batched_run_steps_per_s") or float("nan"), quick,

@@ -4,10 +4,10 @@
     python benchmarks/campaign_tables.py bench.json
 
 prints two Markdown tables, so that the figures in the docs are the benchmark's own, never
-typed: the campaign runner of every law (``law_run_steps_per_s``: 2 workers, B = 1,000 runs
-at once, chunks of 4,000 streamed through the batch, beside the naive per-run loop and
-``pbvs-euclidean`` measured in the same process, and issue 16's minimums), and the runner's
-overhead split (``runner_gap``).
+typed: the campaign runner of every law (``law_run_steps_per_s``: 2 workers, chunks of 1,000
+runs, each one batch of B = 1,000, beside the naive per-run loop and ``pbvs-euclidean``
+measured in the same process, the same campaign with chunks of 4,000 streamed through B = 1,000,
+and issue 16's minimums), and the runner's overhead split (``runner_gap``).
 """
 
 from __future__ import annotations
@@ -29,17 +29,17 @@ def law_table(camp: dict) -> str:
     laws = camp["law_run_steps_per_s"]
     per_law = camp.get("per_law", {})
     rows = ["| law | scenario (lines) | runner, 2 workers | ×naive | ×pbvs-euclidean | one process, batched | naive "
-            "| lockstep chunks of 1,000 | × by streaming | minimum met |",
+            "| streamed, chunks of 4,000 | × by streaming | minimum met |",
             "|---|---|---|---|---|---|---|---|---|---|"]
     for law, d in sorted(laws.items()):
         r = d["runner_run_steps_per_s"]
         need = MIN_REFERENCE if law == "pbvs-euclidean" else MIN_LAW
         met = r >= need and d["runner_speedup_vs_naive"] >= MIN_VS_NAIVE
         lines = per_law.get(law, {}).get("lines", "?")
-        lock, gain = d.get("lockstep_chunk_1000_run_steps_per_s"), d.get("streaming_gain")
+        strm, gain = d.get("streamed_run_steps_per_s"), d.get("streaming_gain")
         rows.append(f"| {law} | {d['scenario']} ({lines}) | {_k(r)} | {d['runner_speedup_vs_naive']:.0f}× | "
                     f"{d['runner_ratio_to_pbvs_euclidean']:.2f} | {_k(d['batched_run_steps_per_s'])} | "
-                    f"{d['naive_run_steps_per_s']:.0f} | {_k(lock) if lock else '—'} | "
+                    f"{d['naive_run_steps_per_s']:.0f} | {_k(strm) if strm else '—'} | "
                     f"{f'{gain:.2f}' if gain else '—'} | {'yes' if met else f'no (≥ {_k(need)})'} |")
     return "\n".join(rows)
 
@@ -49,9 +49,9 @@ def gap_table(camp: dict) -> str:
     rows = ["| pbvs-euclidean | run-steps/s | ÷ (workers × one-process batched) |", "|---|---|---|",
             f"| one process, one batch of 1,000 (`engine.simulate`) | {_k(g['batched_run_steps_per_s'])} | 1 |"]
     for key, label in (("in_process_chunk_1000", "runner in this process, chunks of 1,000 (one batch each)"),
-                       ("workers_2_chunk_1000", "runner, 2 workers, chunks of 1,000 (one batch each)"),
+                       ("workers_2_chunk_1000", "runner, 2 workers, chunks of 1,000 (one batch each: the table's setting)"),
                        ("workers_2_chunk_4000_streamed_batch_1000",
-                        "runner, 2 workers, chunks of 4,000 streamed through B = 1,000 (the table's setting)"),
+                        "runner, 2 workers, chunks of 4,000 streamed through B = 1,000"),
                        ("workers_2_chunk_4000_batch_4000", "runner, 2 workers, chunks of 4,000 in one batch (B = 4,000)")):
         if key in g:
             rows.append(f"| {label} | {_k(g[key]['run_steps_per_s'])} | {g[key]['ratio_to_workers_x_batched']:.2f} |")

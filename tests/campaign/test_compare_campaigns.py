@@ -104,9 +104,9 @@ def test_the_campaign_tables_print_the_benchmarks_own_figures(tmp_path, capsys):
     spec.loader.exec_module(ct)
     law = {"runner_run_steps_per_s": 301_000.0, "naive_run_steps_per_s": 600.0, "batched_run_steps_per_s": 180_000.0,
            "runner_speedup_vs_naive": 501.7, "runner_ratio_to_pbvs_euclidean": 0.78, "scenario": "fig4_3_ibvs_chaumette",
-           "lockstep_chunk_1000_run_steps_per_s": 250_000.0, "streaming_gain": 1.204}
+           "streamed_run_steps_per_s": 250_000.0, "streaming_gain": 0.83}
     ref = {**law, "runner_run_steps_per_s": 385_000.0, "runner_ratio_to_pbvs_euclidean": 1.0, "scenario": "fig3_4_euclidean",
-           "lockstep_chunk_1000_run_steps_per_s": None, "streaming_gain": None}
+           "streamed_run_steps_per_s": None, "streaming_gain": None}
     gap = {"batched_run_steps_per_s": 245_000.0,
            "workers_2_chunk_4000_streamed_batch_1000": {"run_steps_per_s": 493_000.0, "ratio_to_workers_x_batched": 1.01}}
     f = tmp_path / "bench.json"
@@ -116,8 +116,8 @@ def test_the_campaign_tables_print_the_benchmarks_own_figures(tmp_path, capsys):
                                                            "runner_gap": gap}}}))
     assert ct.main([str(f)]) == 0
     out = capsys.readouterr().out
-    assert "| ibvs-chaumette | fig4_3_ibvs_chaumette (3) | 301 k | 502× | 0.78 | 180 k | 600 | 250 k | 1.20 | yes |" in out
+    assert "| ibvs-chaumette | fig4_3_ibvs_chaumette (3) | 301 k | 502× | 0.78 | 180 k | 600 | 250 k | 0.83 | yes |" in out
     assert "| pbvs-euclidean | fig3_4_euclidean (?) | 385 k | 502× | 1.00 | 180 k | 600 | — | — | no (≥ 600 k) |" in out
-    assert "| runner, 2 workers, chunks of 4,000 streamed through B = 1,000 (the table's setting) | 493 k | 1.01 |" in out
+    assert "| runner, 2 workers, chunks of 4,000 streamed through B = 1,000 | 493 k | 1.01 |" in out
     f.write_text("{}")
     assert ct.main([str(f)]) == 2
