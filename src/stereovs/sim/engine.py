@@ -1,4 +1,6 @@
-"""The batched closed loop: all runs advance in lockstep; a finished run is masked, not popped.
+"""The batched closed loop: all runs advance in lockstep; a finished run is masked, not popped
+(or, with ``simulate(..., batch=B)`` and fewer slots than runs, hands its slot to the next run:
+continuous batching, the same results bit for bit).
 
 Perfect-integrator robot (thesis §3.1.4): the rig pose integrates the commanded body-frame
 screw, ``T_obj_rig ← T_obj_rig · exp(τ dt)`` (the object frame is the world frame), and the
