@@ -27,7 +27,7 @@ def _lines(rng, B, parallel_every=0):
 def test_closest_points_kernel_has_the_bits_of_plucker(seed, parallel_every):
     v1, w1, v2, w2 = _lines(np.random.default_rng(seed), 40, parallel_every)
     m1, m2, _, _ = plucker.closest_points(v1, w1, v2, w2)
-    k1, k2 = at._closest_points(v1, w1, v2, w2, np.sum(v1 * v2, axis=-1))
+    k1, k2, _ = plucker.closest_feet(v1, w1, v2, w2, np.sum(v1 * v2, axis=-1))
     np.testing.assert_array_equal(k1, m1)
     np.testing.assert_array_equal(k2, m2)
 

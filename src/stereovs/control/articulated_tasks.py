@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereovs.geometry import vec
+from stereovs.geometry import plucker, vec
 
 #: Default minimum ``|v_a × v_b|`` (sine of the joint angle) below which a joint is singular.
 MIN_JOINT_SINE = 1e-3
@@ -54,31 +54,9 @@ def joint_measurement(va, wa, vb, wb, sign, min_sine: float = MIN_JOINT_SINE):
     singular = ~finite | ~(sn >= min_sine)
     psi = np.where(singular, 0.0, np.arctan2(s * sn, cs))
     Z = np.where(singular[..., None], np.array([0.0, 0.0, 1.0]), s[..., None] * c / np.where(singular, 1.0, sn)[..., None])
-    m_a, m_b = _closest_points(va, wa, vb, wb, cs)
+    m_a, m_b, _ = plucker.closest_feet(va, wa, vb, wb, cs)
     P = np.where(singular[..., None], 0.0, 0.5 * (m_a + m_b))
     return psi, Z, P, singular
-
-
-def _closest_points(v1, w1, v2, w2, g):
-    """The closest points ``m1, m2`` of :func:`stereovs.geometry.plucker.closest_points`
-    (eq. 3.9–3.10) for finite lines ``(B, 3)`` with ``g = v1·v2`` already computed: the same
-    operations on the same numbers (``vec.cross``/``vec.dot`` give the bits of ``np.cross`` and
-    ``np.sum(a * b, -1)``), without the input checks of the public function."""
-    u1 = vec.cross(v1, w1)
-    u2 = vec.cross(v2, w2)
-    den = 1.0 - g * g
-    parallel = den <= 1e-12
-    e = u2 - u1
-    p = vec.dot(v1, e)
-    q = vec.dot(v2, e)
-    if parallel.any():
-        safe = np.where(parallel, 1.0, den)
-        a = np.where(parallel, 0.0, (p - g * q) / safe)
-        b = np.where(parallel, -q, (g * p - q) / safe)
-    else:
-        a = (p - g * q) / den
-        b = (g * p - q) / den
-    return u1 + a[..., None] * v1, u2 + b[..., None] * v2
 
 
 def rotate_lines_about_axis(v, w, Z, P, angle):

@@ -36,7 +36,7 @@ from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.pbvs_euclidean import pose_from_observation
 from stereovs.control.plucker_tasks import rotation_from_directions, translation_from_distances
 from stereovs.geometry import so3, vec
-from stereovs.geometry.plucker import closest_points
+from stereovs.geometry.plucker import closest_feet as plucker_closest_feet, closest_points
 
 
 def _finite(x) -> np.ndarray:
@@ -46,33 +46,13 @@ def _finite(x) -> np.ndarray:
 
 
 def closest_feet(v1, w1, v2, w2):
-    """``(m1, m2, parallel)`` of :func:`stereovs.geometry.plucker.closest_points` (eq. 3.9–3.11) for
-    finite float lines of one shape ``(..., 3)``, without the distance: the same operations by
-    components (:mod:`stereovs.geometry.vec`: the bits of ``np.cross``, and of ``np.sum(a * b, -1)``
-    with ``+ 0.0``, numpy's sum starting from +0.0), so the same values; other inputs go to
-    ``closest_points`` itself (its checks)."""
+    """``(m1, m2, parallel)`` of :func:`stereovs.geometry.plucker.closest_points` (eq. 3.9–3.11):
+    :func:`stereovs.geometry.plucker.closest_feet` (the same values by components) for finite
+    float lines of one shape ``(..., 3)``; other inputs go to ``closest_points`` itself (its checks)."""
     if not (v1.shape == w1.shape == v2.shape == w2.shape and v1.shape[-1:] == (3,)):
         m1, m2, _, parallel = closest_points(v1, w1, v2, w2)
         return m1, m2, parallel
-    u1 = vec.cross(v1, w1)
-    u2 = vec.cross(v2, w2)
-    g = vec.dot(v1, v2) + 0.0
-    den = 1.0 - g * g
-    parallel = den <= 1e-12
-    # Minimise |u1 + a v1 − u2 − b v2|²:  a − g b = v1·(u2 − u1),  g a − b = v2·(u2 − u1).
-    e = u2 - u1
-    p = vec.dot(v1, e) + 0.0
-    q = vec.dot(v2, e) + 0.0
-    if parallel.any():
-        safe = np.where(parallel, 1.0, den)
-        a = np.where(parallel, 0.0, (p - g * q) / safe)
-        b = np.where(parallel, -q, (g * p - q) / safe)
-    else:
-        a = (p - g * q) / den
-        b = (g * p - q) / den
-    m1 = u1 + a[..., None] * v1
-    m2 = u2 + b[..., None] * v2
-    return m1, m2, parallel
+    return plucker_closest_feet(v1, w1, v2, w2)
 
 
 def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):

@@ -233,13 +233,4 @@ def translation_singular(H, rcond: float = RCOND, g=None, ratio=None) -> np.ndar
         return np.ones(H.shape[0], bool)
     if not (0.0 < rcond < 1.0):
         return exact_at(np.arange(H.shape[0]))
-    if g is None:
-        with np.errstate(invalid="ignore", over="ignore"):
-            g = rank_decisions.gram3(H)
-        ratio = None
-    # H exactly zero: among the runs whose squares sum to 0 (they may underflow), checked on H itself
-    zero = (g[0] + g[3] + g[5]) == 0
-    if zero.any():
-        i = np.flatnonzero(zero)
-        zero[i] = ~np.any(H[i] != 0, axis=(1, 2))
-    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)
+    return rank_decisions.matrix_ratio_at_most(H, rcond, exact_at, g=g, ratio=ratio)

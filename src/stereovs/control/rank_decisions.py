@@ -155,6 +155,21 @@ def gram_ratio_at_most(g, zero, tol: float, exact_at, prefilter: bool = True, ra
     return out
 
 
+def matrix_ratio_at_most(A, tol: float, exact_at, g=None, ratio=None) -> np.ndarray:
+    """:func:`gram_ratio_at_most` of the matrices ``A (B, p, 3)`` themselves: their Gram upper
+    triangle ``g`` (computed here unless given, with ``ratio`` its certified bound), and ``zero``
+    checked on ``A`` among the runs whose squares sum to 0 (they may underflow)."""
+    if g is None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            g = gram3(A)
+        ratio = None
+    zero = (g[0] + g[3] + g[5]) == 0
+    if zero.any():
+        i = np.flatnonzero(zero)
+        zero[i] = ~np.any(A[i] != 0, axis=(1, 2))
+    return gram_ratio_at_most(g, zero, tol, exact_at, ratio=ratio)
+
+
 #: a certified lower bound of the ratio at least this × the threshold decides "above" at once
 SURE_FACTOR = 2.0
 #: smallest threshold (on σ_min/σ_max) for which that shortcut is used

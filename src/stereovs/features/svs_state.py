@@ -356,16 +356,7 @@ def truncates(A, rcond: float, g=None, ratio=None) -> np.ndarray:
 
     if A.ndim != 3 or A.shape[-1] != 3 or A.shape[-2] < 3 or not (0.0 < rcond < 1.0):
         return exact_at(np.arange(A.shape[0]))
-    if g is None:
-        with np.errstate(invalid="ignore", over="ignore"):
-            g = rank_decisions.gram3(A)
-        ratio = None
-    # A exactly zero: among the runs whose squares sum to 0 (they may underflow), checked on A itself
-    zero = (g[0] + g[3] + g[5]) == 0
-    if zero.any():
-        i = np.flatnonzero(zero)
-        zero[i] = ~np.any(A[i] != 0, axis=(1, 2))
-    return rank_decisions.gram_ratio_at_most(g, zero, rcond, exact_at, ratio=ratio)
+    return rank_decisions.matrix_ratio_at_most(A, rcond, exact_at, g=g, ratio=ratio)
 
 
 def _finite(x) -> np.ndarray:

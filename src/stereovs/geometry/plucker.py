@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereovs.errors import GeometryError
-from stereovs.geometry import so3
+from stereovs.geometry import so3, vec
 from stereovs.geometry.validate import as_array, check_rotation
 from stereovs.geometry.validate import check_broadcast as _broadcast
 
@@ -197,6 +197,31 @@ def closest_points(v1, w1, v2, w2):
     m1 = u1 + a[..., None] * v1
     m2 = u2 + b[..., None] * v2
     return m1, m2, _norm(m1 - m2), parallel
+
+
+def closest_feet(v1, w1, v2, w2, g=None):
+    """``(m1, m2, parallel)`` of :func:`closest_points` (eq. 3.9–3.11), without the distance,
+    for finite float lines of one shape ``(..., 3)`` — the servo laws' hot path: no input
+    checks, the same operations by components (:mod:`stereovs.geometry.vec`: the bits of
+    ``np.cross``, and of ``np.sum(a * b, -1)`` with ``+ 0.0``, numpy's sum starting from +0.0),
+    so the same values bit for bit. ``g = v1·v2`` when the caller already has it."""
+    u1 = vec.cross(v1, w1)
+    u2 = vec.cross(v2, w2)
+    g = (vec.dot(v1, v2) if g is None else g) + 0.0
+    den = 1.0 - g * g
+    parallel = den <= 1e-12
+    # Minimise |u1 + a v1 − u2 − b v2|²:  a − g b = v1·(u2 − u1),  g a − b = v2·(u2 − u1).
+    e = u2 - u1
+    p = vec.dot(v1, e) + 0.0
+    q = vec.dot(v2, e) + 0.0
+    if parallel.any():
+        safe = np.where(parallel, 1.0, den)
+        a = np.where(parallel, 0.0, (p - g * q) / safe)
+        b = np.where(parallel, -q, (g * p - q) / safe)
+    else:
+        a = (p - g * q) / den
+        b = (g * p - q) / den
+    return u1 + a[..., None] * v1, u2 + b[..., None] * v2, parallel
 
 
 def distance(v1, w1, v2, w2) -> np.ndarray:

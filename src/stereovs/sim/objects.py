@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereovs.errors import ConfigError
-from stereovs.geometry import plucker, se3, so3
+from stereovs.geometry import plucker, so3
 
 
 @dataclass(frozen=True, eq=False)
