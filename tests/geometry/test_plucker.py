@@ -157,3 +157,21 @@ def test_batch_broadcasting():
 def test_bad_points_give_named_errors(p, q, msg):
     with pytest.raises(GeometryError, match=msg):
         lines.from_points(p, q)
+
+
+def test_closest_feet_has_the_bits_of_closest_points_and_checks_its_input():
+    plucker = lines
+    rng = np.random.default_rng(3)
+    v1, w1 = plucker.from_point_direction(rng.normal(size=(40, 3)), rng.normal(size=(40, 3)))
+    v2, w2 = plucker.from_point_direction(rng.normal(size=(40, 3)), rng.normal(size=(40, 3)))
+    v2[::7], w2[::7] = v1[::7], w1[::7] + 0.1 * np.cross(v1[::7], [0.0, 0.0, 1.0])  # some parallel pairs
+    m1, m2, _, par = plucker.closest_points(v1, w1, v2, w2)
+    for checked in (True, False):
+        f1, f2, fpar = plucker.closest_feet(v1, w1, v2, w2, checked=checked)
+        np.testing.assert_array_equal(f1, m1)
+        np.testing.assert_array_equal(f2, m2)
+        np.testing.assert_array_equal(fpar, par)
+    b1, b2, _ = plucker.closest_feet(v1[0], w1[0], v2, w2)  # one line against many: broadcast when checked
+    np.testing.assert_array_equal(b1, plucker.closest_points(v1[0], w1[0], v2, w2)[0])
+    with pytest.raises(GeometryError, match="closest_feet"):
+        plucker.closest_feet(np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))

@@ -54,7 +54,7 @@ def joint_measurement(va, wa, vb, wb, sign, min_sine: float = MIN_JOINT_SINE):
     singular = ~finite | ~(sn >= min_sine)
     psi = np.where(singular, 0.0, np.arctan2(s * sn, cs))
     Z = np.where(singular[..., None], np.array([0.0, 0.0, 1.0]), s[..., None] * c / np.where(singular, 1.0, sn)[..., None])
-    m_a, m_b, _ = plucker.closest_feet(va, wa, vb, wb, cs)
+    m_a, m_b, _ = plucker.closest_feet(va, wa, vb, wb, cs, checked=False)
     P = np.where(singular[..., None], 0.0, 0.5 * (m_a + m_b))
     return psi, Z, P, singular
 

@@ -52,7 +52,7 @@ def closest_feet(v1, w1, v2, w2):
     if not (v1.shape == w1.shape == v2.shape == w2.shape and v1.shape[-1:] == (3,)):
         m1, m2, _, parallel = closest_points(v1, w1, v2, w2)
         return m1, m2, parallel
-    return plucker_closest_feet(v1, w1, v2, w2)
+    return plucker_closest_feet(v1, w1, v2, w2, checked=False)
 
 
 def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):

@@ -199,12 +199,18 @@ def closest_points(v1, w1, v2, w2):
     return m1, m2, _norm(m1 - m2), parallel
 
 
-def closest_feet(v1, w1, v2, w2, g=None):
-    """``(m1, m2, parallel)`` of :func:`closest_points` (eq. 3.9–3.11), without the distance,
-    for finite float lines of one shape ``(..., 3)`` — the servo laws' hot path: no input
-    checks, the same operations by components (:mod:`stereovs.geometry.vec`: the bits of
-    ``np.cross``, and of ``np.sum(a * b, -1)`` with ``+ 0.0``, numpy's sum starting from +0.0),
-    so the same values bit for bit. ``g = v1·v2`` when the caller already has it."""
+def closest_feet(v1, w1, v2, w2, g=None, checked: bool = True):
+    """``(m1, m2, parallel)`` of :func:`closest_points` (eq. 3.9–3.11), without the distance:
+    the same operations by components (:mod:`stereovs.geometry.vec`: the bits of ``np.cross``,
+    and of ``np.sum(a * b, -1)`` with ``+ 0.0``, numpy's sum starting from +0.0), so the same
+    values bit for bit. ``g = v1·v2`` when the caller already has it. ``checked=False`` (the
+    servo laws' hot path) skips the input checks: the caller guarantees float lines ``(..., 3)``
+    of one shape."""
+    if checked:
+        v1, w1 = _line("closest_feet", v1, w1, "1")
+        v2, w2 = _line("closest_feet", v2, w2, "2")
+        _broadcast("closest_feet", v1=v1.shape, v2=v2.shape)
+        v1, w1, v2, w2 = np.broadcast_arrays(v1, w1, v2, w2)
     u1 = vec.cross(v1, w1)
     u2 = vec.cross(v2, w2)
     g = (vec.dot(v1, v2) if g is None else g) + 0.0
