@@ -147,3 +147,13 @@ def test_batch_runs_is_validated_with_its_key(value):
         _campaign(batch_runs=value)
     with pytest.raises(ConfigError, match="batch_runs"):
         spec.with_values(_campaign(), batch_runs=value)
+
+
+@pytest.mark.parametrize("name", ["fig3_4_euclidean", "fig3_25_articulated", "fig4_7_svs_sequential"])
+def test_a_batch_of_no_run_gives_empty_results(name):
+    sc = scenario.load(name)
+    for record, batch in ((False, None), (True, None), (False, 4)):
+        res = engine.simulate(sc, np.zeros((0, 4, 4)), record=record, batch=batch)
+        for f in FIELDS:
+            assert getattr(res, f).shape[0] == 0, f
+        assert res.final_joint_errors_deg.shape == (0, sc.object.n_joints) and res.history == {}

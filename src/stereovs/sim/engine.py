@@ -176,6 +176,13 @@ def simulate(
     target = build_target(sc, sc.desired_features) if target is None else target
     law = registry.get(sc.law)(target, model_rig, sc.gains, sc.law_options)
     layer = make_layer(sc.visibility, model_rig, sc.dt)  # [visibility]: None unless enabled
+    if N == 0:  # no run at all: empty per-run arrays (and no history)
+        z = np.zeros(0)
+        return BatchResult(law=sc.law, status=np.array([], dtype=object), reached_goal=np.zeros(0, bool),
+                           iterations=np.zeros(0, int), final_rotation_error_deg=z, final_translation_error_m=z,
+                           final_task_norm=z, final_joint_errors_deg=np.zeros((0, k)), initial_rotation_error_deg=z,
+                           initial_translation_error_m=z, path_length_m=z, final_line_direction_error=z,
+                           final_line_moment_error_m=z, goal=law.goal)
     T_all = se3.inverse(T0)  # T_obj_rig of every run's start
     T_finite = bool(np.all(np.isfinite(T_all)))
     plant_cls = plant_class(dict(sc.robot).get("model", "none"), sc.source)
