@@ -33,8 +33,8 @@ from stereovs.geometry import plucker, se3, so3
 from stereovs.geometry.vec import norm as _norm
 from stereovs.sim import noise as rnd
 from stereovs.sim import ports
-from stereovs.sim.measurement import make_measurer, measurer_class
-from stereovs.sim.plant import make_plant, plant_class
+from stereovs.sim.measurement import make_measurer, scenario_measurer_class
+from stereovs.sim.plant import make_plant, scenario_plant_class
 from stereovs.sim.scenario import Scenario
 from stereovs.sim.target import build_target
 
@@ -185,9 +185,8 @@ def simulate(
                            final_line_moment_error_m=z, goal=law.goal)
     T_all = se3.inverse(T0)  # T_obj_rig of every run's start
     T_finite = bool(np.all(np.isfinite(T_all)))
-    plant_cls = plant_class(dict(sc.robot).get("model", "none"), sc.source)
-    measurer_cls = measurer_class(sc.measurement.get("mode", "lines"), sc.source)
-    stream = batch is not None and 0 < batch < N and streams(plant_cls, measurer_cls, record)
+    stream = (batch is not None and 0 < batch < N
+              and streams(scenario_plant_class(sc), scenario_measurer_class(sc), record))
     B = batch if stream else N  # slots
     T = T_all[:B].copy()
     q = q0[:B].copy()

@@ -48,6 +48,11 @@ def measurer_class(mode: str, source: str = "<scenario>"):
     return ports.load(ports.MEASURER_GROUP, mode, "measurement.mode", source)
 
 
+def scenario_measurer_class(sc):
+    """The measurer class of the scenario's ``[measurement] mode`` (default ``lines``)."""
+    return measurer_class(sc.measurement.get("mode", "lines"), sc.source)
+
+
 def make_measurer(sc, model_rig, target, keys) -> ports.Measurer:
     """The scenario's measurer for a batch with random keys ``keys (B,)``."""
-    return measurer_class(sc.measurement.get("mode", "lines"), sc.source)(sc, model_rig, target, keys)
+    return scenario_measurer_class(sc)(sc, model_rig, target, keys)

@@ -50,7 +50,11 @@ def plant_class(model: str, source: str = "<scenario>"):
     return ports.load(ports.PLANT_GROUP, model, "robot.model", source)
 
 
+def scenario_plant_class(sc):
+    """The plant class of the scenario's ``[robot] model`` (default ``none``)."""
+    return plant_class(dict(sc.robot).get("model", "none"), sc.source)
+
+
 def make_plant(sc, T_obj_rig) -> ports.Plant:
     """Build the scenario's plant for the batch of initial rig poses ``T_obj_rig (B, 4, 4)``."""
-    table = dict(sc.robot)
-    return plant_class(table.get("model", "none"), sc.source).from_table(table, sc, T_obj_rig)
+    return scenario_plant_class(sc).from_table(dict(sc.robot), sc, T_obj_rig)
