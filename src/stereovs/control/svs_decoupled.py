@@ -43,6 +43,7 @@ from stereovs.control.svs_sequential import (
     desired_state,
     direction_rank_at_most,
     norms,
+    reference_rows,
     robust_state,
     stack,
 )
@@ -76,6 +77,7 @@ class SVSDecoupled(ControlLaw):
         check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, s_v_des = desired_state(self, self.geom)
+        self.reference_rows = reference_rows(self.s_omega_des, self.geom)  # M_r⁻¹ s*_Ω, fixed with the target
         self._C_rot = self.geom.M_r / self.geom.m  # H_Ω = C [v_i]×
         self.s_des = svs.half_squared_distance(s_v_des, self.geom)
         # never truncate what the goal itself needs: at most a tenth of σ_min/σ_max of H at the goal

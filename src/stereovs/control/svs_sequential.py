@@ -206,13 +206,12 @@ def check_robust_options(law: ControlLaw) -> None:
 
 def robust_state(law: ControlLaw, obs: Observation):
     """:func:`measured_state` with the law's ``orientation`` and ``mask_conditioning`` options;
-    returns ``(s_Ω, s_V, ok, v, masked)``."""
+    returns ``(s_Ω, s_V, ok, v, masked)``. The law has ``reference_rows``, the per-target
+    ``M_r⁻¹ s*_Ω`` (:func:`reference_rows`, set in its ``setup``)."""
     if law.opts["orientation"] != "target":
         return measured_state(obs, law.geom, None, law.opts["mask_conditioning"], return_masked=True)
-    rows = getattr(law, "_reference_rows", None)
-    if rows is None:  # M_r⁻¹ s*_Ω: computed once per law (the target's state vectors are fixed)
-        rows = law._reference_rows = reference_rows(law.s_omega_des, law.geom)
-    return measured_state(obs, law.geom, law.s_omega_des, law.opts["mask_conditioning"], return_masked=True, ref_rows=rows)
+    return measured_state(obs, law.geom, law.s_omega_des, law.opts["mask_conditioning"], return_masked=True,
+                          ref_rows=law.reference_rows)
 
 
 class SVSSequential(ControlLaw):
@@ -245,6 +244,7 @@ class SVSSequential(ControlLaw):
         check_robust_options(self)
         self.geom = svs.geometry(self.rig)
         self.s_omega_des, self.s_v_des = desired_state(self, self.geom)
+        self.reference_rows = reference_rows(self.s_omega_des, self.geom)  # M_r⁻¹ s*_Ω, fixed with the target
         self._C_rot, self._C_tr = self.geom.M_r / self.geom.m, self.geom.M_r_inv.T  # H_Ω, H_V = C [v_i]×
 
     def initial_state(self, batch: int):

@@ -32,7 +32,7 @@ from stereovs.geometry.vec import det3 as _det3
 from stereovs.geometry.vec import dot as _dot
 from stereovs.geometry.vec import norm as _norm
 from stereovs.geometry.vec import rows_times
-from stereovs.geometry.vec import solve_adjugate3, solve_sym3, sym_adjugate3
+from stereovs.geometry.vec import solve_adjugate3, solve_sym3, sym_adjugate3, sym_cofactors3
 
 #: Minimum direction spread (see :class:`PoseEstimate`): below it the lines count as parallel.
 MIN_DIRECTION_SPREAD = 1e-6
@@ -84,20 +84,13 @@ def _prepare(v_ref, w_ref, v_cur, w_cur):
 
 
 def _hessian_positive(A) -> np.ndarray:
-    """``H = tr(A) I − sym(A) ≻ 0`` by Sylvester's criterion (leading minors > 1e-6), written out."""
-    tr = A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2]
-    h00, h11, h22 = tr - A[..., 0, 0], tr - A[..., 1, 1], tr - A[..., 2, 2]
-    h01 = -0.5 * (A[..., 0, 1] + A[..., 1, 0])
-    h02 = -0.5 * (A[..., 0, 2] + A[..., 2, 0])
-    h12 = -0.5 * (A[..., 1, 2] + A[..., 2, 1])
-    m2 = h00 * h11 - h01 * h01
-    det = h00 * (h11 * h22 - h12 * h12) - h01 * (h01 * h22 - h12 * h02) + h02 * (h01 * h12 - h11 * h02)
-    return (h00 > 1e-6) & (m2 > 1e-6) & (det > 1e-6)
+    """``H = tr(A) I − sym(A) ≻ 0`` for matrices ``A (..., 3, 3)`` (:func:`_hessian_positive_parts`)."""
+    return _hessian_positive_parts(*(A[..., i, j] for i in range(3) for j in range(3)))
 
 
 def _hessian_positive_parts(a00, a01, a02, a10, a11, a12, a20, a21, a22) -> np.ndarray:
-    """:func:`_hessian_positive` from the nine entries of ``A`` (arrays ``(m,)``): the same
-    operations."""
+    """``H = tr(A) I − sym(A) ≻ 0`` by Sylvester's criterion (leading minors > 1e-6), written
+    out, from the nine entries of ``A`` (arrays)."""
     tr = a00 + a11 + a22
     h00, h11, h22 = tr - a00, tr - a11, tr - a22
     h01 = -0.5 * (a01 + a10)
@@ -110,19 +103,13 @@ def _hessian_positive_parts(a00, a01, a02, a10, a11, a12, a20, a21, a22) -> np.n
 
 def _sym_adjugate_parts(m00, m01, m02, m11, m12, m22):
     """The six cofactors ``(c00, c01, c02, c11, c12, c22)`` and the determinant of symmetric
-    3×3 matrices given by their upper triangle (arrays ``(m,)``; the expressions of
-    :func:`~stereovs.geometry.vec.sym_adjugate3`), the determinant, and whether the matrix is
-    regular: ``det`` above ``1e-9 |M|³`` (``|M|`` the Frobenius norm)."""
-    c00 = m11 * m22 - m12 * m12
-    c01 = m02 * m12 - m01 * m22
-    c02 = m01 * m12 - m02 * m11
-    c11 = m00 * m22 - m02 * m02
-    c12 = m01 * m02 - m00 * m12
-    c22 = m00 * m11 - m01 * m01
-    det = m00 * c00 + m01 * c01 + m02 * c02
+    3×3 matrices given by their upper triangle (arrays ``(m,)``;
+    :func:`~stereovs.geometry.vec.sym_cofactors3`), and whether the matrix is regular: ``det``
+    above ``1e-9 |M|³`` (``|M|`` the Frobenius norm)."""
+    cof, det = sym_cofactors3(m00, m01, m02, m11, m12, m22)
     frob2 = m00 * m00 + m11 * m11 + m22 * m22 + 2.0 * (m01 * m01 + m02 * m02 + m12 * m12)
     regular = det > 1e-9 * np.maximum(frob2, 1e-300) ** 1.5
-    return (c00, c01, c02, c11, c12, c22), det, regular
+    return cof, det, regular
 
 
 def _rows_times_sym(r, c):

@@ -73,22 +73,31 @@ def rows_times(X, M) -> np.ndarray:
     return out[:rows].reshape(X.shape[:-1] + (M.shape[-1],))
 
 
-def sym_adjugate3(A) -> tuple[np.ndarray, np.ndarray]:
-    """Adjugate ``(..., 3, 3)`` and determinant ``(...)`` of symmetric 3×3 matrices, from their
-    upper triangle (six cofactors written out: no stacking, no cross products)."""
-    a00, a01, a02 = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
-    a11, a12, a22 = A[..., 1, 1], A[..., 1, 2], A[..., 2, 2]
-    adj = np.empty(np.shape(A))
+def sym_cofactors3(a00, a01, a02, a11, a12, a22):
+    """The six cofactors ``(c00, c01, c02, c11, c12, c22)`` and the determinant of symmetric
+    3×3 matrices given by the arrays of their upper triangle."""
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    return (c00, c01, c02, c11, c12, c22), a00 * c00 + a01 * c01 + a02 * c02
+
+
+def sym_adjugate3(A) -> tuple[np.ndarray, np.ndarray]:
+    """Adjugate ``(..., 3, 3)`` and determinant ``(...)`` of symmetric 3×3 matrices, from their
+    upper triangle (:func:`sym_cofactors3`: no stacking, no cross products)."""
+    (c00, c01, c02, c11, c12, c22), det = sym_cofactors3(A[..., 0, 0], A[..., 0, 1], A[..., 0, 2],
+                                                         A[..., 1, 1], A[..., 1, 2], A[..., 2, 2])
+    adj = np.empty(np.shape(A))
     adj[..., 0, 0] = c00
     adj[..., 0, 1] = adj[..., 1, 0] = c01
     adj[..., 0, 2] = adj[..., 2, 0] = c02
-    adj[..., 1, 1] = a00 * a22 - a02 * a02
-    adj[..., 1, 2] = adj[..., 2, 1] = a01 * a02 - a00 * a12
-    adj[..., 2, 2] = a00 * a11 - a01 * a01
-    return adj, a00 * c00 + a01 * c01 + a02 * c02
+    adj[..., 1, 1] = c11
+    adj[..., 1, 2] = adj[..., 2, 1] = c12
+    adj[..., 2, 2] = c22
+    return adj, det
 
 
 def solve_sym3(A, b) -> np.ndarray:
