@@ -49,3 +49,13 @@ def test_symmetric_adjugate_and_solve_match_numpy(X, b):
     np.testing.assert_allclose(adj @ A, det[:, None, None] * np.eye(3), rtol=1e-9, atol=1e-9 * np.abs(det).max())
     x = vec.solve_sym3(A, b)
     np.testing.assert_allclose(np.einsum("bij,bj->bi", A, x), b, rtol=1e-7, atol=1e-7 * (1 + np.abs(b).max()))
+
+
+def test_finite_values_is_nan_to_num_and_keeps_a_finite_array():
+    from stereovs.geometry.vec import finite_values
+
+    x = np.array([[1.0, np.nan, -np.inf], [np.inf, -0.0, 2.5]])
+    np.testing.assert_array_equal(finite_values(x), np.nan_to_num(x))
+    y = np.arange(6.0).reshape(2, 3)
+    assert finite_values(y) is y  # no copy when every value is finite
+    assert finite_values([1, 2]).dtype == float

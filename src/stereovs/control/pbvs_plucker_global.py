@@ -46,7 +46,7 @@ from stereovs.control.base import ControlLaw, Observation, OptionSpec
 from stereovs.control.plucker_tasks import line_sum
 from stereovs.geometry import so3
 from stereovs.geometry.pose import MIN_DIRECTION_SPREAD, umeyama_rotation
-from stereovs.geometry.vec import cross, norm, solve_sym3
+from stereovs.geometry.vec import cross, finite_values, norm, solve_sym3
 
 
 def line_weights(obs: Observation, mode: str) -> np.ndarray:
@@ -64,12 +64,6 @@ def rotated_back(R, w_des) -> np.ndarray:
     w_des = np.asarray(w_des, float)
     return (w_des[None, :, 0, None] * R[:, None, 0, :] + w_des[None, :, 1, None] * R[:, None, 1, :]
             + w_des[None, :, 2, None] * R[:, None, 2, :])
-
-
-def _finite(x) -> np.ndarray:
-    """``np.nan_to_num(x)`` (a float array), without its copy when every value is finite."""
-    x = np.asarray(x, float)
-    return x if np.isfinite(x).all() else np.nan_to_num(x)
 
 
 #: batch size from which :func:`outer_sum` takes each line's outer products with einsum
@@ -148,7 +142,7 @@ def global_tasks(v, w, v_des, w_des, c, pair: tuple[int, int] | None = None, pai
     used = cv > 0
     all_used = bool(used.all())
     ones = all_used and bool(np.all(c == 1.0))  # c·x = x
-    v, w = _finite(v), _finite(w)
+    v, w = finite_values(v), finite_values(w)
     if not all_used:
         v = np.where(used, v, 0.0)
         w = np.where(used, w, 0.0)

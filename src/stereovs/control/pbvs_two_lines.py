@@ -39,12 +39,6 @@ from stereovs.geometry import so3, vec
 from stereovs.geometry.plucker import closest_feet as plucker_closest_feet, closest_points
 
 
-def _finite(x) -> np.ndarray:
-    """``np.nan_to_num(x)`` (a float array), without its copy when every value is finite."""
-    x = np.asarray(x, float)
-    return x if np.isfinite(x).all() else np.nan_to_num(x)
-
-
 def closest_feet(v1, w1, v2, w2):
     """``(m1, m2, parallel)`` of :func:`stereovs.geometry.plucker.closest_points` (eq. 3.9–3.11):
     :func:`stereovs.geometry.plucker.closest_feet` (the same values by components) for finite
@@ -61,7 +55,7 @@ def virtual_line(v1, w1, v2, w2, parallel_tolerance: float = 1e-6):
     Returns ``(v3, w3, m1, m2, bad)``: ``bad`` where the lines are (nearly) parallel
     (``|v1 × v2| ≤ parallel_tolerance``) or not finite; there ``v3, w3`` are zeros.
     """
-    v1, w1, v2, w2 = (_finite(x) for x in (v1, w1, v2, w2))
+    v1, w1, v2, w2 = (vec.finite_values(x) for x in (v1, w1, v2, w2))
     m1, m2, parallel = closest_feet(v1, w1, v2, w2)
     # vec.cross / vec.norm / vec.dot: the bits of np.cross / np.linalg.norm / np.sum(a * b, -1)
     c = vec.cross(v1, v2)
@@ -104,7 +98,7 @@ class PBVSTwoLines(ControlLaw):
 
     def lines3(self, obs: Observation):
         """Current ``(v, w, valid)`` of L1, L2 and the virtual L3, ``(B, 3, 3)``; L3's sign aligned with the target."""
-        v12, w12 = _finite(obs.v), _finite(obs.w)  # (B, 2, 3)
+        v12, w12 = vec.finite_values(obs.v), vec.finite_values(obs.w)  # (B, 2, 3)
         v3, w3, _, _, bad = virtual_line(v12[:, 0], w12[:, 0], v12[:, 1], w12[:, 1], self.opts["parallel_tolerance"])
         s = np.where(vec.dot(v3, self.v_des[2]) < 0, -1.0, 1.0)[:, None]
         v = np.concatenate([v12, (v3 * s)[:, None]], axis=1)

@@ -281,10 +281,10 @@ def least_squares_all(A, b, rcond: float = 0.0) -> np.ndarray:
     """``A⁺ b`` for every run of ``A (B, p, 3)``, ``b (B, p)`` (:func:`least_squares` without
     the mask: the same operations, so the same bits, for a law that builds ``A`` only for the
     runs it solves)."""
-    U, S, Vt = np.linalg.svd(_finite(A), full_matrices=False)
+    U, S, Vt = np.linalg.svd(vec.finite_values(A), full_matrices=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         Sinv = np.where((S > 0) & (S > rcond * S[:, :1]), 1.0 / S, 0.0)
-    return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, _finite(b)))
+    return np.einsum("bji,bj->bi", Vt, Sinv * np.einsum("bpj,bp->bj", U, vec.finite_values(b)))
 
 
 def least_squares_full_rank(A, b) -> np.ndarray:
@@ -350,7 +350,7 @@ def truncates(A, rcond: float, g=None, ratio=None) -> np.ndarray:
     A = np.asarray(A, float)
 
     def exact_at(idx):
-        S = np.linalg.svd(_finite(A[idx]), compute_uv=False)
+        S = np.linalg.svd(vec.finite_values(A[idx]), compute_uv=False)
         with np.errstate(invalid="ignore"):
             return ~((S[:, -1] > 0) & (S[:, -1] > rcond * S[:, 0]))
 
@@ -359,7 +359,3 @@ def truncates(A, rcond: float, g=None, ratio=None) -> np.ndarray:
     return rank_decisions.matrix_ratio_at_most(A, rcond, exact_at, g=g, ratio=ratio)
 
 
-def _finite(x) -> np.ndarray:
-    """``np.nan_to_num(x)``, without its copy when every value is finite."""
-    x = np.asarray(x, float)
-    return x if np.isfinite(x).all() else np.nan_to_num(x)

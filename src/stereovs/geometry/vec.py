@@ -18,6 +18,12 @@ def cross(a, b) -> np.ndarray:
     return out
 
 
+def finite_values(x) -> np.ndarray:
+    """``np.nan_to_num(x)`` as a float array, without its copy when every value is already finite."""
+    x = np.asarray(x, float)
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
+
+
 def dot(a, b) -> np.ndarray:
     """Dot product over the last axis of ``(..., 3)`` arrays (broadcast).
 
