@@ -71,7 +71,7 @@ import numpy as np  # noqa: E402
 
 from stereovs.geometry.camera import Camera, intrinsics
 from stereovs.geometry.stereo import StereoRig
-from stereovs.vision import associate, detect as det, fit, ground_truth as gt, render as r, stereo_match as sm
+from stereovs.vision import associate, detect as det, edge_refine, fit, ground_truth as gt, render as r, stereo_match as sm
 
 
 def _sibling(name):
@@ -257,6 +257,7 @@ def _diagnostics(calib, left, right, disparity) -> dict:
             "median_d_plus_doffs_px": float(dd),
             "near_vertical_offset_as_rel_depth": float(np.nanmedian(ds[steep]) / dd) if steep.any() else None,
             "median_rel_depth_error_offset_removed": _offset_removed(rig, found, disparity),
+            "exact_shift_floor": _exact_shift_floor(calib, left, found),
             **_scatter(calib, left, found, disparity)}
 
 
@@ -302,6 +303,30 @@ def _offset_removed(rig, found, disparity) -> dict:
     return out
 
 
+def _exact_shift_floor(calib, left, found) -> dict:
+    """The alignment's own precision on these edges: our left segments aligned on the left image
+    moved by an exact sub-pixel shift (Fourier phase, periodic; segments 20 px away from the
+    wrap). ``median_abs_px`` / ``q90_abs_px``: |shift − truth| per pair and end, over the shifts
+    0.1, 0.3 and 0.5 px; ``median_bias_px``: the signed median (the bicubic interpolant's own
+    error). Compare ``median_abs_disparity_error_px`` against the ground truth."""
+    gl = det.to_gray(left).astype(np.float32)
+    S = found.seg_left
+    S = S[(S[..., 0].min(-1) > 20) & (S[..., 0].max(-1) < gl.shape[1] - 20)]
+    F = calib.rig.fundamental_matrix()
+    k = np.fft.fftfreq(gl.shape[1])
+    spec = np.fft.fft(gl.astype(float), axis=1)
+    st = sm.StereoMatchSettings.for_image(gl.shape[1], gl.shape[0])
+    err = []
+    for shift in (0.1, 0.3, 0.5):
+        gr = np.real(np.fft.ifft(spec * np.exp(-2j * np.pi * k * shift)[None], axis=1)).astype(np.float32)
+        a = edge_refine.align_pairs(F, gl, gr, S, S, half_width=st.align_half_width_px, n_samples=st.align_samples,
+                                    iterations=st.align_iterations, search=st.align_search_px)
+        err.append((a.shift[a.ok] - shift).ravel())
+    e = np.concatenate(err)
+    return {"pairs": int(len(S)), "median_abs_px": float(np.median(np.abs(e))), "q90_abs_px": float(np.quantile(np.abs(e), 0.9)),
+            "median_bias_px": float(np.median(e))}
+
+
 def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
     """Checks of the evaluation itself, independent of the matcher's figures.
 
@@ -311,8 +336,8 @@ def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
     (15×15 patches on single textured surfaces: how far the images' own correspondence is from
     the ground truth, in px and as relative depth — the level below which no photometric
     matcher can be judged against this ground truth); ``median_by_align_iterations``: our
-    median at 2, 3 (default) and 4 Gauss–Newton iterations of the alignment (how much of the
-    median's last digit is the iteration count); ``median_of_180_best_predicted``: the median
+    median with the alignment's Gauss–Newton loop capped at 3, 10 (default) and 30 iterations
+    (it converges: the cap should not set the median's last digit); ``median_of_180_best_predicted``: the median
     error of the 180 lines (issue 12's minimum count) with the smallest predicted relative depth
     standard deviation ``depth_std_m / Z`` — the best a quality gate on our own predicted
     uncertainty could do at that count (``rank_correlation_predicted_std``: Spearman's ρ between
@@ -347,7 +372,7 @@ def _evaluation_checks(calib, left, right, depth, disparity) -> dict:
     between = (frac > 0.05) & (frac < 0.95)
     best = np.argsort(rel_std, kind="stable")[:180]
     iters = {}
-    for k in (2, 3, 4):
+    for k in (3, 10, 30):
         s = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], align_iterations=k)
         iters[str(k)] = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, s).endpoints,
                                                         depth))["median_rel_depth_error"]
@@ -426,7 +451,7 @@ def _pairs():
 def _gate_sweep(calib, left, right, depth) -> dict:
     """Lines, median and share within 5 % at other residual-gate ratios (``max_align_rms_ratio``)."""
     out = {}
-    for ratio in (1.5, 2.0, 2.5, 3.0, np.inf):
+    for ratio in (1.25, 1.5, 2.0, 2.5, 3.0, np.inf):
         st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], max_align_rms_ratio=ratio)
         s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, st).endpoints, depth))
         out[f"{ratio:g}"] = {"lines": s["lines"], "median_rel_depth_error": s["median_rel_depth_error"],

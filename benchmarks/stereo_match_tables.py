@@ -70,7 +70,7 @@ def _sweep_table(d: dict, sweep: str, keys, head: str, with_ms: bool = False) ->
 
 
 def gate_table(d: dict) -> list[str]:
-    return _sweep_table(d, "residual_gate_sweep", ("1.5", "2", "2.5", "3", "inf"), "ratio")
+    return _sweep_table(d, "residual_gate_sweep", ("1.25", "1.5", "2", "2.5", "3", "inf"), "ratio")
 
 
 def scales_table(d: dict) -> list[str]:

@@ -83,18 +83,21 @@ def test_ours_beats_both_baselines_on_aloe(aloe, bench):
 
 
 def test_residual_gate_removes_exactly_the_high_residual_lines(aloe):
-    """Default output = the gate-off output minus its aligned lines whose residual exceeds twice
-    the median residual of those lines; ``counts`` says how many."""
+    """Default output = the gate-off output minus its aligned lines whose residual exceeds
+    ``max_align_rms_ratio`` (default 1.5) times the median residual of those lines; ``counts``
+    says how many."""
     _, calib, left, right, _, _ = aloe
     W, H = left.shape[1], left.shape[0]
     off = sm.detect_stereo_lines(calib, left, right, sm.StereoMatchSettings.for_image(W, H, max_align_rms_ratio=np.inf))
     on = sm.detect_stereo_lines(calib, left, right)
     assert np.count_nonzero(off.aligned) >= sm.RESIDUAL_GATE_MIN_PAIRS
     med = np.median(off.align_rms[off.aligned])
-    keep = ~(off.aligned & (off.align_rms > 2.0 * med))
+    ratio = sm.StereoMatchSettings().max_align_rms_ratio
+    assert ratio == 1.5
+    keep = ~(off.aligned & (off.align_rms > ratio * med))
     assert 0 < np.count_nonzero(~keep) == on.counts["high_residual"]
     np.testing.assert_array_equal(on.endpoints, off.endpoints[keep])
-    assert np.all(on.align_rms[on.aligned] <= 2.0 * med)
+    assert np.all(on.align_rms[on.aligned] <= ratio * med)
 
 
 def test_residual_gate_needs_a_population(bench):

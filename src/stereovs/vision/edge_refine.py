@@ -43,6 +43,10 @@ __all__ = ["EdgeFit", "refine_segments", "PairAlignment", "align_pairs"]
 #: Interpolation of :func:`align_pairs`'s image samples.
 _INTERP = cv2.INTER_CUBIC
 
+#: Half step (px) of the central difference that gives :func:`align_pairs` the derivative of its
+#: own interpolant along the epipolar line (OpenCV's remap resolves 1/32 px, so not much less).
+_JACOBIAN_STEP_PX = 0.25
+
 
 @dataclass(frozen=True)
 class EdgeFit:
@@ -173,7 +177,8 @@ class PairAlignment:
 
 
 def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: float = 4.0, step: float = 0.5,
-                n_samples: int = 24, iterations: int = 5, max_shift: float = 1.5, side_weights=None) -> PairAlignment:
+                n_samples: int = 24, iterations: int = 10, search: float = 0.0, search_step: float = 0.5,
+                max_shift: float | None = None, tol: float = 1e-3, side_weights=None) -> PairAlignment:
     """Photometric sub-pixel alignment of each right segment on its left one (batched Gauss–Newton).
 
     The band of ``±half_width`` px across the left segment (``n_samples`` points along it,
@@ -182,12 +187,26 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     epipolar line by ``δ(t, o) = δ0 (1 − t) + δ1 t + δn·o/half_width`` (``t`` ∈ [0, 1] along the
     segment): a disparity that varies linearly along the line (which moves and turns the right
     line) and across it (a slanted surface beside the edge). Model ``A ≈ g·B(δ) + c`` (gain
-    ``g`` and offset ``c`` absorb the two cameras' different exposures); the five unknowns of
-    each pair are solved by Gauss–Newton with the right image's gradient along the epipolar
-    line, the right image sampled bicubically (bilinear sampling pulls sub-pixel shifts
-    towards whole pixels). ``side_weights (n, 2)`` (−, + side of the left line, default 1)
-    lets an occluded side be ignored. A pair whose shift exceeds ``max_shift`` px or whose
-    system is singular keeps its input segment (``ok`` False).
+    ``g`` and offset ``c`` absorb the two cameras' different exposures).
+
+    1. **Start.** ``search > 0``: the common shift ``δ0 = δ1`` is first chosen on a grid of
+       ``±search`` px every ``search_step`` px, the one with the smallest residual after the
+       best gain and offset (a positively correlated band): from 2.5 px off, the Gauss–Newton
+       steps alone bring back about half the pairs of a real image (the tests), and the
+       detectors disagree by that much on large images.
+    2. **Gauss–Newton** on the five unknowns of each pair, the right image sampled bicubically
+       (bilinear sampling pulls sub-pixel shifts towards whole pixels) and the Jacobian the
+       derivative of *that* interpolant along the epipolar line (a central difference over
+       ±:data:`_JACOBIAN_STEP_PX`), so the iteration converges quadratically. (A Sobel gradient
+       of the image is a smoothed derivative, ~1.6× too small at the sharp edges of real
+       images: the steps overshoot and oscillate, and the result depended on the iteration
+       count.) Steps are clipped to 0.5 px; a pair stops when its shift changes by less than
+       ``tol`` px or it runs away, all of them after at most ``iterations``.
+
+    ``side_weights (n, 2)`` (−, + side of the left line, default 1) lets an occluded side be
+    ignored. ``ok`` is False for a pair whose system is singular, whose gain is not positive,
+    or whose shift at either end exceeds ``max_shift`` px (default ``search + 1.5``) — a
+    run-away fit: the two bands do not look alike at any nearby disparity.
     """
     SL = np.asarray(seg_left, float).reshape(-1, 2, 2)
     SR = np.asarray(seg_right, float).reshape(-1, 2, 2)
@@ -195,10 +214,11 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     if n == 0:
         z = np.zeros(0)
         return PairAlignment(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros((0, 2)), z, np.zeros((0, 2)))
+    if not (np.isfinite(search) and search >= 0 and np.isfinite(search_step) and search_step > 0):
+        raise GeometryError(f"align_pairs: search must be ≥ 0 and search_step > 0 px, got {search!r}, {search_step!r}")
+    max_shift = search + 1.5 if max_shift is None else float(max_shift)
     A_img = np.asarray(gray_left, np.float32)
     B_img = np.asarray(gray_right, np.float32)
-    gx = cv2.Sobel(B_img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-    gy = cv2.Sobel(B_img, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
     ll = fit.line_through(SL[:, 0], SL[:, 1])
     lr = fit.line_through(SR[:, 0], SR[:, 1])
     t = (np.arange(n_samples) + 0.5) / n_samples
@@ -215,43 +235,51 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     A = _sample(A_img, PA)  # (n, T, O)
     wside = np.ones((n, 2)) if side_weights is None else np.asarray(side_weights, float)
     wo = np.where(o[None, :] < 0, wside[:, :1], np.where(o[None, :] > 0, wside[:, 1:], np.minimum(wside[:, :1], wside[:, 1:])))
-    Wt = np.broadcast_to(wo[:, None, :], A.shape)
-    d0 = np.zeros(n)
-    d1 = np.zeros(n)
+    w = np.broadcast_to(wo[:, None, :], A.shape).reshape(n, -1)
+    y = A.reshape(n, -1)
+    QB0 = Q[:, :, None] + o[None, None, :, None] * lr[:, None, None, :2]  # right band before the shift
+    E = e[:, :, None]  # (n, T, 1, 2)
+    good = np.all(np.isfinite(Q), axis=(1, 2))
+    d0 = _grid_start(B_img, QB0, E, y, w, search, search_step) if search > 0 else np.zeros(n)
+    d1 = d0.copy()
     dn = np.zeros(n)  # disparity change per px across the line (a slanted surface)
     oo = o[None, None, :] / max(half_width, 1e-9)
     u0 = (1.0 - t)[None, :, None]
     u1 = t[None, :, None]
-    good = np.all(np.isfinite(Q), axis=(1, 2))
+    h = _JACOBIAN_STEP_PX
     rms = np.full(n, np.nan)
+    JtJ = np.zeros((n, 5, 5))
+    g = np.zeros(n)
+    active = np.flatnonzero(good)  # pairs still moving: each iteration works on those only
     for _ in range(iterations):
-        delta = d0[:, None, None] * u0 + d1[:, None, None] * u1 + dn[:, None, None] * oo  # (n, T, O)
-        QB = Q[:, :, None] + o[None, None, :, None] * lr[:, None, None, :2] + delta[..., None] * e[:, :, None]
+        if len(active) == 0:
+            break
+        k = active
+        delta = d0[k, None, None] * u0 + d1[k, None, None] * u1 + dn[k, None, None] * oo  # (m, T, O)
+        QB = QB0[k] + delta[..., None] * E[k]
         B = _sample(B_img, QB)
-        G = _sample(gx, QB) * e[:, :, None, 0] + _sample(gy, QB) * e[:, :, None, 1]
-        # linearised A ≈ g (B + G·δ) + o ≈ g B + (g G u0) d0' + (g G u1) d1' + o  → unknowns (g, g·Δd0, g·Δd1, o)
-        J = np.stack([B, G * u0, G * u1, np.ones_like(B), G * oo], -1).reshape(n, -1, 5)
-        w = Wt.reshape(n, -1)
-        y = A.reshape(n, -1)
-        Jw = J * w[..., None]
-        JtJ = np.matmul(Jw.transpose(0, 2, 1), J)
-        Jty = np.matmul(Jw.transpose(0, 2, 1), y[..., None])[..., 0]
-        ok = good & (np.abs(np.linalg.det(JtJ)) > 1e-9)
-        sol = np.zeros((n, 5))
-        sol[ok] = np.linalg.solve(JtJ[ok], Jty[ok][..., None])[..., 0]
-        g = sol[:, 0]
+        G = (_sample(B_img, QB + h * E[k]) - _sample(B_img, QB - h * E[k])) / (2.0 * h)  # d B / d δ
+        # linearised A ≈ g (B + G·Δ) + c  → unknowns (g, g·Δd0, g·Δd1, c, g·Δdn)
+        J = np.stack([B, G * u0, G * u1, np.ones_like(B), G * oo], -1).reshape(len(k), -1, 5)
+        Jw = J * w[k, :, None]
+        M = np.matmul(Jw.transpose(0, 2, 1), J)
+        Jty = np.matmul(Jw.transpose(0, 2, 1), y[k, :, None])[..., 0]
+        solvable = np.abs(np.linalg.det(M)) > 1e-9
+        sol = np.zeros((len(k), 5))
+        sol[solvable] = np.linalg.solve(M[solvable], Jty[solvable][..., None])[..., 0]
+        gk = sol[:, 0]
+        use = solvable & (np.abs(gk) > 1e-6)
         with np.errstate(invalid="ignore", divide="ignore"):
-            inc0 = np.where(ok & (np.abs(g) > 1e-6), sol[:, 1] / g, 0.0)
-            inc1 = np.where(ok & (np.abs(g) > 1e-6), sol[:, 2] / g, 0.0)
-        d0 = d0 + np.clip(inc0, -0.5, 0.5)
-        d1 = d1 + np.clip(inc1, -0.5, 0.5)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            incn = np.where(ok & (np.abs(g) > 1e-6), sol[:, 4] / g, 0.0)
-        dn = dn + np.clip(incn, -0.1, 0.1)
-        res = y - np.matmul(J, sol[..., None])[..., 0]
-        rms = np.sqrt((w * res**2).sum(-1) / np.maximum(w.sum(-1), 1e-12))
-        good &= ok & (g > 0)
-    cov = np.full((n, JtJ.shape[-1], JtJ.shape[-1]), np.nan)
+            inc = np.where(use[:, None], sol[:, [1, 2, 4]] / gk[:, None], 0.0)
+        inc = np.clip(inc, [-0.5, -0.5, -0.1], [0.5, 0.5, 0.1])
+        d0[k], d1[k], dn[k] = d0[k] + inc[:, 0], d1[k] + inc[:, 1], dn[k] + inc[:, 2]
+        res = y[k] - np.matmul(J, sol[..., None])[..., 0]
+        rms[k] = np.sqrt((w[k] * res**2).sum(-1) / np.maximum(w[k].sum(-1), 1e-12))
+        JtJ[k], g[k] = M, gk
+        good[k] &= solvable & (gk > 0)
+        moving = good[k] & (np.abs(d0[k]) <= max_shift) & (np.abs(d1[k]) <= max_shift) & (np.abs(inc[:, :2]).max(-1) >= tol)
+        active = k[moving]
+    cov = np.full((n, 5, 5), np.nan)
     cov[good] = np.linalg.inv(JtJ[good]) * (rms[good] ** 2)[:, None, None] / min(step, 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         shift_std = np.sqrt(np.stack([cov[:, 1, 1], cov[:, 2, 2]], -1)) / np.abs(g)[:, None]
@@ -268,3 +296,26 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
     across = np.abs(np.einsum("ntc,nc->nt", e, new[:, :2])).mean(-1)
     return PairAlignment(segs, new, ok, np.stack([d0, d1], -1), rms,
                          np.where(ok[:, None], shift_std * across[:, None], np.nan))
+
+
+def _grid_start(B_img, QB0, E, y, w, search: float, search_step: float) -> np.ndarray:
+    """The common shift (px, on ``±search`` every ``search_step``) whose right band best matches
+    the left band ``y (n, K)`` after a weighted gain and offset fit (smallest residual among the
+    positively correlated shifts; 0 when none is)."""
+    n = len(y)
+    sw = np.maximum(w.sum(-1), 1e-12)
+    a = y - ((w * y).sum(-1) / sw)[:, None]
+    va = (w * a * a).sum(-1)
+    best = np.full(n, np.inf)
+    out = np.zeros(n)
+    for s in np.arange(-search, search + 1e-9, search_step):  # a few dozen shifts, each batched over all pairs
+        b = _sample(B_img, QB0 + s * E).reshape(n, -1)
+        b = b - ((w * b).sum(-1) / sw)[:, None]
+        vb = (w * b * b).sum(-1)
+        ab = (w * a * b).sum(-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cost = np.where((ab > 0) & (vb > 0), va - ab**2 / vb, np.inf)  # residual after the best gain
+        better = cost < best
+        best = np.where(better, cost, best)
+        out = np.where(better, s, out)
+    return out

@@ -34,7 +34,9 @@ stream engines' re-detection. Steps, all batched over segments or candidate pair
    (default): the right segment is aligned on the left one by a photometric Gauss–Newton
    fit with the image gradient (:func:`stereovs.vision.edge_refine.align_pairs`: a disparity
    linear along the segment, gain and offset), on the sides of the line that agree in the
-   two views.
+   two views; its start is searched on ``±align_search_px`` of shift and it iterates to
+   convergence. A pair whose alignment runs away (the views look alike at no nearby
+   disparity) is rejected (``counts["alignment_failed"]``).
 6. **Checks and reconstruction.** The left segment is clipped to the epipolar band of the
    right one (its common part); a pair whose two sides do not both look alike in the two
    images (:func:`side_consistency` > ``max_side_disagreement``: an occlusion, a reflection,
@@ -95,6 +97,10 @@ RESIDUAL_GATE_MIN_PAIRS = 20
 #: lines with the image alone, 176 with the half-size pass; ``benchmarks/bench_stereo_match.py``).
 MULTISCALE_DIAGONAL_PX = 1000.0
 
+#: Shift range (px, at full detection scale) searched for the start of the photometric alignment
+#: (``align_search_px``; divided by the smallest detection scale in :meth:`StereoMatchSettings.for_image`).
+ALIGN_SEARCH_PX = 2.0
+
 #: Default minimum segment length as a fraction of the image diagonal (``detect.MIN_LENGTH_FRACTION``).
 MIN_LENGTH_FRACTION = det.MIN_LENGTH_FRACTION
 
@@ -111,7 +117,9 @@ class StereoMatchSettings:
     ``max_ratio``: ratio test (best / second-best Hamming distance, 1 = off);
     ``max_side_disagreement``: side consistency gate (grey-level difference over the edge
     contrast, ``inf`` = off); ``align``, ``align_half_width_px``, ``align_samples``,
-    ``align_iterations``: the photometric alignment of the right segment; ``depth_range_m``:
+    ``align_iterations`` (at most; it stops when converged), ``align_search_px`` (its start
+    searched on ``±align_search_px`` of shift; a pair whose alignment runs away, beyond 1.5 px
+    more, is rejected): the photometric alignment of the right segment; ``depth_range_m``:
     accepted depths (m) in both cameras; ``pixel_noise_px``: nominal standard deviation of an
     image line's offset; ``max_rel_depth_std``: conditioning gate (relative depth standard
     deviation predicted from the pixel noise); ``refine``: gradient-centroid edge fit of both
@@ -137,7 +145,8 @@ class StereoMatchSettings:
     align: bool = True
     align_half_width_px: float = 2.0
     align_samples: int = 16
-    align_iterations: int = 3
+    align_iterations: int = 10
+    align_search_px: float = 2.0
     depth_range_m: tuple[float, float] = (0.05, 100.0)
     pixel_noise_px: float = 0.5
     max_rel_depth_std: float = 0.05
@@ -145,7 +154,7 @@ class StereoMatchSettings:
     search_radius_px: float = 2.0
     min_contrast: float = 6.0
     max_lines: int | None = None
-    max_align_rms_ratio: float = 2.0
+    max_align_rms_ratio: float = 1.5
     detection_scales: tuple[float, ...] = (1.0,)
 
     def __post_init__(self):
@@ -175,6 +184,9 @@ class StereoMatchSettings:
             raise ConfigError(f"StereoMatchSettings: max_align_rms_ratio must be a number ≥ 1 (inf: off), got {self.max_align_rms_ratio!r}")
         if not (self.max_side_disagreement >= 0):
             raise ConfigError(f"StereoMatchSettings: max_side_disagreement must be ≥ 0 (inf: off), got {self.max_side_disagreement!r}")
+        if isinstance(self.align_search_px, bool) or not (isinstance(self.align_search_px, (int, float))
+                                                           and np.isfinite(self.align_search_px) and self.align_search_px >= 0):
+            raise ConfigError(f"StereoMatchSettings: align_search_px must be a finite number ≥ 0, got {self.align_search_px!r}")
         if not (np.isfinite(self.align_half_width_px) and self.align_half_width_px >= 1):
             raise ConfigError(f"StereoMatchSettings: align_half_width_px must be ≥ 1, got {self.align_half_width_px!r}")
         for k in ("align_samples", "align_iterations"):
@@ -194,7 +206,9 @@ class StereoMatchSettings:
     @classmethod
     def for_image(cls, width, height, **overrides) -> "StereoMatchSettings":
         """Defaults for a ``width × height`` image: ``min_length_px`` = 1.6 % of the diagonal (≥ 10 px),
-        ``detection_scales`` = ``(1.0, 0.5)`` above a diagonal of :data:`MULTISCALE_DIAGONAL_PX`."""
+        ``detection_scales`` = ``(1.0, 0.5)`` above a diagonal of :data:`MULTISCALE_DIAGONAL_PX`,
+        ``align_search_px`` = 2 px divided by the smallest detection scale (a segment found at
+        half size is placed to about a half-size pixel)."""
         if not (int(width) > 0 and int(height) > 0):
             raise ConfigError(f"StereoMatchSettings.for_image: image size must be positive, got {width}×{height}")
         unknown = set(overrides) - {f.name for f in fields(cls)}
@@ -204,6 +218,13 @@ class StereoMatchSettings:
         if np.hypot(int(width), int(height)) > MULTISCALE_DIAGONAL_PX:
             base["detection_scales"] = (1.0, 0.5)
         base.update({k: v for k, v in overrides.items() if v is not None})
+        if "align_search_px" not in overrides or overrides["align_search_px"] is None:
+            scales = base.get("detection_scales", (1.0,))
+            scales = (scales,) if isinstance(scales, (int, float)) else scales
+            try:
+                base["align_search_px"] = ALIGN_SEARCH_PX / min(float(k) for k in scales)
+            except (TypeError, ValueError):
+                pass  # the constructor reports the bad detection_scales
         return cls(**base)
 
 
@@ -280,6 +301,9 @@ class StereoLineSet:
         if c.get("ill_conditioned"):
             parts.append(f"{c['ill_conditioned']} by their reconstruction conditioning (predicted relative depth error "
                          f"> {c.get('max_rel_depth_std', 0):.0%}: lines near the baseline direction)")
+        if c.get("alignment_failed"):
+            parts.append(f"{c['alignment_failed']} because their photometric alignment ran away (the two views "
+                         "do not look alike near the matched disparity)")
         if c.get("inconsistent_sides"):
             parts.append(f"{c['inconsistent_sides']} because a side of the line differs between the views "
                          "(occlusion, reflection)")
@@ -434,11 +458,12 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     dis = side_consistency(F, gl, gr, common, ll, lr) if n else np.zeros((0, 2))
     aligned = np.zeros(n, bool)
     arms = np.full(n, np.nan)
+    failed = np.zeros(n, bool)
     if s.align and n:
         side_w = (dis <= np.maximum(s.max_side_disagreement, 0.3)).astype(float)
         side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
         a = edge_refine.align_pairs(F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
-                                    n_samples=s.align_samples, iterations=s.align_iterations)
+                                    n_samples=s.align_samples, iterations=s.align_iterations, search=s.align_search_px)
         segR = np.where(a.ok[:, None, None], a.segments, segR)
         lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
         common = clip_to_epipolar(F, segL, segR)
@@ -453,6 +478,7 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         sig_r_ends = np.where(use[:, None], np.hypot(per_end, MIN_SIGMA_PX), sig_r_ends)
         counts["aligned"] = int(np.count_nonzero(a.ok))
         aligned, arms = a.ok, a.rms
+        failed = ~a.ok
     std, z = depth_std(rig, ll, lr, common, sig_l, sig_r)
     # the right line's points that correspond to the common part's ends (where the per-end σ is measured)
     ends_r = right_correspondents(F, common, lr)
@@ -462,6 +488,10 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     rec = rig.reconstruct(ll, lr, 0.0)
     ok = rec.valid & np.isfinite(z) & (gate_std <= s.max_rel_depth_std * np.abs(z))
     counts["ill_conditioned"] = int(np.count_nonzero(~ok))
+    # a pair whose photometric alignment ran away (or is singular): the two views do not look
+    # alike near the matched disparity — a wrong match, an occlusion, a reflection
+    counts["alignment_failed"] = int(np.count_nonzero(ok & failed))
+    ok &= ~failed
     if s.max_side_disagreement < np.inf and n:
         photo = np.all(dis <= s.max_side_disagreement, axis=-1)
         counts["inconsistent_sides"] = int(np.count_nonzero(ok & ~photo))
