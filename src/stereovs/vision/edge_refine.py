@@ -152,10 +152,9 @@ def _sample(img, pts) -> np.ndarray:
     n = int(np.prod(P.shape[:-1]))
     cols = 1024
     flat = np.zeros((-(-n // cols) * cols, 2), np.float32)  # remap maps must stay below 32767 rows
-    flat[:n] = np.nan_to_num(P.reshape(-1, 2), nan=-1e4, posinf=-1e4, neginf=-1e4)
-    flat = flat.reshape(-1, cols, 2)
-    out = cv2.remap(img, np.ascontiguousarray(flat[..., 0]), np.ascontiguousarray(flat[..., 1]), _INTERP,
-                    borderMode=cv2.BORDER_REPLICATE)
+    flat[:n] = P.reshape(-1, 2)
+    flat[~np.isfinite(flat)] = -1e4  # a coordinate that is not a number: outside, the border value
+    out = cv2.remap(img, flat.reshape(-1, cols, 2), None, _INTERP, borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(-1)[:n].reshape(P.shape[:-1])
 
 
@@ -304,15 +303,17 @@ def _grid_start(B_img, QB0, E, y, w, search: float, search_step: float) -> np.nd
     positively correlated shifts; 0 when none is)."""
     n = len(y)
     sw = np.maximum(w.sum(-1), 1e-12)
-    a = y - ((w * y).sum(-1) / sw)[:, None]
-    va = (w * a * a).sum(-1)
+    a = y - (np.einsum("nk,nk->n", w, y) / sw)[:, None]
+    wa = w * a  # Σ w·a = 0, so Σ w·a·(b − mean b) = Σ w·a·b
+    va = np.einsum("nk,nk->n", wa, a)
     best = np.full(n, np.inf)
     out = np.zeros(n)
-    for s in np.arange(-search, search + 1e-9, search_step):  # a few dozen shifts, each batched over all pairs
+    for s in np.arange(-search, search + 1e-9, search_step):  # a few shifts, each batched over all pairs
         b = _sample(B_img, QB0 + s * E).reshape(n, -1)
-        b = b - ((w * b).sum(-1) / sw)[:, None]
-        vb = (w * b * b).sum(-1)
-        ab = (w * a * b).sum(-1)
+        wb = w * b
+        mb = wb.sum(-1) / sw
+        vb = np.einsum("nk,nk->n", wb, b) - sw * mb * mb
+        ab = np.einsum("nk,nk->n", wa, b)
         with np.errstate(invalid="ignore", divide="ignore"):
             cost = np.where((ab > 0) & (vb > 0), va - ab**2 / vb, np.inf)  # residual after the best gain
         better = cost < best
