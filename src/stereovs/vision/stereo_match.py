@@ -462,8 +462,10 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     if s.align and n:
         side_w = (dis <= np.maximum(s.max_side_disagreement, 0.3)).astype(float)
         side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
-        a = edge_refine.align_pairs(F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
-                                    n_samples=s.align_samples, iterations=s.align_iterations, search=s.align_search_px)
+        # the pairs the side-consistency gate rejects below are not aligned (nothing of it is used)
+        todo = np.all(dis <= s.max_side_disagreement, axis=-1) if s.max_side_disagreement < np.inf else np.ones(n, bool)
+        a = _align_subset(todo, F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
+                          n_samples=s.align_samples, iterations=s.align_iterations, search=s.align_search_px)
         segR = np.where(a.ok[:, None, None], a.segments, segR)
         lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
         common = clip_to_epipolar(F, segL, segR)
@@ -478,7 +480,7 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         sig_r_ends = np.where(use[:, None], np.hypot(per_end, MIN_SIGMA_PX), sig_r_ends)
         counts["aligned"] = int(np.count_nonzero(a.ok))
         aligned, arms = a.ok, a.rms
-        failed = ~a.ok
+        failed = todo & ~a.ok
     std, z = depth_std(rig, ll, lr, common, sig_l, sig_r)
     # the right line's points that correspond to the common part's ends (where the per-end σ is measured)
     ends_r = right_correspondents(F, common, lr)
@@ -513,6 +515,19 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         aligned=aligned, align_rms=arms, counts=counts, endpoints_cov=cov,
     )
     return out.select(order)
+
+
+def _align_subset(todo, F, gl, gr, seg_left, seg_right, side_weights, **kw) -> edge_refine.PairAlignment:
+    """:func:`edge_refine.align_pairs` of the pairs ``todo`` only; the others keep their right
+    segment (``ok`` False, NaN residual and shift uncertainty)."""
+    n = len(seg_left)
+    k = np.flatnonzero(todo)
+    a = edge_refine.align_pairs(F, gl, gr, seg_left[k], seg_right[k], side_weights=side_weights[k], **kw)
+    segs, lines = np.array(seg_right, float), fit.line_through(seg_right[:, 0], seg_right[:, 1]).reshape(-1, 3)
+    ok, shift = np.zeros(n, bool), np.zeros((n, 2))
+    rms, sstd = np.full(n, np.nan), np.full((n, 2), np.nan)
+    segs[k], lines[k], ok[k], shift[k], rms[k], sstd[k] = a.segments, a.lines, a.ok, a.shift, a.rms, a.shift_std
+    return edge_refine.PairAlignment(segs, lines, ok, shift, rms, sstd)
 
 
 def _refine(gl, gr, lenses, rawL, rawR, segL, segR, s: StereoMatchSettings):
