@@ -462,8 +462,11 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     if s.align and n:
         side_w = (dis <= np.maximum(s.max_side_disagreement, 0.3)).astype(float)
         side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
-        # the pairs the side-consistency gate rejects below are not aligned (nothing of it is used)
+        # the pairs the side-consistency gate rejects below are not aligned (nothing of it is used),
+        # nor those twice past the conditioning gate (a sub-pixel move cannot bring them back)
         todo = np.all(dis <= s.max_side_disagreement, axis=-1) if s.max_side_disagreement < np.inf else np.ones(n, bool)
+        pre_std, pre_z = depth_std(rig, ll, lr, common, s.pixel_noise_px, s.pixel_noise_px)
+        todo &= ~(pre_std > 2.0 * s.max_rel_depth_std * np.abs(pre_z))
         a = _align_subset(todo, F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
                           n_samples=s.align_samples, iterations=s.align_iterations, search=s.align_search_px)
         segR = np.where(a.ok[:, None, None], a.segments, segR)
