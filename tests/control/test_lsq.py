@@ -45,12 +45,17 @@ def test_lstsq_matches_numpy_on_well_conditioned_batches(seed, m, p, log_cond):
     e = rng.normal(size=(B, m)) * 10.0 ** rng.uniform(-6, 2, (B, 1))
     sol = lsq.lstsq(L, e)
     assert not sol.singular.any() and not sol.by_svd.any()
-    for b in range(B):
-        ref = np.linalg.lstsq(L[b], e[b], rcond=None)[0]
-        np.testing.assert_allclose(sol.x[b], ref, rtol=0, atol=1e-12 * 10.0**log_cond * np.linalg.norm(ref))
     x_svd, s_svd = lsq.pinv_svd(L, e)
     assert not s_svd.any()
-    np.testing.assert_allclose(sol.x, x_svd, rtol=0, atol=1e-12 * 10.0**log_cond * np.max(np.abs(x_svd)))
+    kappa = 10.0**log_cond  # bound of every run's condition number
+    for b in range(B):
+        ref = np.linalg.lstsq(L[b], e[b], rcond=None)[0]
+        # first-order perturbation bound of least squares: κ‖x‖ + κ²‖r‖/‖L‖ (the residual term
+        # dominates when e is nearly orthogonal to L's range: hypothesis found m = 33, p = 1)
+        res = np.linalg.norm(e[b] - L[b] @ ref)
+        tol = 1e-12 * (kappa * np.linalg.norm(ref) + kappa**2 * res / sig[b, 0])
+        np.testing.assert_allclose(sol.x[b], ref, rtol=0, atol=tol)
+        np.testing.assert_allclose(sol.x[b], x_svd[b], rtol=0, atol=tol)
 
 
 def test_a_run_gives_the_same_bits_alone_or_in_a_batch():
