@@ -459,6 +459,17 @@ def _gate_sweep(calib, left, right, depth) -> dict:
     return out
 
 
+def _conditioning_sweep(calib, left, right, depth) -> dict:
+    """Lines, median and share within 5 % at other pixel noises of the conditioning gate (``pixel_noise_px``)."""
+    out = {}
+    for sigma in (0.15, 0.2, 0.3, 0.4, 0.5):
+        st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], pixel_noise_px=sigma)
+        s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, st).endpoints, depth))
+        out[f"{sigma:g}"] = {"lines": s["lines"], "median_rel_depth_error": s["median_rel_depth_error"],
+                             "share_within_5pct": s["share_within"]}
+    return out
+
+
 def _scales_sweep(calib, left, right, depth) -> dict:
     """Lines, median, share within 5 % and CPU ms (one run) at other ``detection_scales``."""
     out = {}
@@ -546,6 +557,7 @@ def run(repeats: int = 5) -> dict:
             res["ours"]["evaluation_checks"] = _evaluation_checks(calib, left, right, depth, disp[0])
         if disp:
             res["ours"]["residual_gate_sweep"] = _gate_sweep(calib, left, right, depth)
+            res["ours"]["conditioning_sweep"] = _conditioning_sweep(calib, left, right, depth)
             res["ours"]["detection_scales_sweep"] = _scales_sweep(calib, left, right, depth)
         if pair in ("motorcycle", "aloe"):
             res["merge_collinear"] = _merge_timing(left)

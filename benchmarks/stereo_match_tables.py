@@ -73,6 +73,10 @@ def gate_table(d: dict) -> list[str]:
     return _sweep_table(d, "residual_gate_sweep", ("1.25", "1.5", "2", "2.5", "3", "inf"), "ratio")
 
 
+def conditioning_table(d: dict) -> list[str]:
+    return _sweep_table(d, "conditioning_sweep", ("0.15", "0.2", "0.3", "0.4", "0.5"), "σ")
+
+
 def scales_table(d: dict) -> list[str]:
     return _sweep_table(d, "detection_scales_sweep", ("1", "1,0.5", "1,0.7", "0.5"), "scales", with_ms=True)
 
@@ -117,6 +121,7 @@ def main(argv=None) -> int:
     d = d.get("benchmarks", {}).get("stereo_match", d)  # a "stereovs bench" file or the benchmark's own output
     for title, rows in (("matchers", main_table(d)), ("mixed pixels excluded", mixed_table(d)),
                         ("residual gate: lines · median · within 5 %", gate_table(d)),
+                        ("conditioning gate σ: lines · median · within 5 %", conditioning_table(d)),
                         ("detection scales: lines · median · within 5 % · ms", scales_table(d)), ("depth_std", sigma_lines(d)),
                         ("issue recipe, minimum length", recipe_lines(d)),
                         ("merge_collinear", merge_lines(d))):

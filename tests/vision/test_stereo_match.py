@@ -40,7 +40,7 @@ def _closest(vg, v):
 def test_motorcycle_minimums_at_default_settings(motorcycle):
     """Default settings on the real pair: lines, median relative depth error, share within 5 %.
 
-    Measured (benchmarks/bench_stereo_match.py): 190 lines, median 0.149 %, 97.9 % within 5 %
+    Measured (benchmarks/bench_stereo_match.py): 197 lines, median 0.152 %, 98.5 % within 5 %
     (issue 12 asks ≥ 180, ≤ 0.1 %, ≥ 97 %); the bounds are the issue's count and share and a
     small margin on the median for other OpenCV builds (the docs test pins the exact figures)."""
     calib, left, right, depth = motorcycle

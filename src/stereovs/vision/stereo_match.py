@@ -121,8 +121,10 @@ class StereoMatchSettings:
     searched on ``±align_search_px`` of shift; a pair whose alignment runs away, beyond 1.5 px
     more, is rejected): the photometric alignment of the right segment; ``depth_range_m``:
     accepted depths (m) in both cameras; ``pixel_noise_px``: nominal standard deviation of an
-    image line's offset; ``max_rel_depth_std``: conditioning gate (relative depth standard
-    deviation predicted from the pixel noise); ``refine``: gradient-centroid edge fit of both
+    image line's offset (0.3 px: about twice the aligned lines' disparity error on the
+    Motorcycle pair, ``conditioning_sweep`` of ``benchmarks/bench_stereo_match.py``);
+    ``max_rel_depth_std``: conditioning gate (relative depth standard deviation predicted from
+    the pixel noise); ``refine``: gradient-centroid edge fit of both
     segments; ``search_radius_px``, ``min_contrast``: its edge search and step threshold;
     ``max_lines``: keep the longest pairs (None: all); ``max_align_rms_ratio``: residual gate
     — an aligned pair whose photometric RMS residual exceeds this multiple of the median
@@ -148,7 +150,7 @@ class StereoMatchSettings:
     align_iterations: int = 10
     align_search_px: float = 2.0
     depth_range_m: tuple[float, float] = (0.05, 100.0)
-    pixel_noise_px: float = 0.5
+    pixel_noise_px: float = 0.3
     max_rel_depth_std: float = 0.05
     refine: bool = False
     search_radius_px: float = 2.0
