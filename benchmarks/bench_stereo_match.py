@@ -122,7 +122,7 @@ def rendered():
         px = P @ K.T
         px = px[:, :2] / px[:, 2:3]
         cov = r.coverage(px, 600, 400)
-        depth = np.where(cov > 0.0, z, depth)
+        depth = np.where(cov >= 0.5, z, depth)  # the surface that covers most of the pixel
     return rig, L.image, R.image, depth
 
 

@@ -25,6 +25,29 @@ def test_exact_coverage_area_and_bounds():
     assert np.allclose(c, expect)
 
 
+def _distance_to_polygon(pts, P):
+    """Distance (px) of points ``(M, 2)`` to the boundary of polygon ``P (N, 2)``."""
+    A, B = P, np.roll(P, -1, axis=0)
+    d = B - A
+    t = np.clip(np.einsum("mnc,nc->mn", pts[:, None] - A[None], d) / np.einsum("nc,nc->n", d, d), 0, 1)
+    return np.linalg.norm(pts[:, None] - (A[None] + t[..., None] * d[None]), axis=-1).min(-1)
+
+
+@pytest.mark.parametrize("P", [np.array([[10.3, 5.7], [80.9, 20.2], [40.1, 70.6]]),
+                               np.array([[35.2, 8.1], [74.0, 33.3], [22.9, 61.7], [51.5, 40.0]]),
+                               np.array([[-5.0, 12.25], [63.125, 40.5], [12.0, 77.75]])])
+def test_coverage_is_exactly_zero_off_the_polygon(P):
+    """Rows of the running sum leave no rounding residue right of the polygon: every pixel with
+    coverage > 0 has its cell within reach of the polygon (centre ≤ √2/2 px from its boundary or
+    inside); before the snap ~1e-14 filled the bounding box's rows beside a triangle."""
+    cov = r.coverage(P, 100, 80)
+    ys, xs = np.nonzero(cov > 0)
+    full = r._coverage_supersampled(P, 100, 80, 16)
+    inside = full[ys, xs] > 0
+    far = _distance_to_polygon(np.stack([xs, ys], -1).astype(float), P) > np.sqrt(0.5) + 1e-9
+    assert not np.any(far & ~inside), (int(np.count_nonzero(far & ~inside)), cov[ys, xs][far & ~inside][:5])
+
+
 def test_coverage_clipped_by_image_and_supersampling_agrees():
     P = np.array([[-50.0, -20.0], [130.0, 10.0], [30.0, 140.0]])
     cov = r.coverage(P, 100, 80)

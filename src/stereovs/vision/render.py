@@ -196,6 +196,10 @@ def coverage_box(polygon_px, width: int, height: int) -> tuple[int, int, np.ndar
     return x0, y0, _coverage_cells(P - np.array([x0, y0], float), x1 - x0, y1 - y0)
 
 
+#: Coverage below this (px²) is rounding of the running sum, not area (:func:`_coverage_cells`).
+_COVERAGE_SNAP = 1e-9
+
+
 def _coverage_cells(P, width: int, height: int) -> np.ndarray:
     """Coverage of a polygon in cell coordinates (cell ``(i, j)`` spans ``[i, i+1) × [j, j+1)``)."""
     acc = np.zeros((height, width + 2))
@@ -233,6 +237,9 @@ def _coverage_cells(P, width: int, height: int) -> np.ndarray:
         np.add.at(acc, (cy, cx), dy * (1.0 - f))
         np.add.at(acc, (cy, cx + 1), dy * f)
     cov = np.abs(np.cumsum(acc, axis=1)[:, :width])
+    # the running sum of edges that cancel leaves ~1e-14 of rounding right of the polygon
+    # (inside its box): snap it to the exact 0, so that ``coverage > 0`` is the polygon
+    cov[cov < _COVERAGE_SNAP] = 0.0
     return np.minimum(cov, 1.0)
 
 
