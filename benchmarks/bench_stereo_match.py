@@ -448,26 +448,25 @@ def _pairs():
     yield "rendered", rendered
 
 
-def _gate_sweep(calib, left, right, depth) -> dict:
-    """Lines, median and share within 5 % at other residual-gate ratios (``max_align_rms_ratio``)."""
+def _setting_sweep(calib, left, right, depth, name: str, values) -> dict:
+    """Lines, median and share within 5 % with the setting ``name`` at each of ``values``."""
     out = {}
-    for ratio in (1.25, 1.5, 2.0, 2.5, 3.0, np.inf):
-        st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], max_align_rms_ratio=ratio)
+    for v in values:
+        st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], **{name: v})
         s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, st).endpoints, depth))
-        out[f"{ratio:g}"] = {"lines": s["lines"], "median_rel_depth_error": s["median_rel_depth_error"],
-                             "share_within_5pct": s["share_within"]}
+        out[f"{v:g}"] = {"lines": s["lines"], "median_rel_depth_error": s["median_rel_depth_error"],
+                         "share_within_5pct": s["share_within"]}
     return out
+
+
+def _gate_sweep(calib, left, right, depth) -> dict:
+    """At other residual-gate ratios (``max_align_rms_ratio``)."""
+    return _setting_sweep(calib, left, right, depth, "max_align_rms_ratio", (1.25, 1.5, 2.0, 2.5, 3.0, np.inf))
 
 
 def _conditioning_sweep(calib, left, right, depth) -> dict:
-    """Lines, median and share within 5 % at other pixel noises of the conditioning gate (``pixel_noise_px``)."""
-    out = {}
-    for sigma in (0.15, 0.2, 0.3, 0.4, 0.5):
-        st = sm.StereoMatchSettings.for_image(left.shape[1], left.shape[0], pixel_noise_px=sigma)
-        s = gt.summary(gt.line_depth_errors(calib.rig.left, sm.detect_stereo_lines(calib, left, right, st).endpoints, depth))
-        out[f"{sigma:g}"] = {"lines": s["lines"], "median_rel_depth_error": s["median_rel_depth_error"],
-                             "share_within_5pct": s["share_within"]}
-    return out
+    """At other pixel noises of the conditioning gate (``pixel_noise_px``)."""
+    return _setting_sweep(calib, left, right, depth, "pixel_noise_px", (0.15, 0.2, 0.3, 0.4, 0.5))
 
 
 def _scales_sweep(calib, left, right, depth) -> dict:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from stereovs.errors import ConfigError
+from stereovs.errors import ConfigError, GeometryError
 from stereovs.geometry import plucker, so3
 from stereovs.geometry.camera import Camera
 from stereovs.geometry.stereo import StereoRig
@@ -338,6 +338,14 @@ def test_align_pairs_search_captures_a_shift_beyond_the_gauss_newton_basin(motor
     right_plain = plain.ok & (np.abs(plain.shift + 2.5).max(-1) < 0.05)
     right_found = found.ok & (np.abs(found.shift + 2.5).max(-1) < 0.05)
     assert right_found.mean() > 0.97 and right_plain.mean() < 0.7, (right_found.mean(), right_plain.mean())
+
+
+def test_align_pairs_refuses_bad_loop_settings(motorcycle_lines):
+    F, gl, S = motorcycle_lines
+    for bad in (dict(iterations=0), dict(iterations=2.5), dict(tol=0.0), dict(search=-1.0), dict(search_step=0.0),
+                dict(search=float("nan"))):
+        with pytest.raises(GeometryError, match="align_pairs"):
+            edge_refine.align_pairs(F, gl, gl, S[:3], S[:3], **bad)
 
 
 def test_align_pairs_flags_a_pair_that_looks_alike_at_no_nearby_disparity(motorcycle_lines):

@@ -215,6 +215,8 @@ def align_pairs(F, gray_left, gray_right, seg_left, seg_right, *, half_width: fl
         return PairAlignment(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros(0, bool), np.zeros((0, 2)), z, np.zeros((0, 2)))
     if not (np.isfinite(search) and search >= 0 and np.isfinite(search_step) and search_step > 0):
         raise GeometryError(f"align_pairs: search must be ≥ 0 and search_step > 0 px, got {search!r}, {search_step!r}")
+    if not (int(iterations) == iterations and iterations >= 1 and tol > 0):
+        raise GeometryError(f"align_pairs: need an integer iterations ≥ 1 and tol > 0 px, got {iterations!r}, {tol!r}")
     max_shift = search + 1.5 if max_shift is None else float(max_shift)
     A_img = np.asarray(gray_left, np.float32)
     B_img = np.asarray(gray_right, np.float32)
