@@ -82,9 +82,11 @@ __all__ = ["StereoMatchSettings", "StereoLineSet", "detect_stereo_lines", "rig_a
 
 #: Model-error floor (px) added in quadrature to the alignment's own offset uncertainty for
 #: ``depth_std_m``: radiometric and geometric differences between the views that the noise-only
-#: covariance misses. Chosen on the Motorcycle pair so that about 2/3 of its lines are within
-#: one predicted standard deviation of the true depth (``benchmarks/bench_stereo_match.py``).
-MIN_SIGMA_PX = 0.08
+#: covariance misses. Chosen on the Motorcycle pair (the real pair with a sub-pixel ground truth)
+#: so that about 2/3 of its lines are within one predicted standard deviation of the true depth
+#: (``depth_std`` of ``benchmarks/bench_stereo_match.py``; re-chosen, 0.08 → 0.06, when the
+#: alignment was made to converge: at 0.08 it had become 81 %).
+MIN_SIGMA_PX = 0.06
 
 #: The residual gate (``max_align_rms_ratio``) needs this many aligned pairs that pass every
 #: other check: the median residual of fewer lines (a taught object's three edges) is not the
