@@ -460,6 +460,8 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     lr = fit.line_through(segR[:, 0], segR[:, 1]).reshape(-1, 3)
     common = clip_to_epipolar(F, segL, segR)
     dis = side_consistency(F, gl, gr, common, ll, lr) if n else np.zeros((0, 2))
+    # the side-consistency gate (applied below); with inf it is off
+    photo = np.all(dis <= s.max_side_disagreement, axis=-1) if s.max_side_disagreement < np.inf else np.ones(n, bool)
     aligned = np.zeros(n, bool)
     arms = np.full(n, np.nan)
     failed = np.zeros(n, bool)
@@ -468,7 +470,7 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
         side_w = np.where(side_w.sum(-1, keepdims=True) > 0, side_w, 1.0)
         # the pairs the side-consistency gate rejects below are not aligned (nothing of it is used),
         # nor those twice past the conditioning gate (a sub-pixel move cannot bring them back)
-        todo = np.all(dis <= s.max_side_disagreement, axis=-1) if s.max_side_disagreement < np.inf else np.ones(n, bool)
+        todo = photo.copy()
         pre_std, pre_z = depth_std(rig, ll, lr, common, s.pixel_noise_px, s.pixel_noise_px)
         todo &= ~(pre_std > 2.0 * s.max_rel_depth_std * np.abs(pre_z))
         a = _align_subset(todo, F, gl, gr, common, segR, side_weights=side_w, half_width=s.align_half_width_px,
@@ -502,7 +504,6 @@ def detect_stereo_lines(calib, left, right, settings: StereoMatchSettings | None
     counts["alignment_failed"] = int(np.count_nonzero(ok & failed))
     ok &= ~failed
     if s.max_side_disagreement < np.inf and n:
-        photo = np.all(dis <= s.max_side_disagreement, axis=-1)
         counts["inconsistent_sides"] = int(np.count_nonzero(ok & ~photo))
         ok &= photo
     if np.isfinite(s.max_align_rms_ratio) and np.count_nonzero(ok & aligned) >= RESIDUAL_GATE_MIN_PAIRS:
